@@ -1,0 +1,46 @@
+"""The exception hierarchy: one root, one subclass per subsystem.
+
+Every message names the file it is about and says what was expected, so the CLI can print it
+as the single line a user sees (DESIGN.md, "Errors and exit codes").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "BagError",
+    "ConfigError",
+    "DataError",
+    "FglocError",
+    "MapError",
+    "TrajectoryError",
+]
+
+
+class FglocError(Exception):
+    """A handled error: bad input or missing data (exit code 1)."""
+
+    def __init__(self, message: str, path: str | Path | None = None) -> None:
+        self.path = None if path is None else Path(path)
+        super().__init__(f"{path}: {message}" if path is not None else message)
+
+
+class BagError(FglocError):
+    """A bag or log that cannot be opened, read to its end, or has none of the needed topics."""
+
+
+class MapError(FglocError):
+    """A map YAML or image that is missing, malformed, of the wrong size or over the limit."""
+
+
+class ConfigError(FglocError):
+    """A config file with unknown keys, wrong types, or an impossible value."""
+
+
+class TrajectoryError(FglocError):
+    """A TUM, covariance or relations file that cannot be parsed."""
+
+
+class DataError(FglocError):
+    """Data that parsed but cannot be used (no overlap in time, a missing extrinsic, ...)."""

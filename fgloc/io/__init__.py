@@ -1,0 +1,1 @@
+"""Readers and writers: bags, CARMEN logs, TUM trajectories, map_server maps."""

@@ -1,0 +1,158 @@
+"""TUM trajectories (`stamp x y z qx qy qz qw`) and the `EST.cov.csv` covariance files.
+
+Stamps are decimal seconds in the text and integer nanoseconds in memory: they are parsed and
+printed as decimal strings, never rounded through float64 (which cannot hold ns at 1e9 s).
+"""
+
+from __future__ import annotations
+
+import logging
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+
+import numpy as np
+
+from fgloc.errors import TrajectoryError
+from fgloc.io.atomic import atomic_path
+from fgloc.types import Trajectory, matrix_from_xyz_quat, quat_from_matrix
+
+__all__ = [
+    "cov_path_for",
+    "format_stamp",
+    "parse_stamp",
+    "read_covariance",
+    "read_tum",
+    "write_covariance",
+    "write_tum",
+]
+
+log = logging.getLogger(__name__)
+
+
+def parse_stamp(text: str) -> int:
+    """Decimal seconds ('976052857.337012', '1.5e9') to integer nanoseconds, exactly."""
+    try:
+        value = Decimal(text)
+    except InvalidOperation as err:
+        raise ValueError(f"not a time stamp: {text!r}") from err
+    if not value.is_finite():
+        raise ValueError(f"not a finite time stamp: {text!r}")
+    return int((value * 1_000_000_000).to_integral_value())
+
+
+def format_stamp(stamp_ns: int) -> str:
+    """Integer nanoseconds to decimal seconds with 9 decimals ('-0.5' stays '-0.500000000')."""
+    stamp_ns = int(stamp_ns)
+    sign = "-" if stamp_ns < 0 else ""
+    sec, ns = divmod(abs(stamp_ns), 1_000_000_000)
+    return f"{sign}{sec}.{ns:09d}"
+
+
+def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
+    try:
+        text = path.read_text()
+    except FileNotFoundError as err:
+        raise TrajectoryError("file not found", path) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise TrajectoryError(f"cannot read file ({err})", path) from err
+    rows = []
+    for number, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if line and not line.startswith("#"):
+            rows.append((number, line.replace(",", " ").split()))
+    return rows
+
+
+def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
+    """Read a TUM file; the covariance file beside it (`NAME.cov.csv`) is read too when present.
+
+    Rows are sorted by stamp; a duplicate stamp keeps its first row (a warning is logged)."""
+    path = Path(path)
+    stamps, values = [], []
+    for number, fields in _data_lines(path):
+        if len(fields) != 8:
+            raise TrajectoryError(f"line {number}: expected 8 fields (t x y z qx qy qz qw), got {len(fields)}", path)
+        try:
+            stamps.append(parse_stamp(fields[0]))
+            row = [float(v) for v in fields[1:]]
+        except ValueError as err:
+            raise TrajectoryError(f"line {number}: {err}", path) from err
+        if not np.all(np.isfinite(row)):
+            raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
+        if np.linalg.norm(row[3:]) < 1e-9:
+            raise TrajectoryError(f"line {number}: quaternion is zero", path)
+        values.append(row)
+    if not stamps:
+        raise TrajectoryError("no poses in file", path)
+    stamps_ns = np.array(stamps, dtype=np.int64)
+    order = np.argsort(stamps_ns, kind="stable")
+    stamps_ns, values = stamps_ns[order], np.asarray(values)[order]
+    keep = np.concatenate([[True], np.diff(stamps_ns) > 0])
+    if not keep.all():
+        log.warning("%s: %d duplicate stamp(s) dropped", path, int((~keep).sum()))
+    stamps_ns, values = stamps_ns[keep], values[keep]
+    poses = np.stack([matrix_from_xyz_quat(v[:3], v[3:]) for v in values])
+    cov = None
+    cov_file = cov_path_for(path)
+    if with_covariance and cov_file.is_file():
+        cov = read_covariance(cov_file, stamps_ns)
+    return Trajectory(stamps_ns, poses, cov)
+
+
+def write_tum(trajectory: Trajectory, path: str | Path, *, write_cov: bool = True) -> Path:
+    """Write a TUM file atomically; the covariance, when the trajectory has one, goes to
+    `NAME.cov.csv` beside it."""
+    path = Path(path)
+    quats = quat_from_matrix(trajectory.poses) if len(trajectory) else np.zeros((0, 4))
+    lines = [
+        f"{format_stamp(t)} {p[0, 3]:.9f} {p[1, 3]:.9f} {p[2, 3]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
+        for t, p, q in zip(trajectory.stamps_ns, trajectory.poses, quats)
+    ]
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(lines))
+    if write_cov and trajectory.covariance is not None:
+        write_covariance(trajectory, cov_path_for(path))
+    return path
+
+
+def cov_path_for(tum_path: str | Path) -> Path:
+    """EST.tum -> EST.cov.csv."""
+    p = Path(tum_path)
+    return p.with_name(p.stem + ".cov.csv")
+
+
+def write_covariance(trajectory: Trajectory, path: str | Path) -> Path:
+    """`stamp, c00, c01, ..., c55` (6 x 6 of x y z roll pitch yaw, row-major), with a header."""
+    assert trajectory.covariance is not None
+    header = "stamp," + ",".join(f"c{i}{j}" for i in range(6) for j in range(6)) + "\n"
+    rows = [
+        format_stamp(t) + "," + ",".join(f"{v:.9g}" for v in c.reshape(-1)) + "\n"
+        for t, c in zip(trajectory.stamps_ns, trajectory.covariance)
+    ]
+    with atomic_path(path) as tmp:
+        tmp.write_text(header + "".join(rows))
+    return Path(path)
+
+
+def read_covariance(path: str | Path, stamps_ns: np.ndarray | None = None) -> np.ndarray:
+    """Read `EST.cov.csv` (n x 6 x 6). With `stamps_ns`, the rows must be those stamps."""
+    path = Path(path)
+    stamps, covs = [], []
+    for number, fields in _data_lines(path):
+        if fields[0] == "stamp":
+            continue
+        if len(fields) != 37:
+            raise TrajectoryError(f"line {number}: expected a stamp and 36 values, got {len(fields)} fields", path)
+        try:
+            stamps.append(parse_stamp(fields[0]))
+            covs.append([float(v) for v in fields[1:]])
+        except ValueError as err:
+            raise TrajectoryError(f"line {number}: {err}", path) from err
+    cov = np.asarray(covs, dtype=float).reshape(-1, 6, 6)
+    if stamps_ns is not None:
+        index = {t: i for i, t in enumerate(stamps)}
+        missing = [t for t in stamps_ns if int(t) not in index]
+        if missing:
+            raise TrajectoryError(f"covariance missing for {len(missing)} of the trajectory's stamps", path)
+        cov = cov[[index[int(t)] for t in stamps_ns]]
+    return cov
