@@ -22,6 +22,7 @@ __all__ = [
     "matrix_from_planar",
     "matrix_from_xyz_quat",
     "matrix_from_xyz_rpy",
+    "interpolate_poses",
     "merge_records",
     "planar_from_matrix",
     "quat_from_matrix",
@@ -280,3 +281,23 @@ class Trajectory:
             return self
         inv0 = np.linalg.inv(self.poses[0])
         return Trajectory(self.stamps_ns, inv0 @ self.poses, self.covariance)
+
+
+def interpolate_poses(stamps_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
+    """Poses at `query_ns` (m), linear in translation and slerp in rotation between the two
+    neighbouring samples of (`stamps_ns` n, sorted; `poses` n x 4 x 4). Queries must lie within
+    [stamps_ns[0], stamps_ns[-1]]; the caller checks. Returns m x 4 x 4."""
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    query_ns = np.asarray(query_ns, dtype=np.int64).reshape(-1)
+    hi = np.searchsorted(stamps_ns, query_ns, side="left").clip(1, max(len(stamps_ns) - 1, 1))
+    lo = hi - 1
+    if len(stamps_ns) == 1:
+        return np.repeat(poses[:1], len(query_ns), axis=0)
+    span = (stamps_ns[hi] - stamps_ns[lo]).astype(float)
+    w = np.where(span > 0, (query_ns - stamps_ns[lo]) / np.where(span > 0, span, 1.0), 0.0)
+    out = np.repeat(np.eye(4)[None], len(query_ns), axis=0)
+    out[:, :3, 3] = (1 - w)[:, None] * poses[lo, :3, 3] + w[:, None] * poses[hi, :3, 3]
+    r_lo = Rotation.from_matrix(poses[lo, :3, :3])
+    delta = (r_lo.inv() * Rotation.from_matrix(poses[hi, :3, :3])).as_rotvec()  # m x 3
+    out[:, :3, :3] = (r_lo * Rotation.from_rotvec(w[:, None] * delta)).as_matrix()
+    return out

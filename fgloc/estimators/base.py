@@ -1,0 +1,175 @@
+"""The estimator protocol, the odometry buffer every method shares, and the runner that feeds a
+SensorLog through an estimator and times it.
+
+Streaming API (what a live robot calls): `feed(record)` returns the estimates that record
+completed (zero or more), `finish()` flushes at the end. Every method emits one estimate per
+scan stamp (per odometry stamp when there are no scans), propagated with odometry between
+filter updates, as AMCL's map -> odom transform would be; so all methods are scored at the same
+stamps.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fgloc.types import Record, Trajectory, interpolate_poses
+
+__all__ = ["Estimate", "Estimator", "OdometryBuffer", "RunResult", "Timing", "run_estimator"]
+
+log = logging.getLogger(__name__)
+
+MAX_EXTRAPOLATION_NS = 500_000_000  # beyond the last odometry, hold the pose after 0.5 s
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    stamp_ns: int
+    pose: np.ndarray  # 4 x 4 in the output frame (map, or odom for mapless methods)
+    covariance: np.ndarray | None = None  # 6 x 6, x y z roll pitch yaw
+
+
+class OdometryBuffer:
+    """Odometry poses (odom -> base) by stamp, interpolated at any stamp they cover.
+
+    Pose differences are used, never the twist, so odometry with only the pose filled (the
+    Freiburg logs) works as well as full odometry."""
+
+    def __init__(self, keep_ns: int = 60 * 1_000_000_000) -> None:
+        self._stamps: list[int] = []
+        self._poses: list[np.ndarray] = []
+        self._keep_ns = keep_ns
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    def add(self, stamp_ns: int, pose: np.ndarray) -> None:
+        self._stamps.append(int(stamp_ns))
+        self._poses.append(pose)
+        if self._stamps[-1] - self._stamps[0] > 2 * self._keep_ns:  # bounded memory on long runs
+            cut = int(np.searchsorted(self._stamps, self._stamps[-1] - self._keep_ns))
+            del self._stamps[:cut], self._poses[:cut]
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        return self._stamps[-1] if self._stamps else None
+
+    def covers(self, stamp_ns: int) -> bool:
+        return bool(self._stamps) and self._stamps[-1] >= stamp_ns
+
+    def pose_at(self, stamp_ns: int) -> np.ndarray:
+        """Odometry pose at `stamp_ns`: interpolated inside the buffer; before its start the
+        first pose; after its end extrapolated at the last velocity for at most 0.5 s."""
+        s = self._stamps
+        if not s:
+            raise ValueError("no odometry yet")
+        if stamp_ns <= s[0]:
+            return self._poses[0]
+        if stamp_ns <= s[-1]:
+            i = int(np.searchsorted(s, stamp_ns))
+            return interpolate_poses(np.array(s[i - 1 : i + 1]), np.stack(self._poses[i - 1 : i + 1]), [stamp_ns])[0]
+        if len(s) == 1:
+            return self._poses[-1]
+        # constant velocity over the last step, for at most MAX_EXTRAPOLATION_NS
+        a, b = self._poses[-2], self._poses[-1]
+        step = np.linalg.inv(a) @ b
+        frac = min(stamp_ns - s[-1], MAX_EXTRAPOLATION_NS) / max(s[-1] - s[-2], 1)
+        extra = np.eye(4)
+        extra[:3, :3] = Rotation.from_rotvec(frac * Rotation.from_matrix(step[:3, :3]).as_rotvec()).as_matrix()
+        extra[:3, 3] = frac * step[:3, 3]
+        return b @ extra
+
+
+class Estimator(ABC):
+    """One localization method behind the streaming API."""
+
+    name: str = "estimator"
+
+    @abstractmethod
+    def feed(self, record: Record) -> list[Estimate]:
+        """Take one record (in time order); return the estimates it completed."""
+
+    def finish(self) -> list[Estimate]:
+        """End of stream: return what is still pending."""
+        return []
+
+    def uses(self, record: Record) -> bool:
+        """Whether `record` is an input of this method (unused kinds are not timed)."""
+        return True
+
+    def config_in_effect(self) -> dict:
+        """The parameters this run used, for reports."""
+        return {}
+
+
+@dataclass(slots=True)
+class Timing:
+    update_ms: list[float] = field(default_factory=list)
+    wall_s: float = 0.0
+    data_s: float = 0.0
+    peak_rss_mb: float = 0.0
+
+    def to_dict(self) -> dict:
+        ms = np.asarray(self.update_ms) if self.update_ms else np.zeros(1)
+        return {
+            "updates": len(self.update_ms),
+            "median_update_ms": float(np.median(ms)),
+            "p99_update_ms": float(np.percentile(ms, 99)),
+            "max_update_ms": float(ms.max()),
+            "wall_s": self.wall_s,
+            "data_duration_s": self.data_s,
+            "realtime_factor": self.data_s / self.wall_s if self.wall_s > 0 else None,
+            "peak_rss_mb": self.peak_rss_mb,
+        }
+
+
+@dataclass(slots=True)
+class RunResult:
+    trajectory: Trajectory
+    timing: Timing
+    config: dict
+
+
+def run_estimator(
+    estimator: Estimator,
+    records: Iterable[Record],
+    *,
+    data_duration_s: float = 0.0,
+    on_record: Callable[[Record], None] | None = None,
+) -> RunResult:
+    """Feed `records` (time order) through `estimator`, timing each update in-process."""
+    timing = Timing(data_s=data_duration_s)
+    estimates: list[Estimate] = []
+    clock = time.perf_counter
+    start = clock()
+    for record in records:
+        if on_record is not None:
+            on_record(record)
+        if not estimator.uses(record):
+            continue
+        t0 = clock()
+        out = estimator.feed(record)
+        timing.update_ms.append((clock() - t0) * 1e3)
+        estimates.extend(out)
+    estimates.extend(estimator.finish())
+    timing.wall_s = clock() - start
+    timing.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return RunResult(_trajectory(estimates), timing, estimator.config_in_effect())
+
+
+def _trajectory(estimates: list[Estimate]) -> Trajectory:
+    if not estimates:
+        return Trajectory(np.zeros(0, np.int64), np.zeros((0, 4, 4)))
+    stamps = np.array([e.stamp_ns for e in estimates], dtype=np.int64)
+    poses = np.stack([e.pose for e in estimates])
+    covs = None
+    if all(e.covariance is not None for e in estimates):
+        covs = np.stack([e.covariance for e in estimates])
+    return Trajectory(stamps, poses, covs)
