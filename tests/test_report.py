@@ -106,3 +106,17 @@ def test_report_without_groundtruth_still_draws(tmp_path):
     assert parser.images == 1 and parser.rows == []
     results = json.loads((tmp_path / "r" / "results.json").read_text())
     assert results["evaluations"] == {} and results["estimates"]["ekf"]["poses"] == 400
+
+
+def test_trajectory_plot_draws_grid_at_its_origin_and_resolution():
+    from fgloc.eval.plot import _pyplot, grid_image, plot_trajectories
+
+    gt, estimates, grid = _case()
+    plt = _pyplot()
+    fig, ax = plt.subplots()
+    plot_trajectories(ax, estimates, grid, gt)
+    image = ax.images[0]
+    assert tuple(image.get_extent()) == pytest.approx((0.0, 6.0, 0.5, 4.5))
+    assert image.origin == "lower"
+    assert grid_image(grid)[0, 5] == 0.0 and grid_image(grid)[1, 5] == 1.0  # row 0 (lowest y) occupied
+    plt.close(fig)
