@@ -26,6 +26,7 @@ __all__ = [
     "merge_records",
     "planar_from_matrix",
     "quat_from_matrix",
+    "rotation_from_quat",
     "rpy_from_matrix",
     "wrap_angle",
 ]
@@ -38,13 +39,33 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def rotation_from_quat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of quaternions (... x 4, x y z w; normalised here) -> ... x 3 x 3.
+    Plain numpy: scipy's Rotation costs ~100 us per call on single poses."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
 def matrix_from_xyz_quat(xyz: Iterable[float], quat_xyzw: Iterable[float]) -> np.ndarray:
-    """4 x 4 pose from a translation and a quaternion (x, y, z, w, ROS order)."""
-    q = np.asarray(list(quat_xyzw), dtype=float)
-    norm = np.linalg.norm(q)
+    """4 x 4 pose from a translation and a quaternion (x, y, z, w, ROS order); a zero
+    quaternion is read as the identity."""
+    q = np.asarray(quat_xyzw, dtype=float)
     T = np.eye(4)
-    T[:3, :3] = np.eye(3) if norm == 0.0 else Rotation.from_quat(q / norm).as_matrix()
-    T[:3, 3] = np.asarray(list(xyz), dtype=float)
+    if np.any(q != 0.0):
+        T[:3, :3] = rotation_from_quat(q)
+    T[:3, 3] = np.asarray(xyz, dtype=float)
     return T
 
 
@@ -80,9 +101,24 @@ def rpy_from_matrix(T: np.ndarray) -> np.ndarray:
 
 
 def quat_from_matrix(T: np.ndarray) -> np.ndarray:
-    """Quaternion(s) (x, y, z, w) of pose(s): ... x 4 x 4 -> ... x 4."""
-    R = np.asarray(T)[..., :3, :3]
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat().reshape(R.shape[:-2] + (4,))
+    """Quaternion(s) (x, y, z, w, w >= 0) of pose(s) or rotations: ... x 4 x 4 or ... x 3 x 3 -> ... x 4."""
+    R = np.asarray(T, dtype=float)[..., :3, :3]
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    # Shepperd's method: pick the largest of w, x, y, z to divide by
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
+    k = np.argmax(cands, axis=-1)
+    q = np.empty(R.shape[:-2] + (4,))
+    r = np.sqrt(np.maximum(np.take_along_axis(cands, k[..., None], -1)[..., 0], 1e-300))
+    s = 0.5 / r
+    d21, d02, d10 = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    s21, s02, s10 = R[..., 2, 1] + R[..., 1, 2], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 0] + R[..., 0, 1]
+    q_w = np.stack([d21 * s, d02 * s, d10 * s, 0.5 * r], -1)
+    q_x = np.stack([0.5 * r, s10 * s, s02 * s, d21 * s], -1)
+    q_y = np.stack([s10 * s, 0.5 * r, s21 * s, d02 * s], -1)
+    q_z = np.stack([s02 * s, s21 * s, 0.5 * r, d10 * s], -1)
+    q = np.choose(k[..., None], [q_w, q_x, q_y, q_z])
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,19 +321,27 @@ class Trajectory:
 
 def interpolate_poses(stamps_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
     """Poses at `query_ns` (m), linear in translation and slerp in rotation between the two
-    neighbouring samples of (`stamps_ns` n, sorted; `poses` n x 4 x 4). Queries must lie within
-    [stamps_ns[0], stamps_ns[-1]]; the caller checks. Returns m x 4 x 4."""
+    neighbouring samples of (`stamps_ns` n, sorted; `poses` n x 4 x 4). Queries outside
+    [stamps_ns[0], stamps_ns[-1]] are clamped to the ends. Returns m x 4 x 4."""
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    poses = np.asarray(poses, dtype=float)
     query_ns = np.asarray(query_ns, dtype=np.int64).reshape(-1)
-    hi = np.searchsorted(stamps_ns, query_ns, side="left").clip(1, max(len(stamps_ns) - 1, 1))
-    lo = hi - 1
     if len(stamps_ns) == 1:
         return np.repeat(poses[:1], len(query_ns), axis=0)
+    hi = np.searchsorted(stamps_ns, query_ns, side="left").clip(1, len(stamps_ns) - 1)
+    lo = hi - 1
     span = (stamps_ns[hi] - stamps_ns[lo]).astype(float)
-    w = np.where(span > 0, (query_ns - stamps_ns[lo]) / np.where(span > 0, span, 1.0), 0.0)
+    w = ((query_ns - stamps_ns[lo]) / np.where(span > 0, span, 1.0)).clip(0.0, 1.0)
     out = np.repeat(np.eye(4)[None], len(query_ns), axis=0)
     out[:, :3, 3] = (1 - w)[:, None] * poses[lo, :3, 3] + w[:, None] * poses[hi, :3, 3]
-    r_lo = Rotation.from_matrix(poses[lo, :3, :3])
-    delta = (r_lo.inv() * Rotation.from_matrix(poses[hi, :3, :3])).as_rotvec()  # m x 3
-    out[:, :3, :3] = (r_lo * Rotation.from_rotvec(w[:, None] * delta)).as_matrix()
+    q0, q1 = quat_from_matrix(poses[lo]), quat_from_matrix(poses[hi])  # m x 4
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)
+    dot = np.abs(dot).clip(-1.0, 1.0)
+    theta = np.arccos(dot)
+    sin = np.sin(theta)
+    small = sin < 1e-9
+    a = np.where(small, 1 - w, np.sin((1 - w) * theta) / np.where(small, 1.0, sin))
+    b = np.where(small, w, np.sin(w * theta) / np.where(small, 1.0, sin))
+    out[:, :3, :3] = rotation_from_quat(a[:, None] * q0 + b[:, None] * q1)
     return out

@@ -10,7 +10,9 @@ stamps.
 
 from __future__ import annotations
 
+import bisect
 import logging
+import math
 import resource
 import time
 from abc import ABC, abstractmethod
@@ -20,7 +22,7 @@ from typing import Callable, Iterable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fgloc.types import Record, Trajectory, interpolate_poses
+from fgloc.types import Record, Trajectory, rotation_from_quat
 
 __all__ = ["Estimate", "Estimator", "OdometryBuffer", "RunResult", "Timing", "run_estimator"]
 
@@ -36,26 +38,46 @@ class Estimate:
     covariance: np.ndarray | None = None  # 6 x 6, x y z roll pitch yaw
 
 
+def _slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
+    """Unit quaternion between q0 (w = 0) and q1 (w = 1), x y z w order."""
+    dot = float(q0 @ q1)
+    if dot < 0.0:
+        q1, dot = -q1, -dot
+    if dot > 0.9999995:
+        q = q0 + w * (q1 - q0)
+    else:
+        theta = math.acos(dot)
+        q = (math.sin((1 - w) * theta) * q0 + math.sin(w * theta) * q1) / math.sin(theta)
+    return q / math.sqrt(float(q @ q))
+
+
 class OdometryBuffer:
     """Odometry poses (odom -> base) by stamp, interpolated at any stamp they cover.
 
     Pose differences are used, never the twist, so odometry with only the pose filled (the
-    Freiburg logs) works as well as full odometry."""
+    Freiburg logs) works as well as full odometry. `interpolation` is "linear" (translation
+    linear, rotation slerp, as tf does) or "nearest" (the odometry pose closest in time)."""
 
-    def __init__(self, keep_ns: int = 60 * 1_000_000_000) -> None:
+    def __init__(self, keep_ns: int = 60 * 1_000_000_000, interpolation: str = "linear") -> None:
+        if interpolation not in ("linear", "nearest"):
+            raise ValueError(f"interpolation must be 'linear' or 'nearest', got {interpolation!r}")
         self._stamps: list[int] = []
-        self._poses: list[np.ndarray] = []
+        self._xyz: list[np.ndarray] = []
+        self._quat: list[np.ndarray] = []
         self._keep_ns = keep_ns
+        self.interpolation = interpolation
 
     def __len__(self) -> int:
         return len(self._stamps)
 
-    def add(self, stamp_ns: int, pose: np.ndarray) -> None:
+    def add(self, stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray) -> None:
+        q = np.asarray(quat_xyzw, dtype=float)
         self._stamps.append(int(stamp_ns))
-        self._poses.append(pose)
+        self._xyz.append(np.asarray(position, dtype=float))
+        self._quat.append(q / np.linalg.norm(q))
         if self._stamps[-1] - self._stamps[0] > 2 * self._keep_ns:  # bounded memory on long runs
-            cut = int(np.searchsorted(self._stamps, self._stamps[-1] - self._keep_ns))
-            del self._stamps[:cut], self._poses[:cut]
+            cut = bisect.bisect_left(self._stamps, self._stamps[-1] - self._keep_ns)
+            del self._stamps[:cut], self._xyz[:cut], self._quat[:cut]
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -64,27 +86,38 @@ class OdometryBuffer:
     def covers(self, stamp_ns: int) -> bool:
         return bool(self._stamps) and self._stamps[-1] >= stamp_ns
 
+    def _matrix(self, xyz: np.ndarray, q: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = rotation_from_quat(q)
+        T[:3, 3] = xyz
+        return T
+
     def pose_at(self, stamp_ns: int) -> np.ndarray:
-        """Odometry pose at `stamp_ns`: interpolated inside the buffer; before its start the
-        first pose; after its end extrapolated at the last velocity for at most 0.5 s."""
+        """Odometry pose (4 x 4) at `stamp_ns`: interpolated inside the buffer; before its start
+        the first pose; after its end extrapolated at the last velocity for at most 0.5 s."""
         s = self._stamps
         if not s:
             raise ValueError("no odometry yet")
         if stamp_ns <= s[0]:
-            return self._poses[0]
+            return self._matrix(self._xyz[0], self._quat[0])
         if stamp_ns <= s[-1]:
-            i = int(np.searchsorted(s, stamp_ns))
-            return interpolate_poses(np.array(s[i - 1 : i + 1]), np.stack(self._poses[i - 1 : i + 1]), [stamp_ns])[0]
-        if len(s) == 1:
-            return self._poses[-1]
+            i = bisect.bisect_left(s, stamp_ns)
+            w = (stamp_ns - s[i - 1]) / (s[i] - s[i - 1])
+            if self.interpolation == "nearest":
+                j = i if w >= 0.5 else i - 1
+                return self._matrix(self._xyz[j], self._quat[j])
+            xyz = (1 - w) * self._xyz[i - 1] + w * self._xyz[i]
+            return self._matrix(xyz, _slerp(self._quat[i - 1], self._quat[i], w))
+        last = self._matrix(self._xyz[-1], self._quat[-1])
+        if len(s) == 1 or self.interpolation == "nearest":
+            return last
         # constant velocity over the last step, for at most MAX_EXTRAPOLATION_NS
-        a, b = self._poses[-2], self._poses[-1]
-        step = np.linalg.inv(a) @ b
+        step = np.linalg.inv(self._matrix(self._xyz[-2], self._quat[-2])) @ last
         frac = min(stamp_ns - s[-1], MAX_EXTRAPOLATION_NS) / max(s[-1] - s[-2], 1)
         extra = np.eye(4)
         extra[:3, :3] = Rotation.from_rotvec(frac * Rotation.from_matrix(step[:3, :3]).as_rotvec()).as_matrix()
         extra[:3, 3] = frac * step[:3, 3]
-        return b @ extra
+        return last @ extra
 
 
 class Estimator(ABC):

@@ -1,7 +1,9 @@
 """Dead reckoning: the wheel odometry alone (the paper's track prediction).
 
 The odometry pose is interpolated at every scan stamp (every odometry stamp when the log has
-no scans). With an initial pose the track is expressed in the map frame:
+no scans): linearly by default (as a tf lookup at the scan stamp would), or the nearest
+odometry pose (`odom.interpolation: nearest`, how the Freiburg raw-odometry figures were
+made). With an initial pose the track is expressed in the map frame:
 map_T_base(t) = initial * odom_T_base(t0)^-1 * odom_T_base(t); without one it stays in `odom`.
 """
 
@@ -20,10 +22,16 @@ __all__ = ["DeadReckoning"]
 class DeadReckoning(Estimator):
     name = "odom"
 
-    def __init__(self, *, output_at_scans: bool, initial_pose: tuple[float, float, float] | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        output_at_scans: bool,
+        initial_pose: tuple[float, float, float] | None = None,
+        interpolation: str = "linear",
+    ) -> None:
         self.output_at_scans = output_at_scans
         self.initial_pose = initial_pose
-        self._odom = OdometryBuffer()
+        self._odom = OdometryBuffer(interpolation=interpolation)
         self._pending: deque[int] = deque()  # scan stamps waiting for odometry to cover them
         self._anchor: np.ndarray | None = None  # initial * odom(t0)^-1
 
@@ -40,11 +48,11 @@ class DeadReckoning(Estimator):
             self._pending.append(record.stamp_ns)
             return []
         assert isinstance(record, OdomRecord)
-        pose = record.matrix
         if self._anchor is None:
-            start = np.eye(4) if self.initial_pose is None else matrix_from_planar(*self.initial_pose)
-            self._anchor = start @ np.linalg.inv(pose) if self.initial_pose is not None else np.eye(4)
-        self._odom.add(record.stamp_ns, pose)
+            self._anchor = np.eye(4)
+            if self.initial_pose is not None:
+                self._anchor = matrix_from_planar(*self.initial_pose) @ np.linalg.inv(record.matrix)
+        self._odom.add(record.stamp_ns, record.position, record.orientation)
         if not self.output_at_scans:
             return [self._estimate(record.stamp_ns)]
         out = []
@@ -58,4 +66,9 @@ class DeadReckoning(Estimator):
         return out
 
     def config_in_effect(self) -> dict:
-        return {"method": "odom", "output_at_scans": self.output_at_scans, "initial_pose": self.initial_pose}
+        return {
+            "method": "odom",
+            "output_at_scans": self.output_at_scans,
+            "initial_pose": self.initial_pose,
+            "interpolation": self._odom.interpolation,
+        }

@@ -1,0 +1,1 @@
+"""The `fgloc` command line (typer)."""

@@ -1,0 +1,272 @@
+"""`fgloc`: thin commands that parse options, call one library function and print.
+
+Errors follow DESIGN.md: one line on stderr naming the file and the problem; exit 1 for bad
+input, 2 for usage errors, 3 for internal errors (traceback only with --debug).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import List, Optional
+
+import click
+import typer
+
+from fgloc.errors import FglocError
+
+__all__ = ["app", "main"]
+
+log = logging.getLogger("fgloc")
+
+app = typer.Typer(
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    no_args_is_help=True,
+    help="Factor-graph localization of wheeled indoor robots, measured against EKF and MCL baselines.",
+)
+
+
+class Storage(str, Enum):
+    sqlite3 = "sqlite3"
+    mcap = "mcap"
+
+
+class Mode(str, Enum):
+    batch = "batch"
+    online = "online"
+
+
+def _available_methods() -> list[str]:
+    from fgloc.estimators import METHODS
+
+    return list(METHODS)
+
+
+def _method_callback(value: str) -> str:
+    methods = _available_methods()
+    if value not in methods:
+        raise typer.BadParameter(f"{value!r} is not available; choose from {', '.join(methods)}")
+    return value
+
+
+def _print_warnings(sensor_log) -> None:
+    for message, count in sensor_log.warnings.items():
+        print(f"fgloc: warning: {sensor_log.source}: {count} {message}", file=sys.stderr)
+
+
+def _config(path: Optional[Path]):
+    from fgloc.config import FglocConfig, load_config
+
+    return load_config(path) if path is not None else FglocConfig()
+
+
+def _existing(path: Path, what: str) -> Path:
+    if not path.exists():
+        raise FglocError(f"{what} not found", path)
+    return path
+
+
+@app.command()
+def simulate(
+    out_dir: Path = typer.Argument(..., help="Folder to create: bag/, map.yaml + map.pgm, groundtruth.tum, truth.json."),
+    world: str = typer.Option("office", help="Bundled world (see maps/)."),
+    route: str = typer.Option("loop", help="straight, curve, loop, calib-1m, calib-360 or static."),
+    seed: int = typer.Option(0, help="Random seed; 1000-1099 are reserved for benchmarks."),
+    storage: Storage = typer.Option(Storage.sqlite3, help="ROS2 bag storage plugin."),
+    config: Optional[Path] = typer.Option(None, help="fgloc config YAML; its `sim` section sets the robot."),
+    overwrite: bool = typer.Option(False, help="Replace an existing OUT_DIR."),
+) -> None:
+    """Simulate the paper's car in a bundled world and write a ROS2 bag with ground truth.
+
+    Example: fgloc simulate out/office-loop --world office --route loop --seed 0
+    """
+    from fgloc.sim import simulate as run_simulation
+
+    cfg = _config(config)
+    result = run_simulation(out_dir, world=world, route=route, seed=seed, storage=storage.value, config=cfg.sim, overwrite=overwrite)
+    print(f"wrote {out_dir} ({result.summary()})")
+
+
+@app.command()
+def localize(
+    ctx: typer.Context,
+    bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN .clf/.log(.gz)."),
+    method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: " + ", ".join(["odom"]) + "."),
+    out: Path = typer.Option(..., "--out", help="Output TUM trajectory (EST.tum; covariance to EST.cov.csv)."),
+    map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (map-based methods)."),
+    mode: Optional[Mode] = typer.Option(None, help="batch or online (fg only; default online)."),
+    initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW of the start in the map."),
+    global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
+    config: Optional[Path] = typer.Option(None, help="Config YAML."),
+    calib: Optional[Path] = typer.Option(None, help="Calibration YAML from `fgloc calibrate`."),
+    static_tf: Optional[List[str]] = typer.Option(
+        None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (8 words, repeatable)."
+    ),
+    scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
+    odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
+    imu_topic: Optional[str] = typer.Option(None, help="Imu topic (default /imu)."),
+    realtime: bool = typer.Option(False, help="Replay at the recorded rate (online mode)."),
+    rate: Optional[float] = typer.Option(None, help="Replay rate factor with --realtime."),
+    timing: Optional[Path] = typer.Option(None, "--timing", help="Write TIMING.json."),
+) -> None:
+    """Localize a recording with one method and write its trajectory as TUM.
+
+    Example: fgloc localize intel.sort.bag --method odom --out odom.tum --timing timing.json
+    """
+    from fgloc import api
+    from fgloc.estimators import METHODS
+
+    static_words = ctx.params.get("static_tf") or ()  # click's raw 8-tuples (see _patch_static_tf)
+    spec = METHODS[method]
+    if global_ and not spec["uses_map"]:
+        raise click.UsageError(f"--global needs a map-based method; --method {method} does not use a map")
+    if global_ and initial_pose is not None:
+        raise click.UsageError("--global and --initial-pose exclude each other")
+    for flag, value in (("--calib", calib), ("--realtime", realtime or None), ("--rate", rate)):
+        if value is not None:
+            raise click.UsageError(f"{flag} is not supported by --method {method} yet")
+    if map_yaml is not None:
+        _existing(map_yaml, "map YAML")
+        if not spec["uses_map"]:
+            log.warning("--map is not used by --method %s", method)
+    cfg = _config(config)
+    sensor_log = api.load_sensor_log(
+        bag,
+        config=cfg,
+        static_tf_words=static_words,
+        scan_topic=scan_topic,
+        odom_topic=odom_topic,
+        imu_topic=imu_topic,
+        require=spec["requires"],
+    )
+    result = api.localize(sensor_log, method, initial_pose=initial_pose, config=cfg)
+    api.write_localization(result, out, timing)
+    _print_warnings(sensor_log)
+    t = result.run.timing.to_dict()
+    print(f"{method}: {len(result.trajectory)} poses -> {out} (median update {t['median_update_ms']:.3f} ms, wall {t['wall_s']:.2f} s)")
+
+
+@app.command()
+def evaluate(
+    paths: List[Path] = typer.Argument(..., help="GT.tum EST.tum, or EST.tum with --relations."),
+    relations: Optional[Path] = typer.Option(None, "--relations", help="Freiburg .relations file to score against."),
+    align_start: bool = typer.Option(False, "--align-start", help="Express both trajectories from their first pose (mapless runs)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the results as JSON."),
+) -> None:
+    """Score an estimate against ground truth (TUM) or Freiburg relations.
+
+    Examples: fgloc evaluate groundtruth.tum odom.tum --align-start --json eval.json
+              fgloc evaluate --relations intel.relations odom.tum
+    """
+    from fgloc.eval import evaluate_relations, evaluate_trajectory
+    from fgloc.eval.table import format_table
+    from fgloc.io.atomic import atomic_path
+    from fgloc.io.relations import read_relations
+    from fgloc.io.tum import read_tum
+
+    if relations is not None:
+        if len(paths) != 1:
+            raise click.UsageError("with --relations give exactly one trajectory: EST.tum")
+        if align_start:
+            raise click.UsageError("--align-start has no meaning with --relations (relations are relative)")
+        evaluation = evaluate_relations(read_relations(relations), read_tum(paths[0]))
+    else:
+        if len(paths) != 2:
+            raise click.UsageError("give two trajectories: GT.tum EST.tum (or --relations FILE EST.tum)")
+        evaluation = evaluate_trajectory(read_tum(paths[0]), read_tum(paths[1]), align_start=align_start)
+    print(format_table(evaluation))
+    if json_out is not None:
+        with atomic_path(json_out) as tmp:
+            tmp.write_text(json.dumps(evaluation.to_dict(), indent=2) + "\n")
+
+
+@app.command("dump-config")
+def dump_config_cmd(
+    method: Optional[str] = typer.Option(None, "--method", help="Only the section of this method (or 'sim', 'input')."),
+) -> None:
+    """Print the default configuration as YAML (a starting point for --config)."""
+    from fgloc.config import FglocConfig, dump_config
+
+    sections = list(FglocConfig.model_fields)
+    if method is not None and method not in sections:
+        raise click.UsageError(f"no config section {method!r}; sections: {', '.join(sections)}")
+    print(dump_config(method), end="")
+
+
+def _patch_static_tf(command: click.Command) -> None:
+    """--static-tf takes exactly eight words and repeats: click can say so, typer cannot."""
+    sub = getattr(command, "commands", {})
+    for name in ("localize", "compare"):
+        if name in sub:
+            for param in sub[name].params:
+                if param.name == "static_tf":
+                    param.nargs, param.multiple = 8, True
+
+
+def build_command() -> click.Command:
+    command = typer.main.get_command(app)
+    _patch_static_tf(command)
+    return command
+
+
+class _OneLine(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"fgloc: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0 ok, 1 bad input, 2 usage, 3 internal error)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_OneLine())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(logging.DEBUG if debug else logging.WARNING)
+    command = build_command()
+    try:
+        command.main(args=args, prog_name="fgloc", standalone_mode=False)
+    except click.exceptions.Exit as err:
+        return int(err.exit_code)
+    except click.exceptions.Abort:
+        print("fgloc: aborted", file=sys.stderr)
+        return 1
+    except click.UsageError as err:
+        print(f"fgloc: usage error: {err.format_message()}", file=sys.stderr)
+        return 2
+    except click.ClickException as err:
+        print(f"fgloc: error: {err.format_message()}", file=sys.stderr)
+        return 1
+    except FglocError as err:
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        print(f"fgloc: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("fgloc: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug: one line, traceback only with --debug
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        where = f"{type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}"
+        print(f"fgloc: internal error (a bug; rerun with --debug for the traceback): {where}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _console_entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    _console_entry()

@@ -1,0 +1,78 @@
+"""fgloc's own settings: one pydantic section per component, defaults with their meaning.
+
+`fgloc dump-config` prints the defaults; `--config FILE` reads a YAML with any subset of the
+sections. Unknown keys and wrong types are errors (ConfigError, naming the file and the key),
+never silently "fixed".
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fgloc.errors import ConfigError
+from fgloc.sim.config import SimConfig
+
+__all__ = ["FglocConfig", "InputConfig", "OdomConfig", "load_config"]
+
+MAX_CONFIG_BYTES = 1_000_000
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class InputConfig(_Section):
+    scan_topic: str | None = None  # sensor_msgs/LaserScan topic; None: /scan, else the only one
+    odom_topic: str | None = None  # nav_msgs/Odometry topic; None: /odom, else the only one
+    imu_topic: str | None = None  # sensor_msgs/Imu topic; None: /imu, else the only one
+    static_tfs: list[list[str | float]] = Field(default_factory=list)  # [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW] each
+
+
+class OdomConfig(_Section):
+    initial_pose: tuple[float, float, float] | None = None  # x, y, yaw of the start in the map; None: the odom frame
+    interpolation: Literal["linear", "nearest"] = "linear"  # odometry at a scan stamp: interpolated, or the nearest pose
+
+
+class FglocConfig(_Section):
+    input: InputConfig = Field(default_factory=InputConfig)
+    odom: OdomConfig = Field(default_factory=OdomConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+
+def load_config(path: str | Path) -> FglocConfig:
+    """Read a YAML config (a subset of FglocConfig's sections)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config is over {MAX_CONFIG_BYTES} bytes", path)
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError as err:
+        raise ConfigError("config file not found", path) from err
+    except OSError as err:
+        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        raise ConfigError("config is not valid YAML", path) from err
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise ConfigError("config must be a mapping of sections", path)
+    try:
+        return FglocConfig.model_validate(doc)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+        more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+        raise ConfigError(f"{where}: {what}{more}", path) from err
+
+
+def dump_config(section: str | None = None) -> str:
+    """The defaults as YAML, whole or one section."""
+    doc = FglocConfig().model_dump(mode="json")
+    if section is not None:
+        doc = {section: doc[section]}
+    return yaml.safe_dump(doc, sort_keys=False)
