@@ -326,3 +326,35 @@ def test_config_defaults_are_the_papers_car():
     assert (cfg.lidar.rate_hz, cfg.lidar.beams, cfg.lidar.range_min_m, cfg.lidar.range_max_m) == (10.0, 800, 0.15, 12.0)
     assert (cfg.lidar.noise_const_m, cfg.lidar.noise_rel, cfg.lidar.dropout) == (0.004, 0.01, 0.03)
     assert cfg.mounting.lidar.x == 0.06 and cfg.mounting.lidar.yaw == pytest.approx(np.pi)
+
+
+def test_bag_reads_back_as_the_records(tmp_path):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    res = simulate(tmp_path / "run", world="apartment", route="calib-1m", seed=SEED)
+    got: dict[str, list] = {}
+    with AnyReader([res.bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        static = [c for c in reader.connections if c.topic == "/tf_static"][0]
+        assert static.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
+        for conn, stamp, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            got.setdefault(conn.topic, []).append((stamp, msg))
+    assert len(got["/odom"]) == len(res.odom) and len(got["/tf"]) == len(res.odom)
+    assert len(got["/imu"]) == len(res.imu) and len(got["/scan"]) == len(res.scans)
+    tfs = {t.child_frame_id: t for t in got["/tf_static"][0][1].transforms}
+    assert tfs["laser"].transform.translation.x == pytest.approx(0.06)
+    assert tfs["laser"].transform.rotation.z == pytest.approx(1.0) and tfs["imu_link"].header.frame_id == "base_link"
+    for rec, (stamp, msg) in zip(res.scans, got["/scan"]):
+        assert stamp == rec.stamp_ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        assert np.array_equal(msg.ranges, rec.ranges)
+        assert (msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max) == (
+            rec.angle_min, rec.angle_increment, rec.range_min, rec.range_max)
+    for rec, (stamp, msg) in zip(res.imu, got["/imu"]):
+        assert stamp == rec.stamp_ns
+        assert [msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z] == rec.angular_velocity.tolist()
+        assert msg.linear_acceleration.z == rec.linear_acceleration[2] and msg.orientation_covariance[0] == -1.0
+    for rec, (stamp, msg) in zip(res.odom, got["/odom"]):
+        assert stamp == rec.stamp_ns and msg.child_frame_id == "base_link" and msg.header.frame_id == "odom"
+        assert msg.pose.pose.position.x == rec.position[0] and msg.twist.twist.linear.x == rec.linear_velocity[0]
+        assert np.array_equal(msg.pose.covariance.reshape(6, 6), rec.pose_covariance)
