@@ -21,12 +21,12 @@ $(STAMP): pyproject.toml | sysdeps
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
 
+# The demo run: office world, loop route, seed 0; localize, evaluate, then the HTML report.
 demo: $(STAMP)
-	$(VENV)/bin/fgloc simulate $(DEMO)/sim --world office --route loop --seed 0
+	$(VENV)/bin/fgloc simulate $(DEMO)/sim --world office --route loop --seed 0 --overwrite
 	$(VENV)/bin/fgloc localize $(DEMO)/sim/bag --method odom --out $(DEMO)/odom.tum --timing $(DEMO)/odom.timing.json
-	$(VENV)/bin/fgloc evaluate $(DEMO)/sim/groundtruth.tum $(DEMO)/odom.tum --json $(DEMO)/odom.eval.json
-	$(VENV)/bin/fgloc report $(DEMO)/sim/groundtruth.tum $(DEMO)/odom.tum --map $(DEMO)/sim/map.yaml --out report
-	@echo "report written to report/index.html"
+	$(VENV)/bin/fgloc evaluate $(DEMO)/sim/groundtruth.tum $(DEMO)/odom.tum --align-start --json $(DEMO)/odom.eval.json
+	$(VENV)/bin/fgloc compare $(DEMO)/sim/bag --map $(DEMO)/sim/map.yaml --groundtruth $(DEMO)/sim/groundtruth.tum --methods odom --out report
 
 test: $(STAMP)
 	$(PY) -m pytest -q -x --durations=10

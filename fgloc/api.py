@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from fgloc.config import FglocConfig
 from fgloc.estimators import METHODS, RunResult, make_estimator, run_estimator
 from fgloc.io import read_log
@@ -16,7 +18,7 @@ from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import write_tum
 from fgloc.types import SensorLog, Trajectory
 
-__all__ = ["LocalizeResult", "load_sensor_log", "localize", "write_timing"]
+__all__ = ["LocalizeResult", "compare", "load_sensor_log", "localize", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -89,3 +91,78 @@ def write_localization(result: LocalizeResult, out: str | Path, timing: str | Pa
     write_tum(result.trajectory, out)
     if timing is not None:
         write_timing(result.run, timing)
+
+
+def _align_to(groundtruth: Trajectory, estimate: Trajectory) -> Trajectory:
+    """The estimate moved so that its first pose sits on the ground truth at that stamp
+    (for drawing mapless runs over the map; the numbers come from align_start evaluation)."""
+    from fgloc.types import interpolate_poses
+
+    if not len(estimate):
+        return estimate
+    first = int(np.clip(estimate.stamps_ns[0], groundtruth.stamps_ns[0], groundtruth.stamps_ns[-1]))
+    gt0 = interpolate_poses(groundtruth.stamps_ns, groundtruth.poses, [first])[0]
+    return Trajectory(estimate.stamps_ns, gt0 @ np.linalg.inv(estimate.poses[0]) @ estimate.poses, estimate.covariance)
+
+
+def compare(
+    bag: str | Path,
+    out_dir: str | Path,
+    *,
+    methods: Sequence[str] = ("odom",),
+    map_yaml: str | Path | None = None,
+    groundtruth: str | Path | None = None,
+    relations: str | Path | None = None,
+    initial_pose: tuple[float, float, float] | None = None,
+    config: FglocConfig | None = None,
+    static_tf_words: Sequence[Sequence[str]] = (),
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+    imu_topic: str | None = None,
+) -> Path:
+    """Run each method on the same log in this process, score them the same way and write
+    OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing)."""
+    from fgloc.eval import evaluate_relations, evaluate_trajectory
+    from fgloc.eval.report import write_report
+    from fgloc.io.mapfile import read_map
+    from fgloc.io.relations import read_relations
+    from fgloc.io.tum import read_tum
+
+    config = config or FglocConfig()
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(unknown)}; available: {', '.join(METHODS)}")
+    grid = read_map(map_yaml) if map_yaml is not None else None
+    gt = read_tum(groundtruth) if groundtruth is not None else None
+    rel = read_relations(relations) if relations is not None else None
+    require = sorted({k for m in methods for k in METHODS[m]["requires"]})
+    sensor_log = load_sensor_log(
+        bag, config=config, static_tf_words=static_tf_words,
+        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
+    )
+    out_dir = Path(out_dir)
+    estimates, drawn, evaluations, rel_evals, timings, configs = {}, {}, {}, {}, {}, {}
+    for method in methods:
+        result = localize(sensor_log, method, initial_pose=initial_pose, config=config)
+        traj = result.trajectory
+        estimates[method] = traj
+        timings[method] = result.run.timing.to_dict()
+        configs[method] = result.run.config
+        write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
+        mapless = not METHODS[method]["uses_map"] and initial_pose is None
+        drawn[method] = _align_to(gt, traj) if gt is not None and mapless else traj
+        if gt is not None:
+            evaluations[method] = evaluate_trajectory(gt, traj, align_start=mapless)
+        if rel is not None:
+            rel_evals[method] = evaluate_relations(rel, traj)
+    config_doc = {
+        "bag": str(bag), "map": None if map_yaml is None else str(map_yaml),
+        "groundtruth": None if groundtruth is None else str(groundtruth),
+        "relations": None if relations is None else str(relations),
+        "initial_pose": initial_pose, "methods": configs, "fgloc": config.model_dump(mode="json", exclude={"sim"}),
+        "input_warnings": sensor_log.warnings,
+    }
+    return write_report(
+        out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
+        title=f"fgloc comparison: {Path(bag).name}", config=config_doc, timings=timings, relations=rel_evals or None,
+    )

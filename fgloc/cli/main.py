@@ -89,7 +89,11 @@ def simulate(
 
     cfg = _config(config)
     result = run_simulation(out_dir, world=world, route=route, seed=seed, storage=storage.value, config=cfg.sim, overwrite=overwrite)
-    print(f"wrote {out_dir} ({result.summary()})")
+    gt = result.groundtruth
+    print(
+        f"wrote {out_dir}: {world}/{route} seed {seed}, {gt.duration_s:.1f} s, {gt.path_length_m:.1f} m; "
+        f"{len(result.odom)} odometry, {len(result.imu)} IMU, {len(result.scans)} scan messages"
+    )
 
 
 @app.command()
@@ -183,6 +187,49 @@ def evaluate(
     if json_out is not None:
         with atomic_path(json_out) as tmp:
             tmp.write_text(json.dumps(evaluation.to_dict(), indent=2) + "\n")
+
+
+@app.command()
+def compare(
+    ctx: typer.Context,
+    bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN log."),
+    out: Path = typer.Option(..., "--out", help="Report folder: index.html, summary.md, results.json, one TUM per method."),
+    methods: str = typer.Option("odom", help="Comma-separated methods to run."),
+    map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (drawn under the trajectories)."),
+    groundtruth: Optional[Path] = typer.Option(None, help="Ground truth TUM."),
+    relations: Optional[Path] = typer.Option(None, help="Freiburg .relations file."),
+    initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW of the start in the map."),
+    global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
+    config: Optional[Path] = typer.Option(None, help="Config YAML."),
+    static_tf: Optional[List[str]] = typer.Option(None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (repeatable)."),
+    scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
+    odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
+    imu_topic: Optional[str] = typer.Option(None, help="Imu topic (default /imu)."),
+) -> None:
+    """Run several methods on the same recording and write an HTML comparison report.
+
+    Example: fgloc compare out/bag --map out/map.yaml --groundtruth out/groundtruth.tum --out report
+    """
+    from fgloc import api
+    from fgloc.estimators import METHODS
+
+    chosen = [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in METHODS]
+    if not chosen or unknown:
+        raise click.UsageError(f"--methods: {', '.join(unknown) or 'none given'} not available; choose from {', '.join(METHODS)}")
+    if groundtruth is not None and relations is not None:
+        raise click.UsageError("give --groundtruth or --relations, not both")
+    if global_:
+        raise click.UsageError("--global needs a map-based method; none of " + ", ".join(chosen) + " uses a map")
+    for path, what in ((map_yaml, "map YAML"), (groundtruth, "ground truth"), (relations, "relations file")):
+        if path is not None:
+            _existing(path, what)
+    index = api.compare(
+        bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
+        initial_pose=initial_pose, config=_config(config), static_tf_words=ctx.params.get("static_tf") or (),
+        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
+    )
+    print(f"report written to {index}")
 
 
 @app.command("dump-config")

@@ -21,7 +21,8 @@ import numpy as np
 import fgloc
 from fgloc.eval.metrics import TrajectoryEvaluation
 from fgloc.eval.plot import _pyplot, figure_png, plot_error_cdf, plot_errors_over_time, plot_trajectories
-from fgloc.eval.table import comparison_rows, format_comparison_table
+from fgloc.eval.relations import RelationsEvaluation
+from fgloc.eval.table import comparison_rows, display_number, format_comparison_table
 from fgloc.io.atomic import atomic_path
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import Trajectory
@@ -70,6 +71,12 @@ def _json_ready(value: Any) -> Any:
     return value
 
 
+def _timing_cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "" if value is None else str(value)
+
+
 def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
 
@@ -101,6 +108,7 @@ def write_report(
     title: str,
     config: Mapping[str, Any],
     timings: Mapping[str, Mapping[str, Any]] | None,
+    relations: Mapping[str, RelationsEvaluation] | None = None,
 ) -> Path:
     """Write index.html, summary.md and results.json into `out_dir`; returns the HTML path."""
     out_dir = Path(out_dir)
@@ -113,6 +121,7 @@ def write_report(
         "versions": env,
         "config": dict(config),
         "evaluations": {name: ev.to_dict() for name, ev in evaluations.items()},
+        "relations": {name: ev.to_dict() for name, ev in (relations or {}).items()},
         "timings": dict(timings or {}),
         "estimates": {name: {"poses": len(t), "duration_s": t.duration_s, "path_length_m": t.path_length_m}
                       for name, t in estimates.items()},
@@ -141,14 +150,25 @@ def write_report(
                      "1 frame and 1 m of path apart. Grubbs: outliers flagged by the iterative two-sided test "
                      "(alpha 0.05) on position / heading errors; the numbers above are raw, the screened ones are "
                      "in results.json.</p>")
-    else:
+    elif not relations:
         parts.append("<p>No ground truth: trajectories only.</p>")
+    if relations:
+        parts.append("<h2>Freiburg relations</h2><table><tr><th>method</th><th>matched</th>"
+                     "<th>translation mean m</th><th>translation std m</th><th>rotation mean deg</th>"
+                     "<th>rotation std deg</th></tr>")
+        for name, rel in relations.items():
+            d = results["relations"][name]
+            cells = [f"{rel.matched} / {rel.total}",
+                     display_number(d["translation_m"]["mean"], 4), display_number(d["translation_m"]["std"], 4),
+                     display_number(d["rotation_deg"]["mean"], 3), display_number(d["rotation_deg"]["std"], 3)]
+            parts.append(f"<tr><td>{html.escape(name)}</td>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells) + "</tr>")
+        parts.append("</table>")
     if timings:
         keys = sorted({k for t in timings.values() for k in t})
         parts.append("<h2>Timing</h2><table><tr><th>method</th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>")
         for name, t in timings.items():
             parts.append(f"<tr><td>{html.escape(name)}</td>" + "".join(
-                f'<td class="num">{html.escape(str(t.get(k, "")))}</td>' for k in keys) + "</tr>")
+                f'<td class="num">{html.escape(_timing_cell(t.get(k)))}</td>' for k in keys) + "</tr>")
         parts.append("</table>")
     parts.append("<h2>Figures</h2>")
     for caption, png in _figures(groundtruth, estimates, evaluations, grid):
