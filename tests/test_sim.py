@@ -358,3 +358,16 @@ def test_bag_reads_back_as_the_records(tmp_path):
         assert stamp == rec.stamp_ns and msg.child_frame_id == "base_link" and msg.header.frame_id == "odom"
         assert msg.pose.pose.position.x == rec.position[0] and msg.twist.twist.linear.x == rec.linear_velocity[0]
         assert np.array_equal(msg.pose.covariance.reshape(6, 6), rec.pose_covariance)
+
+
+def test_perfect_car_odometry_follows_truth_in_the_odom_frame():
+    cfg = _config(wheels={"left_error": 0.0, "right_error": 0.0}, track={"effective_factor": 1.0}, slip={"sigma": 0.0})
+    res = simulate_records(world="office", route="curve", seed=SEED, config=cfg)
+    rel = res.groundtruth.relative_to_first()  # truth in the odom frame (odom = start pose)
+    gt_by_stamp = dict(zip(rel.stamps_ns.tolist(), rel.planar))
+    common = [o for o in res.odom if o.stamp_ns in gt_by_stamp]  # every 100 ms
+    assert len(common) > 100
+    err = [np.linalg.norm(o.planar[:2] - gt_by_stamp[o.stamp_ns][:2]) for o in common]
+    yaw_err = [abs(o.planar[2] - gt_by_stamp[o.stamp_ns][2]) for o in common]
+    assert max(err) < 0.005 and max(yaw_err) < np.deg2rad(0.2)  # only the encoder quantisation is left
+    assert max(err) > 0.0
