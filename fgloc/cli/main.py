@@ -98,7 +98,6 @@ def simulate(
 
 @app.command()
 def localize(
-    ctx: typer.Context,
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN .clf/.log(.gz)."),
     method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: " + ", ".join(["odom"]) + "."),
     out: Path = typer.Option(..., "--out", help="Output TUM trajectory (EST.tum; covariance to EST.cov.csv)."),
@@ -125,7 +124,7 @@ def localize(
     from fgloc import api
     from fgloc.estimators import METHODS
 
-    static_words = ctx.params.get("static_tf") or ()  # click's raw 8-tuples (see _patch_static_tf)
+    static_words = [words.split() for words in static_tf or ()]  # see _join_static_tf
     spec = METHODS[method]
     if global_ and not spec["uses_map"]:
         raise click.UsageError(f"--global needs a map-based method; --method {method} does not use a map")
@@ -191,7 +190,6 @@ def evaluate(
 
 @app.command()
 def compare(
-    ctx: typer.Context,
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN log."),
     out: Path = typer.Option(..., "--out", help="Report folder: index.html, summary.md, results.json, one TUM per method."),
     methods: str = typer.Option("odom", help="Comma-separated methods to run."),
@@ -226,7 +224,7 @@ def compare(
             _existing(path, what)
     index = api.compare(
         bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
-        initial_pose=initial_pose, config=_config(config), static_tf_words=ctx.params.get("static_tf") or (),
+        initial_pose=initial_pose, config=_config(config), static_tf_words=[words.split() for words in static_tf or ()],
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
     )
     print(f"report written to {index}")
@@ -245,20 +243,28 @@ def dump_config_cmd(
     print(dump_config(method), end="")
 
 
-def _patch_static_tf(command: click.Command) -> None:
-    """--static-tf takes exactly eight words and repeats: click can say so, typer cannot."""
-    sub = getattr(command, "commands", {})
-    for name in ("localize", "compare"):
-        if name in sub:
-            for param in sub[name].params:
-                if param.name == "static_tf":
-                    param.nargs, param.multiple = 8, True
+STATIC_TF_WORDS = 8
+
+
+def _join_static_tf(args: list[str]) -> list[str]:
+    """--static-tf takes exactly eight words and repeats; typer cannot declare that, so each
+    occurrence's eight words are joined into one value here (and split again in the command)."""
+    out, i = [], 0
+    while i < len(args):
+        if args[i] != "--static-tf":
+            out.append(args[i])
+            i += 1
+            continue
+        words = args[i + 1 : i + 1 + STATIC_TF_WORDS]
+        if len(words) < STATIC_TF_WORDS or any(w.startswith("--") for w in words):
+            raise click.UsageError("--static-tf takes exactly 8 words: PARENT CHILD X Y Z ROLL PITCH YAW")
+        out += ["--static-tf", " ".join(words)]
+        i += 1 + STATIC_TF_WORDS
+    return out
 
 
 def build_command() -> click.Command:
-    command = typer.main.get_command(app)
-    _patch_static_tf(command)
-    return command
+    return typer.main.get_command(app)
 
 
 class _OneLine(logging.Formatter):
@@ -278,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     root.setLevel(logging.DEBUG if debug else logging.WARNING)
     command = build_command()
     try:
+        args = _join_static_tf(args)
         command.main(args=args, prog_name="fgloc", standalone_mode=False)
     except click.exceptions.Exit as err:
         return int(err.exit_code)
