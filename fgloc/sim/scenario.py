@@ -10,6 +10,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -387,8 +388,14 @@ def simulate(
     return result
 
 
-def write_bag(path: Path, result: SimResult, *, storage: str = "sqlite3") -> Path:
-    """Write the records of `result` as a ROS2 bag (/odom, /imu, /scan, /tf, /tf_static)."""
+def write_bag(
+    path: Path, result: SimResult, *, storage: str = "sqlite3", topics: Mapping[str, str | None] | None = None
+) -> Path:
+    """Write the records of `result` as a ROS2 bag (/odom, /imu, /scan, /tf, /tf_static).
+
+    `topics` renames topics by kind (scan, odom, imu, tf, tf_static); a kind mapped to None is
+    left out (tests use this to make bags without /tf_static or with unusual topic names)."""
+    names = {**TOPICS, **(topics or {})}
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -420,7 +427,7 @@ def write_bag(path: Path, result: SimResult, *, storage: str = "sqlite3") -> Pat
     messages: list[tuple[int, int, str, object]] = []  # stamp, order, topic, message
     t_start = result.odom[0].stamp_ns if result.odom else result.groundtruth.stamps_ns[0]
     static = [tf(t_start, "base_link", frame, M[:3, 3], quat_from_matrix(M)) for frame, M in result.extrinsics.items()]
-    messages.append((t_start, 0, TOPICS["tf_static"], TFMessage(transforms=static)))
+    messages.append((t_start, 0, names["tf_static"], TFMessage(transforms=static)))
     for rec in result.odom:
         pose = Pose(position=Point(x=float(rec.position[0]), y=float(rec.position[1]), z=float(rec.position[2])),
                     orientation=quat(rec.orientation))
@@ -431,8 +438,8 @@ def write_bag(path: Path, result: SimResult, *, storage: str = "sqlite3") -> Pat
             twist=TwistCov(twist=Twist(linear=vec(rec.linear_velocity), angular=vec(rec.angular_velocity)),
                            covariance=np.asarray(rec.twist_covariance, float).reshape(36)),
         )
-        messages.append((rec.stamp_ns, 1, TOPICS["odom"], msg))
-        messages.append((rec.stamp_ns, 2, TOPICS["tf"], TFMessage(transforms=[
+        messages.append((rec.stamp_ns, 1, names["odom"], msg))
+        messages.append((rec.stamp_ns, 2, names["tf"], TFMessage(transforms=[
             tf(rec.stamp_ns, rec.frame_id, rec.child_frame_id, rec.position, rec.orientation)])))
     for rec in result.imu:
         msg = Imu(
@@ -444,7 +451,7 @@ def write_bag(path: Path, result: SimResult, *, storage: str = "sqlite3") -> Pat
             linear_acceleration=vec(rec.linear_acceleration),
             linear_acceleration_covariance=np.asarray(rec.linear_acceleration_covariance, float).reshape(9),
         )
-        messages.append((rec.stamp_ns, 3, TOPICS["imu"], msg))
+        messages.append((rec.stamp_ns, 3, names["imu"], msg))
     for rec in result.scans:
         n = len(rec.ranges)
         msg = LaserScan(
@@ -459,21 +466,22 @@ def write_bag(path: Path, result: SimResult, *, storage: str = "sqlite3") -> Pat
             ranges=np.asarray(rec.ranges, dtype=np.float32),
             intensities=np.zeros(0, dtype=np.float32),
         )
-        messages.append((rec.stamp_ns, 4, TOPICS["scan"], msg))
+        messages.append((rec.stamp_ns, 4, names["scan"], msg))
     messages.sort(key=lambda m: (m[0], m[1]))
 
     zero = QosTime(sec=0, nsec=0)
     latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
                   zero, zero, QosLiveliness.AUTOMATIC, zero, False)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    msgtypes = {TOPICS["tf_static"]: "tf2_msgs/msg/TFMessage", TOPICS["odom"]: "nav_msgs/msg/Odometry",
-                TOPICS["tf"]: "tf2_msgs/msg/TFMessage", TOPICS["imu"]: "sensor_msgs/msg/Imu",
-                TOPICS["scan"]: "sensor_msgs/msg/LaserScan"}
+    kinds = {"tf_static": "tf2_msgs/msg/TFMessage", "odom": "nav_msgs/msg/Odometry",
+             "tf": "tf2_msgs/msg/TFMessage", "imu": "sensor_msgs/msg/Imu", "scan": "sensor_msgs/msg/LaserScan"}
+    msgtypes = {names[kind]: msgtype for kind, msgtype in kinds.items() if names[kind] is not None}
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conns = {}
         for topic, msgtype in msgtypes.items():
-            qos = [latched] if topic == TOPICS["tf_static"] else []
+            qos = [latched] if topic == names["tf_static"] else []
             conns[topic] = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=qos)
         for stamp, _, topic, msg in messages:
-            writer.write(conns[topic], stamp, ts.serialize_cdr(msg, msgtypes[topic]))
+            if topic is not None:
+                writer.write(conns[topic], stamp, ts.serialize_cdr(msg, msgtypes[topic]))
     return path
