@@ -13,8 +13,12 @@ from enum import Enum
 from pathlib import Path
 from typing import List, Optional
 
-import click
 import typer
+
+try:  # typer >= 0.29 carries its own copy of click; its exceptions are the ones raised
+    from typer._click import exceptions as click
+except ImportError:  # older typer uses the click package
+    from click import exceptions as click  # type: ignore[no-redef]
 
 from fgloc.errors import FglocError
 
@@ -263,7 +267,7 @@ def _join_static_tf(args: list[str]) -> list[str]:
     return out
 
 
-def build_command() -> click.Command:
+def build_command():
     return typer.main.get_command(app)
 
 
@@ -286,9 +290,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = _join_static_tf(args)
         command.main(args=args, prog_name="fgloc", standalone_mode=False)
-    except click.exceptions.Exit as err:
+    except typer.Exit as err:
         return int(err.exit_code)
-    except click.exceptions.Abort:
+    except getattr(click, "NoArgsIsHelpError", ()) as err:  # bare `fgloc`: show the help
+        print(err.ctx.get_help() if err.ctx is not None else err.format_message())
+        return 0
+    except typer.Abort:
         print("fgloc: aborted", file=sys.stderr)
         return 1
     except click.UsageError as err:

@@ -96,6 +96,14 @@ def _bag_path(path: Path) -> Path:
         return path.parent  # a ROS2 bag's storage file: open its folder
     if path.is_dir() and not (path / "metadata.yaml").is_file():
         raise BagError("folder is not a ROS2 bag (no metadata.yaml)", path)
+    if path.is_file() and path.suffix not in (".db3", ".mcap"):
+        try:
+            with open(path, "rb") as fh:
+                magic = fh.read(13)
+        except OSError as err:
+            raise BagError(f"cannot read bag: {err.strerror}", path) from err
+        if magic != b"#ROSBAG V2.0\n":
+            raise BagError("not a ROS1 bag (no '#ROSBAG V2.0' header) and not a ROS2 bag folder", path)
     return path
 
 
@@ -112,8 +120,11 @@ def _open(path: Path):
 
 
 def _reason(err: BaseException) -> str:
+    """The first line of an exception's message, printable and short."""
     text = " ".join(str(a) for a in err.args) or type(err).__name__
-    return text.splitlines()[0][:200]
+    line = (text.splitlines() or [type(err).__name__])[0]
+    line = "".join(c if c.isprintable() else "?" for c in line)
+    return line if len(line) <= 160 else line[:157] + "..."
 
 
 def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
