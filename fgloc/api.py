@@ -144,11 +144,11 @@ def compare(
     estimates, drawn, evaluations, rel_evals, timings, configs = {}, {}, {}, {}, {}, {}
     for method in methods:
         result = localize(sensor_log, method, initial_pose=initial_pose, config=config)
-        traj = result.trajectory
-        estimates[method] = traj
         timings[method] = result.run.timing.to_dict()
         configs[method] = result.run.config
         write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
+        # score what was written, so the report equals `fgloc evaluate` on the same files
+        traj = estimates[method] = read_tum(out_dir / f"{method}.tum")
         mapless = not METHODS[method]["uses_map"] and initial_pose is None
         drawn[method] = _align_to(gt, traj) if gt is not None and mapless else traj
         if gt is not None:
