@@ -34,7 +34,9 @@ def main() -> int:
 
     from fgloc import api
     from fgloc.eval import evaluate_relations, evaluate_trajectory
-    from fgloc.estimators import METHODS
+    from fgloc.estimators import available_methods, method_module
+    from fgloc.estimators import MethodOptions
+    from fgloc.io.mapfile import read_map
     from fgloc.io.relations import read_relations
     from fgloc.sim import simulate
     from fgloc.sim.world import WORLD_NAMES
@@ -53,7 +55,9 @@ def main() -> int:
             return 1
         relations = read_relations(bag.with_suffix("").with_suffix(".relations"))
         log = api.load_sensor_log(bag)
-        for method in METHODS:
+        for method in available_methods():
+            if method_module(method).MAP == "required":
+                continue  # no map of the Freiburg buildings yet
             result = api.localize(log, method)
             ev = evaluate_relations(relations, result.trajectory)
             rows.append(f"| {name} (relations) | {method} | {ev.translation.mean:.3f} m / {ev.rotation_deg.mean:.2f} deg "
@@ -68,9 +72,13 @@ def main() -> int:
                 for seed in seeds:
                     sim = simulate(Path(tmp) / f"{world}-{route}-{seed}", world=world, route=route, seed=seed)
                     log = api.load_sensor_log(sim.bag)
-                    for method in METHODS:
-                        result = api.localize(log, method)
-                        mapless = not METHODS[method]["uses_map"]
+                    for method in available_methods():
+                        module = method_module(method)
+                        grid = read_map(sim.map_yaml) if module.MAP != "none" else None
+                        start = tuple(sim.truth["start_pose_map"]) if grid is not None else None
+                        options = MethodOptions(grid=grid, initial_pose=start)
+                        result = api.localize(log, method, options=options)
+                        mapless = module.MAP == "none"
                         ev = evaluate_trajectory(sim.groundtruth, result.trajectory, align_start=mapless)
                         paper = ev.success["paper"]
                         rows.append(

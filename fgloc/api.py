@@ -6,19 +6,20 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from fgloc.config import FglocConfig
-from fgloc.estimators import METHODS, RunResult, make_estimator, run_estimator
+from fgloc.config import FglocConfig, InputConfig
+from fgloc.errors import ConfigError
+from fgloc.estimators import MethodOptions, RunResult, available_methods, method_module, run_estimator
 from fgloc.io import read_log
 from fgloc.io.atomic import atomic_path
 from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import write_tum
 from fgloc.types import SensorLog, Trajectory
 
-__all__ = ["LocalizeResult", "compare", "load_sensor_log", "localize", "write_localization", "write_timing"]
+__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "load_sensor_log", "localize", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -33,42 +34,53 @@ class LocalizeResult:
         return self.run.trajectory
 
 
-def static_tfs_from(config: FglocConfig, extra_words: Sequence[Sequence[str]] = ()) -> list[StaticTransform]:
+def static_tfs_from(input_cfg: InputConfig, extra_words: Sequence[Sequence[str]] = ()) -> list[StaticTransform]:
     """Static transforms from the config, then from the command line (which win)."""
-    words = [[str(w) for w in entry] for entry in config.input.static_tfs] + [list(w) for w in extra_words]
-    return [StaticTransform.from_words(w) for w in words]
+    words = [[str(w) for w in entry] for entry in input_cfg.static_tfs] + [list(w) for w in extra_words]
+    try:
+        return [StaticTransform.from_words(w) for w in words]
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
 
 
 def load_sensor_log(
     bag: str | Path,
     *,
-    config: FglocConfig | None = None,
+    input_cfg: InputConfig | None = None,
     static_tf_words: Sequence[Sequence[str]] = (),
     scan_topic: str | None = None,
     odom_topic: str | None = None,
     imu_topic: str | None = None,
     require: Sequence[str] = ("odom",),
 ) -> SensorLog:
-    config = config or FglocConfig()
+    """Read a recording; topics given here win over those of the config."""
+    input_cfg = input_cfg or InputConfig()
     return read_log(
         bag,
-        scan_topic=scan_topic or config.input.scan_topic,
-        odom_topic=odom_topic or config.input.odom_topic,
-        imu_topic=imu_topic or config.input.imu_topic,
-        static_tfs=static_tfs_from(config, static_tf_words),
+        scan_topic=scan_topic or input_cfg.scan_topic,
+        odom_topic=odom_topic or input_cfg.odom_topic,
+        imu_topic=imu_topic or input_cfg.imu_topic,
+        static_tfs=static_tfs_from(input_cfg, static_tf_words),
         require=require,
     )
+
+
+def load_method_config(method: str, path: str | Path | None):
+    """The method's own config (fgloc YAML, or robot_localization / AMCL parameters)."""
+    return method_module(method).load_config(None if path is None else Path(path))
 
 
 def localize(
     sensor_log: SensorLog,
     method: str,
     *,
-    initial_pose: tuple[float, float, float] | None = None,
-    config: FglocConfig | None = None,
+    config: Any = None,
+    options: MethodOptions | None = None,
 ) -> LocalizeResult:
     """Run `method` over the log and return its trajectory and timing."""
-    estimator = make_estimator(method, sensor_log, initial_pose=initial_pose, config=config)
+    module = method_module(method)
+    config = module.load_config(None) if config is None else config
+    estimator = module.build(sensor_log, config, options or MethodOptions())
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
     run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration)
@@ -82,15 +94,17 @@ def write_timing(run: RunResult, path: str | Path) -> Path:
     return Path(path)
 
 
-def method_requires(method: str) -> tuple[str, ...]:
-    return tuple(METHODS[method]["requires"])
-
-
 def write_localization(result: LocalizeResult, out: str | Path, timing: str | Path | None = None) -> None:
     """EST.tum (+ EST.cov.csv when the method has a covariance) and TIMING.json."""
     write_tum(result.trajectory, out)
     if timing is not None:
         write_timing(result.run, timing)
+
+
+@dataclass(slots=True)
+class CompareResult:
+    index: Path  # the report's index.html
+    sensor_log: SensorLog
 
 
 def _align_to(groundtruth: Trajectory, estimate: Trajectory) -> Trajectory:
@@ -114,12 +128,13 @@ def compare(
     groundtruth: str | Path | None = None,
     relations: str | Path | None = None,
     initial_pose: tuple[float, float, float] | None = None,
-    config: FglocConfig | None = None,
+    input_cfg: InputConfig | None = None,
+    method_configs: Mapping[str, Any] | None = None,
     static_tf_words: Sequence[Sequence[str]] = (),
     scan_topic: str | None = None,
     odom_topic: str | None = None,
     imu_topic: str | None = None,
-) -> Path:
+) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
     OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing)."""
     from fgloc.eval import evaluate_relations, evaluate_trajectory
@@ -128,28 +143,26 @@ def compare(
     from fgloc.io.relations import read_relations
     from fgloc.io.tum import read_tum
 
-    config = config or FglocConfig()
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"unknown method(s) {', '.join(unknown)}; available: {', '.join(METHODS)}")
+    modules = {m: method_module(m) for m in methods}
     grid = read_map(map_yaml) if map_yaml is not None else None
     gt = read_tum(groundtruth) if groundtruth is not None else None
     rel = read_relations(relations) if relations is not None else None
-    require = sorted({k for m in methods for k in METHODS[m]["requires"]})
+    require = sorted({k for module in modules.values() for k in module.REQUIRES})
     sensor_log = load_sensor_log(
-        bag, config=config, static_tf_words=static_tf_words,
+        bag, input_cfg=input_cfg, static_tf_words=static_tf_words,
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
     )
+    options = MethodOptions(initial_pose=initial_pose, grid=grid, map_path=None if map_yaml is None else Path(map_yaml))
     out_dir = Path(out_dir)
     estimates, drawn, evaluations, rel_evals, timings, configs = {}, {}, {}, {}, {}, {}
     for method in methods:
-        result = localize(sensor_log, method, initial_pose=initial_pose, config=config)
+        result = localize(sensor_log, method, config=(method_configs or {}).get(method), options=options)
         timings[method] = result.run.timing.to_dict()
         configs[method] = result.run.config
         write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
         # score what was written, so the report equals `fgloc evaluate` on the same files
         traj = estimates[method] = read_tum(out_dir / f"{method}.tum")
-        mapless = not METHODS[method]["uses_map"] and initial_pose is None
+        mapless = (modules[method].MAP == "none" or grid is None) and initial_pose is None
         drawn[method] = _align_to(gt, traj) if gt is not None and mapless else traj
         if gt is not None:
             evaluations[method] = evaluate_trajectory(gt, traj, align_start=mapless)
@@ -159,10 +172,12 @@ def compare(
         "bag": str(bag), "map": None if map_yaml is None else str(map_yaml),
         "groundtruth": None if groundtruth is None else str(groundtruth),
         "relations": None if relations is None else str(relations),
-        "initial_pose": initial_pose, "methods": configs, "fgloc": config.model_dump(mode="json", exclude={"sim"}),
+        "initial_pose": initial_pose, "methods": configs,
+        "input": (input_cfg or InputConfig()).model_dump(mode="json"),
         "input_warnings": sensor_log.warnings,
     }
-    return write_report(
+    index = write_report(
         out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
         title=f"fgloc comparison: {Path(bag).name}", config=config_doc, timings=timings, relations=rel_evals or None,
     )
+    return CompareResult(index, sensor_log)

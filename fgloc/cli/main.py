@@ -46,9 +46,9 @@ class Mode(str, Enum):
 
 
 def _available_methods() -> list[str]:
-    from fgloc.estimators import METHODS
+    from fgloc.estimators import available_methods
 
-    return list(METHODS)
+    return available_methods()
 
 
 def _method_callback(value: str) -> str:
@@ -103,7 +103,7 @@ def simulate(
 @app.command()
 def localize(
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN .clf/.log(.gz)."),
-    method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: " + ", ".join(["odom"]) + "."),
+    method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: odom (dead reckoning), and ekf, mcl, fg where installed."),
     out: Path = typer.Option(..., "--out", help="Output TUM trajectory (EST.tum; covariance to EST.cov.csv)."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (map-based methods)."),
     mode: Optional[Mode] = typer.Option(None, help="batch or online (fg only; default online)."),
@@ -126,32 +126,51 @@ def localize(
     Example: fgloc localize intel.sort.bag --method odom --out odom.tum --timing timing.json
     """
     from fgloc import api
-    from fgloc.estimators import METHODS
+    from fgloc.estimators import MethodOptions, method_module
 
     static_words = [words.split() for words in static_tf or ()]  # see _join_static_tf
-    spec = METHODS[method]
-    if global_ and not spec["uses_map"]:
+    module = method_module(method)
+    if global_ and module.MAP == "none":
         raise click.UsageError(f"--global needs a map-based method; --method {method} does not use a map")
     if global_ and initial_pose is not None:
         raise click.UsageError("--global and --initial-pose exclude each other")
-    for flag, value in (("--calib", calib), ("--realtime", realtime or None), ("--rate", rate)):
+    if module.MAP == "required" and map_yaml is None:
+        raise click.UsageError(f"--method {method} needs --map MAP.yaml")
+    if global_ and map_yaml is None:
+        raise click.UsageError("--global needs --map MAP.yaml")
+    for flag, value in (("--realtime", realtime or None), ("--rate", rate)):
         if value is not None:
-            raise click.UsageError(f"{flag} is not supported by --method {method} yet")
+            raise click.UsageError(f"{flag} is not supported yet")
+    grid = None
     if map_yaml is not None:
-        _existing(map_yaml, "map YAML")
-        if not spec["uses_map"]:
+        if module.MAP == "none":
             log.warning("--map is not used by --method %s", method)
-    cfg = _config(config)
+        else:
+            from fgloc.io.mapfile import read_map
+
+            grid = read_map(map_yaml)
+    calibration = None
+    if calib is not None:
+        try:
+            from fgloc.calib import read_calibration
+        except ImportError as err:
+            raise click.UsageError("--calib is not supported yet (no fgloc.calib)") from err
+        calibration = read_calibration(calib)
+    cfg = module.load_config(config)
     sensor_log = api.load_sensor_log(
         bag,
-        config=cfg,
+        input_cfg=module.config_input(cfg),
         static_tf_words=static_words,
         scan_topic=scan_topic,
         odom_topic=odom_topic,
         imu_topic=imu_topic,
-        require=spec["requires"],
+        require=module.REQUIRES,
     )
-    result = api.localize(sensor_log, method, initial_pose=initial_pose, config=cfg)
+    options = MethodOptions(
+        initial_pose=initial_pose, global_start=global_, grid=grid, map_path=map_yaml,
+        mode=None if mode is None else mode.value, calibration=calibration,
+    )
+    result = api.localize(sensor_log, method, config=cfg, options=options)
     api.write_localization(result, out, timing)
     _print_warnings(sensor_log)
     t = result.run.timing.to_dict()
@@ -213,24 +232,32 @@ def compare(
     Example: fgloc compare out/bag --map out/map.yaml --groundtruth out/groundtruth.tum --out report
     """
     from fgloc import api
-    from fgloc.estimators import METHODS
+    from fgloc.estimators import available_methods, method_module
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in METHODS]
+    unknown = [m for m in chosen if m not in available_methods()]
     if not chosen or unknown:
-        raise click.UsageError(f"--methods: {', '.join(unknown) or 'none given'} not available; choose from {', '.join(METHODS)}")
+        raise click.UsageError(
+            f"--methods: {', '.join(unknown) or 'none given'} not available; choose from {', '.join(available_methods())}"
+        )
     if groundtruth is not None and relations is not None:
         raise click.UsageError("give --groundtruth or --relations, not both")
     if global_:
-        raise click.UsageError("--global needs a map-based method; none of " + ", ".join(chosen) + " uses a map")
+        raise click.UsageError("--global is not supported by compare yet")
     for path, what in ((map_yaml, "map YAML"), (groundtruth, "ground truth"), (relations, "relations file")):
         if path is not None:
             _existing(path, what)
-    index = api.compare(
+    needs_map = [m for m in chosen if method_module(m).MAP == "required"]
+    if needs_map and map_yaml is None:
+        raise click.UsageError(f"--methods {', '.join(needs_map)} need --map MAP.yaml")
+    result = api.compare(
         bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
-        initial_pose=initial_pose, config=_config(config), static_tf_words=[words.split() for words in static_tf or ()],
+        initial_pose=initial_pose, input_cfg=_config(config).input,
+        static_tf_words=[words.split() for words in static_tf or ()],
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
     )
+    _print_warnings(result.sensor_log)
+    index = result.index
     print(f"report written to {index}")
 
 
@@ -268,6 +295,7 @@ def _join_static_tf(args: list[str]) -> list[str]:
 
 
 def build_command():
+    _load_command_modules()
     return typer.main.get_command(app)
 
 
@@ -323,6 +351,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fgloc: internal error (a bug; rerun with --debug for the traceback): {where}", file=sys.stderr)
         return 3
     return 0
+
+
+# Commands that live in their own modules register themselves on `app` when imported.
+COMMAND_MODULES = ("fgloc.cli.calibrate", "fgloc.cli.mapping")
+
+
+def _load_command_modules() -> None:
+    import importlib
+    import importlib.util
+
+    for name in COMMAND_MODULES:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name)
 
 
 def _console_entry() -> None:

@@ -1,46 +1,68 @@
-"""Estimators behind one streaming interface; `make_estimator` is the one place a method plugs in."""
+"""Estimators behind one streaming interface.
+
+A method plugs in at one place: a module listed in `REGISTRY` that defines
+
+    DESCRIPTION: str
+    REQUIRES: tuple[str, ...]          # kinds of records it cannot do without: "odom", "imu", "scan"
+    MAP: str                           # "none", "optional" or "required"
+    def load_config(path: Path | None) -> object          # its --config format (ConfigError on bad files)
+    def config_input(cfg) -> InputConfig                  # topics / static transforms its config names
+    def build(sensor_log, cfg, options: MethodOptions) -> Estimator
+
+Only the modules that exist are offered (`available_methods`), so `--method` lists what works.
+"""
 
 from __future__ import annotations
 
-from fgloc.config import FglocConfig
-from fgloc.errors import DataError
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer, RunResult, Timing, run_estimator
-from fgloc.types import SensorLog
 
 __all__ = [
-    "METHODS",
+    "REGISTRY",
     "Estimate",
     "Estimator",
+    "MethodOptions",
     "OdometryBuffer",
     "RunResult",
     "Timing",
-    "make_estimator",
+    "available_methods",
+    "method_module",
     "run_estimator",
 ]
 
-# method name -> what it needs from the log; later issues add ekf, mcl and fg here
-METHODS: dict[str, dict] = {
-    "odom": {"requires": ("odom",), "uses_map": False, "description": "dead reckoning from wheel odometry"},
+# method name -> module; a method whose module is not there yet is not offered
+REGISTRY: dict[str, str] = {
+    "odom": "fgloc.estimators.odom",
+    "ekf": "fgloc.estimators.ekf",
+    "mcl": "fgloc.estimators.mcl",
+    "fg": "fgloc.estimators.graph",
 }
 
 
-def make_estimator(
-    method: str,
-    sensor_log: SensorLog,
-    *,
-    initial_pose: tuple[float, float, float] | None = None,
-    config: FglocConfig | None = None,
-) -> Estimator:
-    """Build the estimator `method` for `sensor_log`."""
-    if method == "odom":
-        from fgloc.estimators.odom import DeadReckoning
+@dataclass(slots=True)
+class MethodOptions:
+    """What the command line says beyond the method's own config."""
 
-        if not sensor_log.odom:
-            raise DataError("dead reckoning needs odometry and the log has none", sensor_log.source)
-        cfg = (config or FglocConfig()).odom
-        return DeadReckoning(
-            output_at_scans=bool(sensor_log.scans),
-            initial_pose=initial_pose if initial_pose is not None else cfg.initial_pose,
-            interpolation=cfg.interpolation,
-        )
-    raise ValueError(f"unknown method {method!r}; available: {', '.join(METHODS)}")
+    initial_pose: tuple[float, float, float] | None = None  # x, y, yaw in the map
+    global_start: bool = False  # start pose unknown (map-based methods)
+    grid: Any = None  # OccupancyGrid from --map
+    map_path: Path | None = None
+    mode: str | None = None  # "batch" or "online" (fg); None: the method's default
+    calibration: Any = None  # fgloc.calib result from --calib, applied by every method
+
+
+def available_methods() -> list[str]:
+    """Methods whose module exists, in registry order."""
+    return [name for name, module in REGISTRY.items() if importlib.util.find_spec(module) is not None]
+
+
+def method_module(name: str) -> ModuleType:
+    if name not in REGISTRY or importlib.util.find_spec(REGISTRY[name]) is None:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+    return importlib.import_module(REGISTRY[name])

@@ -10,13 +10,19 @@ map_T_base(t) = initial * odom_T_base(t0)^-1 * odom_T_base(t); without one it st
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 
+from fgloc.errors import DataError
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar
 
-__all__ = ["DeadReckoning"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "DeadReckoning", "build", "config_input", "load_config"]
+
+DESCRIPTION = "dead reckoning from the wheel odometry alone"
+REQUIRES = ("odom",)
+MAP = "none"
 
 
 class DeadReckoning(Estimator):
@@ -72,3 +78,21 @@ class DeadReckoning(Estimator):
             "initial_pose": self.initial_pose,
             "interpolation": self._odom.interpolation,
         }
+
+
+def load_config(path: Path | None):
+    """fgloc's own config file (sections `input`, `odom`, ...)."""
+    from fgloc.config import FglocConfig, load_config as load_fgloc_config
+
+    return load_fgloc_config(path) if path is not None else FglocConfig()
+
+
+def config_input(cfg):
+    return cfg.input
+
+
+def build(sensor_log, cfg, options) -> DeadReckoning:
+    if not sensor_log.odom:
+        raise DataError("dead reckoning needs odometry and the log has none", sensor_log.source)
+    initial = options.initial_pose if options.initial_pose is not None else cfg.odom.initial_pose
+    return DeadReckoning(output_at_scans=bool(sensor_log.scans), initial_pose=initial, interpolation=cfg.odom.interpolation)
