@@ -80,7 +80,10 @@ def localize(
     """Run `method` over the log and return its trajectory and timing."""
     module = method_module(method)
     config = module.load_config(None) if config is None else config
-    estimator = module.build(sensor_log, config, options or MethodOptions())
+    options = options or MethodOptions()
+    if options.calibration is not None:  # one place applies `fgloc calibrate`'s result, for every method
+        sensor_log = options.calibration.apply(sensor_log)
+    estimator = module.build(sensor_log, config, options)
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
     run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration)

@@ -1,0 +1,79 @@
+"""Distance field of an occupancy grid: the distance from any point to the nearest occupied
+cell, with its gradient. The likelihood field of AMCL and the scan-to-map matchers both read it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from fgloc.maps.grid import OccupancyGrid
+
+__all__ = ["DistanceField"]
+
+
+class DistanceField:
+    """Euclidean distance (m) from each cell centre to the nearest occupied cell centre, capped at
+    `max_distance_m`; bilinear interpolation between cell centres. Points outside the grid read
+    `max_distance_m` with a zero gradient."""
+
+    def __init__(self, grid: OccupancyGrid, max_distance_m: float = 2.0) -> None:
+        if max_distance_m <= 0:
+            raise ValueError("max_distance_m must be positive")
+        self.grid = grid
+        self.max_distance_m = float(max_distance_m)
+        occupied = grid.occupied
+        if occupied.any():
+            dist = ndimage.distance_transform_edt(~occupied) * grid.resolution
+        else:
+            dist = np.full(occupied.shape, np.inf)
+        self.distance_grid = np.minimum(dist, self.max_distance_m).astype(np.float64)  # H x W
+        # d/d(row), d/d(col) in metres per metre
+        g_row, g_col = np.gradient(self.distance_grid, grid.resolution)
+        self._g_row, self._g_col = g_row, g_col
+        x0, y0, yaw = grid.origin
+        self._origin = np.array([x0, y0])
+        self._c, self._s = np.cos(yaw), np.sin(yaw)
+
+    def _grid_coords(self, xy: np.ndarray) -> np.ndarray:
+        """World points (n x 2) to continuous (row, col) with cell centres at integers."""
+        d = np.asarray(xy, dtype=float) - self._origin
+        gx = self._c * d[:, 0] + self._s * d[:, 1]
+        gy = -self._s * d[:, 0] + self._c * d[:, 1]
+        res = self.grid.resolution
+        return np.stack([gy / res - 0.5, gx / res - 0.5], axis=1)
+
+    def _bilinear(self, rc: np.ndarray, *fields: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h, w = self.distance_grid.shape
+        r0 = np.floor(rc[:, 0]).astype(np.int64)
+        c0 = np.floor(rc[:, 1]).astype(np.int64)
+        inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
+        r0c, c0c = np.clip(r0, 0, h - 2), np.clip(c0, 0, w - 2)
+        fr = np.clip(rc[:, 0] - r0c, 0.0, 1.0)
+        fc = np.clip(rc[:, 1] - c0c, 0.0, 1.0)
+        out = []
+        for f in fields:
+            v = (
+                f[r0c, c0c] * (1 - fr) * (1 - fc)
+                + f[r0c + 1, c0c] * fr * (1 - fc)
+                + f[r0c, c0c + 1] * (1 - fr) * fc
+                + f[r0c + 1, c0c + 1] * fr * fc
+            )
+            out.append(v)
+        return inside, np.stack(out)
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance (m) at world points (n x 2) -> n."""
+        inside, (d,) = self._bilinear(self._grid_coords(np.atleast_2d(xy)), self.distance_grid)
+        return np.where(inside, d, self.max_distance_m)
+
+    def distance_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n) and its gradient in world x, y (n x 2) at world points (n x 2)."""
+        inside, (d, g_row, g_col) = self._bilinear(
+            self._grid_coords(np.atleast_2d(xy)), self.distance_grid, self._g_row, self._g_col
+        )
+        # grid axes: col along the grid's x, row along its y; rotate back by the origin yaw
+        gx = self._c * g_col - self._s * g_row
+        gy = self._s * g_col + self._c * g_row
+        grad = np.where(inside[:, None], np.stack([gx, gy], axis=1), 0.0)
+        return np.where(inside, d, self.max_distance_m), grad

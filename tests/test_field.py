@@ -1,0 +1,42 @@
+"""Distance field: distances to a known wall, gradient against finite differences, origin yaw."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgloc.maps.field import DistanceField
+from fgloc.maps.grid import OccupancyGrid
+
+
+def wall_grid(yaw: float = 0.0) -> OccupancyGrid:
+    data = np.zeros((100, 100), dtype=np.int8)
+    data[:, 50] = 100  # a wall along the grid's y axis at x = 50.5 cells = 2.525 m
+    return OccupancyGrid(data, 0.05, (1.0, -2.0, yaw))
+
+
+def test_distance_to_a_wall():
+    field = DistanceField(wall_grid(), max_distance_m=1.0)
+    x_wall = 1.0 + 50.5 * 0.05
+    xy = np.array([[x_wall - 0.5, 0.0], [x_wall + 0.3, 0.5], [x_wall, 1.0], [x_wall - 3.0, 0.0], [100.0, 0.0]])
+    d = field.distance(xy)
+    assert np.allclose(d[:3], [0.5, 0.3, 0.0], atol=1e-9)
+    assert d[3] == 1.0 and d[4] == 1.0  # capped; outside the grid reads the cap
+
+
+def test_gradient_matches_finite_differences_with_origin_yaw():
+    field = DistanceField(wall_grid(yaw=0.4), max_distance_m=1.5)
+    rng = np.random.default_rng(0)
+    c, s = np.cos(0.4), np.sin(0.4)
+    local = rng.uniform([1.0, 1.0], [4.0, 4.0], size=(50, 2))
+    xy = local @ np.array([[c, s], [-s, c]]) + [1.0, -2.0]
+    d, grad = field.distance_and_gradient(xy)
+    eps = 1e-4
+    num = np.stack([(field.distance(xy + [eps, 0]) - field.distance(xy - [eps, 0])) / (2 * eps),
+                    (field.distance(xy + [0, eps]) - field.distance(xy - [0, eps])) / (2 * eps)], axis=1)
+    ok = d < 1.4  # away from the cap and not on the wall itself
+    ok &= np.abs(d) > 0.1
+    # bilinear patches of np.gradient: close to, not equal to, the derivative of the interpolant
+    assert np.abs(grad[ok] - num[ok]).max() < 0.15
+    # the gradient points away from the wall, along the grid's x axis rotated by the yaw
+    left = ok & (local[:, 0] < 2.4)
+    assert np.all(grad[left] @ np.array([c, s]) < -0.8)
