@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from fgloc.errors import TrajectoryError
-from fgloc.io.tum import parse_stamp
+from fgloc.io.tum import data_lines, parse_stamp
 from fgloc.types import matrix_from_xyz_rpy
 
 __all__ = ["Relations", "read_relations"]
@@ -38,18 +38,8 @@ class Relations:
 def read_relations(path: str | Path) -> Relations:
     """Read a `.relations` file; TrajectoryError (with the line number) on a malformed line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError as err:
-        raise TrajectoryError("file not found", path) from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise TrajectoryError(f"cannot read file ({err})", path) from err
     t1, t2, poses = [], [], []
-    for number, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        fields = line.split()
+    for number, fields in data_lines(path):
         if len(fields) != 8:
             raise TrajectoryError(
                 f"line {number}: expected 8 fields (t1 t2 x y z roll pitch yaw), got {len(fields)}", path

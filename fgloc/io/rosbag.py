@@ -127,16 +127,20 @@ def _reason(err: BaseException) -> str:
     return line if len(line) <= 160 else line[:157] + "..."
 
 
+def _topic_table(reader) -> dict[str, tuple[str, int]]:
+    out: dict[str, tuple[str, int]] = {}
+    for c in reader.connections:
+        t, n = out.get(c.topic, (c.msgtype, 0))
+        out[c.topic] = (t, n + c.msgcount)
+    return out
+
+
 def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
     """topic -> (message type, message count) of a bag."""
     path = _bag_path(Path(path))
     reader = _open(path)
     try:
-        out: dict[str, tuple[str, int]] = {}
-        for c in reader.connections:
-            t, n = out.get(c.topic, (c.msgtype, 0))
-            out[c.topic] = (t, n + c.msgcount)
-        return out
+        return _topic_table(reader)
     finally:
         reader.close()
 
@@ -224,10 +228,7 @@ def read_bag(
     path = _bag_path(Path(path))
     reader = _open(path)
     try:
-        topics: dict[str, tuple[str, int]] = {}
-        for c in reader.connections:
-            t, n = topics.get(c.topic, (c.msgtype, 0))
-            topics[c.topic] = (t, n + c.msgcount)
+        topics = _topic_table(reader)
         chosen = _select_topics(path, topics, {"scan": scan_topic, "odom": odom_topic, "imu": imu_topic})
         missing = [k for k in require if k not in chosen]
         if missing:

@@ -18,6 +18,7 @@ from fgloc.types import Trajectory, matrix_from_xyz_quat, quat_from_matrix
 
 __all__ = [
     "cov_path_for",
+    "data_lines",
     "format_stamp",
     "parse_stamp",
     "read_covariance",
@@ -48,7 +49,9 @@ def format_stamp(stamp_ns: int) -> str:
     return f"{sign}{sec}.{ns:09d}"
 
 
-def _data_lines(path: Path) -> list[tuple[int, list[str]]]:
+def data_lines(path: Path) -> list[tuple[int, list[str]]]:
+    """(line number, fields) of the non-empty, non-comment lines of a text file (commas count
+    as spaces); TrajectoryError naming the file when it cannot be read."""
     try:
         text = path.read_text()
     except FileNotFoundError as err:
@@ -69,7 +72,7 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
     Rows are sorted by stamp; a duplicate stamp keeps its first row (a warning is logged)."""
     path = Path(path)
     stamps, values = [], []
-    for number, fields in _data_lines(path):
+    for number, fields in data_lines(path):
         if len(fields) != 8:
             raise TrajectoryError(f"line {number}: expected 8 fields (t x y z qx qy qz qw), got {len(fields)}", path)
         try:
@@ -138,7 +141,7 @@ def read_covariance(path: str | Path, stamps_ns: np.ndarray | None = None) -> np
     """Read `EST.cov.csv` (n x 6 x 6). With `stamps_ns`, the rows must be those stamps."""
     path = Path(path)
     stamps, covs = [], []
-    for number, fields in _data_lines(path):
+    for number, fields in data_lines(path):
         if fields[0] == "stamp":
             continue
         if len(fields) != 37:
