@@ -6,7 +6,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from fgloc.io import read_log
 from fgloc.io.atomic import atomic_path
 from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import write_tum
-from fgloc.types import SensorLog, Trajectory
+from fgloc.types import Record, SensorLog, Trajectory
 
 __all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "load_sensor_log", "localize", "write_localization", "write_timing"]
 
@@ -76,8 +76,10 @@ def localize(
     *,
     config: Any = None,
     options: MethodOptions | None = None,
+    on_record: Callable[[Record], None] | None = None,
 ) -> LocalizeResult:
-    """Run `method` over the log and return its trajectory and timing."""
+    """Run `method` over the log and return its trajectory and timing (`on_record` sees every
+    record before the estimator does: progress display, live output)."""
     module = method_module(method)
     config = module.load_config(None) if config is None else config
     options = options or MethodOptions()
@@ -86,7 +88,7 @@ def localize(
     estimator = module.build(sensor_log, config, options)
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
-    run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration)
+    run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record)
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log)
 

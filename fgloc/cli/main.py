@@ -6,6 +6,7 @@ input, 2 for usage errors, 3 for internal errors (traceback only with --debug).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
@@ -61,6 +62,29 @@ def _method_callback(value: str) -> str:
 def _print_warnings(sensor_log) -> None:
     for message, count in sensor_log.warnings.items():
         print(f"fgloc: warning: {sensor_log.source}: {count} {message}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _progress(label: str, total: int):
+    """A rich progress bar on an interactive stderr; nothing when piped (tests, scripts)."""
+    if not sys.stderr.isatty() or total < 10_000:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TimeRemainingColumn
+
+    with Progress("[progress.description]{task.description}", BarColumn(), "{task.percentage:>3.0f}%",
+                  TimeRemainingColumn(), transient=True, console=Console(stderr=True)) as bar:
+        task = bar.add_task(label, total=total)
+        count = 0
+
+        def tick(_record) -> None:
+            nonlocal count
+            count += 1
+            if count % 2000 == 0:
+                bar.update(task, completed=count)
+
+        yield tick
 
 
 def _config(path: Optional[Path]):
@@ -170,7 +194,8 @@ def localize(
         initial_pose=initial_pose, global_start=global_, grid=grid, map_path=map_yaml,
         mode=None if mode is None else mode.value, calibration=calibration,
     )
-    result = api.localize(sensor_log, method, config=cfg, options=options)
+    with _progress(f"{method}", len(sensor_log.odom) + len(sensor_log.imu) + len(sensor_log.scans)) as tick:
+        result = api.localize(sensor_log, method, config=cfg, options=options, on_record=tick)
     api.write_localization(result, out, timing)
     _print_warnings(sensor_log)
     t = result.run.timing.to_dict()
@@ -263,14 +288,24 @@ def compare(
 
 @app.command("dump-config")
 def dump_config_cmd(
-    method: Optional[str] = typer.Option(None, "--method", help="Only the section of this method (or 'sim', 'input')."),
+    method: Optional[str] = typer.Option(None, "--method", help="A method (its --config defaults) or a section of fgloc's config."),
 ) -> None:
-    """Print the default configuration as YAML (a starting point for --config)."""
+    """Print the default configuration as YAML (a starting point for --config).
+
+    Without --method: fgloc's own config (sections input, odom, sim). With a method whose
+    --config is another format (ekf: robot_localization, mcl: nav2 AMCL), its defaults in it.
+    """
     from fgloc.config import FglocConfig, dump_config
+    from fgloc.estimators import available_methods, method_module
 
     sections = list(FglocConfig.model_fields)
+    if method in available_methods() and hasattr(method_module(method), "dump_default_config"):
+        print(method_module(method).dump_default_config(), end="")
+        return
     if method is not None and method not in sections:
-        raise click.UsageError(f"no config section {method!r}; sections: {', '.join(sections)}")
+        raise click.UsageError(
+            f"no config for {method!r}; methods: {', '.join(available_methods())}; sections: {', '.join(sections)}"
+        )
     print(dump_config(method), end="")
 
 
