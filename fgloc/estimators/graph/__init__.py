@@ -1,0 +1,66 @@
+"""Factor-graph localization (`--method fg`): with `--map`, odometry + scan-to-map factors;
+without, odometry + IMU preintegration. `--mode online` (default, fixed-lag smoother) or
+`--mode batch` (the whole run, Levenberg-Marquardt)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from fgloc.errors import DataError, FglocError
+
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "FgSettings", "build", "config_input", "load_config"]
+
+DESCRIPTION = "factor graph (GTSAM): odometry + IMU preintegration, scan-to-map factors with --map; batch or online"
+REQUIRES = ("odom",)
+MAP = "optional"
+
+
+@dataclass(slots=True)
+class FgSettings:
+    base: object  # FglocConfig (input, odom, ...)
+    graph: object  # GraphConfig
+
+    @property
+    def input(self):
+        return self.base.input
+
+
+def load_config(path: Path | None) -> FgSettings:
+    from fgloc.estimators.graph.config import load_fg_config
+
+    base, graph = load_fg_config(path)
+    return FgSettings(base, graph)
+
+
+def config_input(cfg: FgSettings):
+    return cfg.base.input
+
+
+def build(sensor_log, cfg: FgSettings, options):
+    if not sensor_log.odom:
+        raise DataError("the factor graph needs odometry and the log has none", sensor_log.source)
+    graph_cfg = cfg.graph
+    mode = options.mode or graph_cfg.mode
+    if mode not in ("online", "batch"):
+        raise FglocError(f"unknown mode {mode!r}: online or batch")
+    if options.grid is not None:
+        if options.global_start:
+            raise FglocError("fg --global needs the particle-filter initialiser (MCL likelihood field), not available yet")
+        from fgloc.estimators.graph.mapbased import MapGraph
+
+        initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose
+        if initial is None:
+            raise FglocError("fg with --map needs --initial-pose X Y YAW (or --global)")
+        return MapGraph(options.grid, sensor_log.extrinsics, graph_cfg, initial_pose=initial, mode=mode)
+    from fgloc.estimators.graph.mapless import MaplessGraph
+
+    initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose
+    imu_T = None
+    if graph_cfg.use_imu and sensor_log.imu:
+        frame = sensor_log.imu[0].frame_id
+        try:
+            imu_T = sensor_log.extrinsic(frame)
+        except KeyError as err:
+            raise DataError(f"no extrinsic for IMU frame {frame!r}: give --static-tf base_link {frame} X Y Z ROLL PITCH YAW", sensor_log.source) from err
+    return MaplessGraph(graph_cfg, imu_T=imu_T, initial_pose=initial, mode=mode, output_at_scans=bool(sensor_log.scans))

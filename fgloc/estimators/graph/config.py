@@ -1,0 +1,99 @@
+"""The `graph` config section of `--method fg` (defaults with their meaning)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fgloc.errors import ConfigError
+
+__all__ = ["FgConfig", "GraphConfig", "load_fg_config"]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class OdomNoise(_Section):
+    """The AMCL motion model (alpha1..alpha4) expressed as a between-factor covariance."""
+
+    alpha1: float = 0.2  # rad of yaw noise per rad turned (skid-steer, uncalibrated track: ~15 %)
+    alpha2: float = 0.01  # rad of yaw noise per m driven
+    alpha3: float = 0.02  # m of translation noise per m driven
+    alpha4: float = 0.005  # m of translation noise per rad turned
+    min_sigma_m: float = 0.002  # floor of the translation sigma per step
+    min_sigma_rad: float = 0.002  # floor of the yaw sigma per step
+
+
+class MatchConfig(_Section):
+    backend: Literal["field", "icp", "icp-plane", "kiss"] = "icp"  # scan-to-map registration back end
+    max_points: int = 400  # scan points used per match (evenly thinned)
+    max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
+    huber_m: float = 0.03  # Huber threshold of the registration residuals
+    covariance_scale: float = 4.0  # inflation of the registration covariance (correlated map errors)
+    min_fitness: float = 0.5  # share of inlier points below which a match is dropped
+    min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate (dropped)
+    robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
+
+
+class ImuNoise(_Section):
+    accel_noise_mps2_sqrt_hz: float = 0.004  # white noise density (0.04 m/s^2 per sample at 100 Hz)
+    gyro_noise_rad_s_sqrt_hz: float = 0.00053  # white noise density (0.3 deg/s per sample at 100 Hz)
+    accel_bias_walk: float = 0.0005  # m/s^2 / sqrt(s)
+    gyro_bias_walk: float = 0.00004  # rad/s / sqrt(s)
+    integration_sigma: float = 1e-4
+    accel_bias_prior: float = 0.1  # m/s^2, sigma of the initial accelerometer bias
+    gyro_bias_prior: float = 0.01  # rad/s, sigma of the initial gyro bias
+    gravity_mps2: float = 9.80665
+
+
+class GraphConfig(_Section):
+    mode: Literal["online", "batch"] = "online"  # default of --mode
+    smoother: Literal["incremental", "batch"] = "incremental"  # fixed-lag smoother of the online mode
+    lag_s: float = 2.0  # fixed-lag window (online)
+    initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)  # m, m, rad of the initial-pose prior
+    odom: OdomNoise = Field(default_factory=OdomNoise)
+    match: MatchConfig = Field(default_factory=MatchConfig)
+    use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
+    imu: ImuNoise = Field(default_factory=ImuNoise)
+    odom_yaw_sigma_with_imu: float = 0.3  # mapless with IMU: yaw noise per rad turned (the gyro leads)
+    planar_sigma: tuple[float, float] = (0.01, 0.01)  # m of z, rad of roll / pitch (planar prior)
+    keyframe_rate_hz: float = 10.0  # mapless without scans: keyframes from odometry at this rate
+
+
+class FgConfig(_Section):
+    """fgloc's config sections plus `graph`."""
+
+    graph: GraphConfig = Field(default_factory=GraphConfig)
+
+
+def load_fg_config(path: Path | None):
+    """(FglocConfig of the other sections, GraphConfig) from one YAML file."""
+    import yaml
+
+    from fgloc.config import FglocConfig
+
+    if path is None:
+        return FglocConfig(), GraphConfig()
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError as err:
+        raise ConfigError("config file not found", path) from err
+    except OSError as err:
+        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        raise ConfigError("config is not valid YAML", path) from err
+    doc = doc or {}
+    if not isinstance(doc, dict):
+        raise ConfigError("config must be a mapping of sections", path)
+    graph_doc = doc.pop("graph", {}) or {}
+    try:
+        return FglocConfig.model_validate(doc), GraphConfig.model_validate(graph_doc)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+        raise ConfigError(f"{where}: {what}", path) from err

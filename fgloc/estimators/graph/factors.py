@@ -1,0 +1,116 @@
+"""Factor builders (small pure functions over GTSAM built-in factors) shared by batch and online."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from fgloc.estimators.graph.config import ImuNoise, OdomNoise
+
+__all__ = [
+    "cov6_from_pose2",
+    "cov6_from_pose3",
+    "imu_params",
+    "odom_between_pose2",
+    "odom_between_pose3",
+    "odom_sigmas",
+    "planar_prior",
+    "pose2_from_matrix",
+    "pose3_from_matrix",
+    "scan_to_map_factor",
+]
+
+
+def pose2_from_matrix(T: np.ndarray) -> gtsam.Pose2:
+    return gtsam.Pose2(float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0]))
+
+
+def pose3_from_matrix(T: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(np.asarray(T, dtype=float))
+
+
+def odom_sigmas(delta: np.ndarray, noise: OdomNoise) -> np.ndarray:
+    """Sigmas (x, y, yaw) of an odometry increment (dx, dy, dyaw): the AMCL alpha model."""
+    trans = math.hypot(delta[0], delta[1])
+    rot = abs(delta[2])
+    s_t = noise.alpha3 * trans + noise.alpha4 * rot + noise.min_sigma_m
+    s_r = noise.alpha1 * rot + noise.alpha2 * trans + noise.min_sigma_rad
+    return np.array([s_t, s_t, s_r])
+
+
+def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise) -> gtsam.BetweenFactorPose2:
+    """Wheel-odometry between-factor on two Pose2 keys."""
+    sig = odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), noise)
+    return gtsam.BetweenFactorPose2(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def odom_between_pose3(k0: int, k1: int, delta: gtsam.Pose3, noise: OdomNoise, *, yaw_per_rad: float | None = None,
+                       tilt_sigma: float = 0.01) -> gtsam.BetweenFactorPose3:
+    """Wheel-odometry between-factor on two Pose3 keys (tangent: roll pitch yaw, x y z); z, roll
+    and pitch of the increment are held loosely (the planar prior keeps them near zero)."""
+    t = delta.translation()
+    yaw = delta.rotation().yaw()
+    sig = odom_sigmas(np.array([t[0], t[1], yaw]), noise)
+    if yaw_per_rad is not None:
+        sig[2] = yaw_per_rad * abs(yaw) + noise.alpha2 * math.hypot(t[0], t[1]) + noise.min_sigma_rad
+    sigmas = np.array([tilt_sigma, tilt_sigma, sig[2], sig[0], sig[1], tilt_sigma])
+    return gtsam.BetweenFactorPose3(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+
+
+def scan_to_map_factor(key: int, pose_xyyaw: np.ndarray, covariance_world: np.ndarray, robust_k: float) -> gtsam.PriorFactorPose2:
+    """A registration result as a Pose2 prior; its covariance (x, y, yaw in the map frame) is
+    rotated into the pose's tangent (body) frame, and a Huber kernel bounds a bad match."""
+    c, s = math.cos(pose_xyyaw[2]), math.sin(pose_xyyaw[2])
+    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> body
+    cov_body = R @ covariance_world @ R.T
+    base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov_body + cov_body.T))
+    model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(robust_k), base)
+    return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose_xyyaw)), model)
+
+
+def planar_prior(key: int, pose: gtsam.Pose3, z_sigma: float, tilt_sigma: float) -> gtsam.PriorFactorPose3:
+    """Ground robot: z, roll and pitch near zero; x, y, yaw free (the mean keeps them as they are)."""
+    rpy = pose.rotation().rpy()
+    t = pose.translation()
+    mean = gtsam.Pose3(gtsam.Rot3.Ypr(float(rpy[2]), 0.0, 0.0), np.array([t[0], t[1], 0.0]))
+    sig = np.array([tilt_sigma, tilt_sigma, 1e3, 1e3, 1e3, z_sigma])
+    return gtsam.PriorFactorPose3(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def imu_params(noise: ImuNoise, body_T_imu: np.ndarray) -> gtsam.PreintegrationCombinedParams:
+    """Combined-IMU preintegration parameters: gravity along -z of the navigation frame (the IMU
+    reads +g up at rest), noise densities, the IMU's pose in base_link."""
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity_mps2)
+    p.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_mps2_sqrt_hz**2)
+    p.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_rad_s_sqrt_hz**2)
+    p.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
+    p.setBiasAccCovariance(np.eye(3) * noise.accel_bias_walk**2)
+    p.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_walk**2)
+    if not np.allclose(body_T_imu, np.eye(4)):
+        p.setBodyPSensor(gtsam.Pose3(np.asarray(body_T_imu, dtype=float)))
+    return p
+
+
+def cov6_from_pose2(pose: gtsam.Pose2, cov_body: np.ndarray) -> np.ndarray:
+    """Pose2 marginal (body tangent x, y, yaw) -> 6 x 6 of x y z roll pitch yaw in the map frame."""
+    c, s = math.cos(pose.theta()), math.sin(pose.theta())
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    cw = R @ cov_body @ R.T
+    out = np.zeros((6, 6))
+    idx = [0, 1, 5]
+    out[np.ix_(idx, idx)] = cw
+    return out
+
+
+def cov6_from_pose3(pose: gtsam.Pose3, cov_tangent: np.ndarray) -> np.ndarray:
+    """Pose3 marginal (body tangent rx ry rz tx ty tz) -> 6 x 6 of x y z roll pitch yaw in the
+    world frame (small-angle: body rotation increments as roll pitch yaw)."""
+    perm = [3, 4, 5, 0, 1, 2]
+    c = cov_tangent[np.ix_(perm, perm)]
+    R = pose.rotation().matrix()
+    Rb = np.zeros((6, 6))
+    Rb[:3, :3] = R
+    Rb[3:, 3:] = R
+    return Rb @ c @ Rb.T

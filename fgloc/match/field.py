@@ -1,0 +1,130 @@
+"""Distance-field Gauss-Newton scan-to-map registration (3-DoF SE(2)).
+
+Each scan point p_i (base_link) is moved by the pose (x, y, yaw): q_i = R(yaw) p_i + t; its
+residual is the map's distance field D(q_i) (distance to the nearest occupied cell), its
+Jacobian grad D(q_i)^T [I_2, dR/dyaw p_i]. Huber weights, points farther than
+`max_distance_m` from the map (unmapped clutter) are left out. The covariance is the inverse
+weighted Hessian scaled by the inliers' residual variance (times `covariance_scale`, which
+accounts for correlated map-discretisation errors); fitness is the share of inliers; the match
+is degenerate when the smallest eigenvalue of the per-point information is below
+`min_eigenvalue` (a long featureless corridor leaves the along-corridor direction weak).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from fgloc.maps.field import DistanceField
+from fgloc.match.base import MatchResult, ScanMatcher
+
+__all__ = ["FieldMatcher", "field_statistics"]
+
+log = logging.getLogger(__name__)
+
+
+def _residuals_jacobian(field: DistanceField, points: np.ndarray, pose: np.ndarray):
+    """Residuals (n) and Jacobians (n x 3) of the distance field at the moved points."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    px, py = points[:, 0], points[:, 1]
+    rx = c * px - s * py  # rotated points, n
+    ry = s * px + c * py
+    q = np.stack([rx + pose[0], ry + pose[1]], axis=1)  # n x 2
+    d, g = field.distance_and_gradient(q)  # n, n x 2
+    J = np.empty((len(points), 3))
+    J[:, 0] = g[:, 0]
+    J[:, 1] = g[:, 1]
+    J[:, 2] = g[:, 0] * -ry + g[:, 1] * rx
+    return d, J
+
+
+def _weights(d: np.ndarray, huber_m: float, max_distance_m: float) -> np.ndarray:
+    w = np.where(d <= huber_m, 1.0, huber_m / np.maximum(d, 1e-12))
+    w[d > max_distance_m] = 0.0
+    return w
+
+
+def field_statistics(
+    field: DistanceField,
+    points: np.ndarray,
+    pose: np.ndarray,
+    *,
+    huber_m: float,
+    max_distance_m: float,
+    covariance_scale: float,
+    min_eigenvalue: float,
+    min_sigma_m: float = 0.005,
+    iterations: int = 0,
+) -> MatchResult:
+    """Covariance, fitness and degeneracy of `pose` from the distance field (also used to score
+    the poses the ICP back ends return, so every back end reports the same kind of covariance)."""
+    d, J = _residuals_jacobian(field, points, pose)
+    w = _weights(d, huber_m, max_distance_m)
+    inl = w > 0
+    n_in = int(inl.sum())
+    H = (J * w[:, None]).T @ J  # 3 x 3
+    if n_in < 10:
+        return MatchResult(np.asarray(pose, float), np.eye(3) * 1e6, n_in / max(len(points), 1), n_in, np.inf, True, np.zeros(3), iterations)
+    var = float(np.sum(w[inl] * d[inl] ** 2) / max(n_in - 3, 1))
+    var = max(var, min_sigma_m**2)
+    eig = np.linalg.eigvalsh(H / n_in)
+    try:
+        cov = np.linalg.inv(H) * var * covariance_scale
+    except np.linalg.LinAlgError:
+        cov = np.eye(3) * 1e6
+    return MatchResult(
+        pose=np.asarray(pose, float),
+        covariance=0.5 * (cov + cov.T),
+        fitness=n_in / len(points),
+        inliers=n_in,
+        rmse_m=float(np.sqrt(np.mean(d[inl] ** 2))),
+        degenerate=bool(eig[0] < min_eigenvalue),
+        eigenvalues=eig,
+        iterations=iterations,
+    )
+
+
+class FieldMatcher(ScanMatcher):
+    """Gauss-Newton on the distance field of `grid` (OccupancyGrid)."""
+
+    name = "field"
+
+    def __init__(
+        self,
+        grid,
+        *,
+        iterations: int = 8,
+        huber_m: float = 0.03,
+        max_distance_m: float = 0.25,
+        covariance_scale: float = 1.0,
+        min_eigenvalue: float = 0.02,
+        tolerance: float = 1e-5,
+        field: DistanceField | None = None,
+    ) -> None:
+        self.field = field if field is not None else DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
+        self.iterations = iterations
+        self.huber_m = huber_m
+        self.max_distance_m = max_distance_m
+        self.covariance_scale = covariance_scale
+        self.min_eigenvalue = min_eigenvalue
+        self.tolerance = tolerance
+
+    def match(self, points_base: np.ndarray, guess: np.ndarray) -> MatchResult:
+        pose = np.array(guess, dtype=float)
+        it = 0
+        for it in range(1, self.iterations + 1):
+            d, J = _residuals_jacobian(self.field, points_base, pose)
+            w = _weights(d, self.huber_m, self.max_distance_m)
+            H = (J * w[:, None]).T @ J + np.diag([1e-6, 1e-6, 1e-6])
+            b = (J * w[:, None]).T @ d
+            step = -np.linalg.solve(H, b)
+            step[:2] = np.clip(step[:2], -0.1, 0.1)
+            step[2] = np.clip(step[2], -0.1, 0.1)
+            pose += step
+            if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
+                break
+        return field_statistics(
+            self.field, points_base, pose, huber_m=self.huber_m, max_distance_m=self.max_distance_m,
+            covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, iterations=it,
+        )
