@@ -257,19 +257,18 @@ class Ekf:
         PHt = P[:, idx]  # 15 x m
         S_inv = np.linalg.inv(PHt[idx, :] + Rm)
         innovation = z - self.state[idx]
-        for k, i in enumerate(idx):
-            if i in ANGLES:
-                innovation[k] = _wrap(innovation[k])
+        ang = _ANGLE_MASK[idx]
+        if ang.any():
+            innovation[ang] = (innovation[ang] + math.pi) % (2.0 * math.pi) - math.pi
         if math.isfinite(threshold) and float(innovation @ S_inv @ innovation) >= threshold * threshold:
             self.rejected += 1
             return False
         K = PHt @ S_inv  # 15 x m
         self.state = self.state + K @ innovation
-        G = np.eye(STATE_SIZE)
+        G = _EYE.copy()
         G[:, idx] -= K
         self.covariance = G @ P @ G.T + K @ Rm @ K.T
-        for i in ANGLES:
-            self.state[i] = _wrap(self.state[i])
+        self.state[3:6] = (self.state[3:6] + math.pi) % (2.0 * math.pi) - math.pi
         self.updates += 1
         return True
 
@@ -316,7 +315,17 @@ def _rot6(R: np.ndarray) -> np.ndarray:
 
 def _rotate_mask(R: np.ndarray, flags: np.ndarray) -> np.ndarray:
     """robot_localization's update-mask rotation: rows of R diag(flags) with any weight."""
-    return np.linalg.norm(R * flags[None, :], axis=1) >= 1e-6
+    return (np.abs(R) @ flags.astype(float)) >= 1e-6
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~20 us per call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+_ANGLE_MASK = np.zeros(STATE_SIZE, bool)
+_ANGLE_MASK[list(ANGLES)] = True
+_EYE = np.eye(STATE_SIZE)
 
 
 class RlEkf:
@@ -392,7 +401,7 @@ class RlEkf:
         mask[VROLL:VYAW + 1] = _rotate_mask(R, flags[VROLL:VYAW + 1])
         rates = self.filter.state[VROLL:VYAW + 1]
         values = np.zeros(STATE_SIZE)
-        values[VX:VZ + 1] = R @ linear + np.cross(origin, rates)
+        values[VX:VZ + 1] = R @ linear + _cross(origin, rates)
         values[VROLL:VYAW + 1] = R @ angular
         cov = np.zeros((STATE_SIZE, STATE_SIZE))
         R6 = _rot6(R)
@@ -494,15 +503,19 @@ class RlEkf:
         """prepareAcceleration: IMU acceleration to the base frame (lever arm terms, gravity)."""
         state = self.filter.state
         rates = state[VROLL:VYAW + 1]
-        acc = R @ rec.linear_acceleration + np.cross(origin, self.angular_acceleration) - np.cross(np.cross(origin, rates), rates)
+        # gravity is removed in the IMU frame, then the result is moved to the base frame (the
+        # order of robot_localization's ROS 1 node, whose run gave the test bags' expected
+        # positions; the ROS 2 port subtracts after rotating, which differs for a tilted mount)
+        a = np.asarray(rec.linear_acceleration, float)
         if s.remove_gravitational_acceleration:
             g = np.array([0.0, 0.0, self.g])
             if rec.orientation is None:
                 world_R = rotation_rpy(state[ROLL], state[PITCH], state[YAW]) @ R
-                acc = acc - world_R.T @ g
+                a = a - world_R.T @ g
             else:
                 Q = rotation_from_quat(rec.orientation)
-                acc = acc - (Q.T @ g if not s.relative else R.T @ Q.T @ g)
+                a = a - (Q.T @ g if not s.relative else R.T @ Q.T @ g)
+        acc = R @ a + _cross(origin, self.angular_acceleration) - _cross(_cross(origin, rates), rates)
         values = np.zeros(STATE_SIZE)
         values[ACCEL] = acc
         mask = np.zeros(STATE_SIZE, bool)
