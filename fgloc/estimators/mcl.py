@@ -40,6 +40,7 @@ from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.particles import (
     ClusterStats,
     beam_model_weights,
+    blocking_field,
     cluster_stats,
     kld_sample_count,
     likelihood_field_weights,
@@ -95,6 +96,7 @@ class MonteCarloLocalization(Estimator):
         seed = params.random_seed if seed is None else seed
         self.rng = np.random.default_rng(max(seed, 0))
         self.field = DistanceField(grid, max_distance_m=params.laser_likelihood_max_dist)
+        self._blocking = blocking_field(grid) if params.laser_model_type == "beam" else None
         self._free_cells = np.argwhere(grid.free)
         if not len(self._free_cells):
             raise DataError("the map has no free cells")
@@ -212,7 +214,7 @@ class MonteCarloLocalization(Estimator):
         )
         if p.laser_model_type == "beam":
             factor = beam_model_weights(
-                self.particles, self.grid, self.field, ranges, directions, origin, range_max,
+                self.particles, self.grid, self._blocking, ranges, directions, origin, range_max,
                 z_hit=p.z_hit, z_short=p.z_short, z_max=p.z_max, z_rand=p.z_rand,
                 sigma_hit=p.sigma_hit, lambda_short=p.lambda_short,
             )

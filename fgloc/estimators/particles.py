@@ -22,6 +22,7 @@ __all__ = [
     "KD_CELL",
     "ClusterStats",
     "beam_model_weights",
+    "blocking_field",
     "cluster_stats",
     "expected_ranges",
     "histogram_bins",
@@ -195,6 +196,13 @@ def likelihood_field_weights(
     return 1.0 + np.sum(pz * pz * pz, axis=1)
 
 
+def blocking_field(grid: OccupancyGrid, max_distance_m: float = 2.0) -> DistanceField:
+    """Distance field of the cells a ray stops at (every cell not known free: occupied and
+    unknown), the safe step of `expected_ranges`."""
+    blocked = OccupancyGrid(np.where(grid.free, 0, 100), grid.resolution, grid.origin)
+    return DistanceField(blocked, max_distance_m=max_distance_m)
+
+
 def expected_ranges(
     grid: OccupancyGrid,
     field: DistanceField,
@@ -208,8 +216,9 @@ def expected_ranges(
 ) -> np.ndarray:
     """Range from (x, y) along unit (dir_x, dir_y) to the first cell that is not free (occupied,
     unknown, or off the map), as AMCL's map_calc_range; range_max when none is met. All
-    arguments broadcast together. Rays advance by the distance field (safe steps of
-    distance - 1 cell) and by half cells near obstacles: sphere tracing, vectorised."""
+    arguments broadcast together. Rays advance by `field`, the `blocking_field` of the grid
+    (safe steps of distance - 1.5 cells), and by half cells near obstacles: sphere tracing,
+    vectorised."""
     x, y, dir_x, dir_y = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, dir_x, dir_y)))
     shape = x.shape
     x, y, dir_x, dir_y = (v.reshape(-1) for v in (x, y, dir_x, dir_y))
@@ -255,7 +264,8 @@ def beam_model_weights(
     sigma_hit: float,
     lambda_short: float,
 ) -> np.ndarray:
-    """AMCL's beam model: the expected range by ray casting from the laser's pose in the map,
+    """AMCL's beam model: the expected range by ray casting from the laser's pose in the map
+    (`field` is the grid's `blocking_field`),
     pz = z_hit N(z - z*) + z_short lambda exp(-lambda z) [z < z*] + z_max [z = range_max]
     + z_rand / range_max [z < range_max], combined as p = 1 + sum(pz^3). No-returns (inf, NaN,
     beyond range_max) read as max-range readings, as ROS defines them. Returns p (n)."""
