@@ -19,9 +19,54 @@ import numpy as np
 from fgloc.maps.field import DistanceField
 from fgloc.match.base import MatchResult, ScanMatcher
 
-__all__ = ["FieldMatcher", "field_statistics"]
+__all__ = ["FieldMatcher", "bilinear_distance_and_gradient", "field_statistics"]
 
 log = logging.getLogger(__name__)
+
+
+def _corners(field: DistanceField) -> np.ndarray:
+    """The four corner values of every bilinear patch, (H-1) x (W-1) x 4, built once per field."""
+    f4 = getattr(field, "_fgloc_corners", None)
+    if f4 is None:
+        f = field.distance_grid
+        f4 = np.ascontiguousarray(np.stack([f[:-1, :-1], f[1:, :-1], f[:-1, 1:], f[1:, 1:]], axis=-1))
+        field._fgloc_corners = f4  # cached on the field (DistanceField has no __slots__)
+    return f4
+
+
+def bilinear_distance_and_gradient(field: DistanceField, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (n) and the exact gradient of its bilinear interpolant (n x 2, world x y) at
+    world points (n x 2). (Central-difference gradients interpolated bilinearly are not the
+    interpolant's slope: near a wall they are too small and Gauss-Newton overshoots.)"""
+    grid = field.grid
+    res = grid.resolution
+    x0, y0, yaw = grid.origin
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy = xy[:, 0] - x0, xy[:, 1] - y0
+    gr = (-s * dx + c * dy) / res - 0.5  # continuous row, cell centres at integers
+    gc = (c * dx + s * dy) / res - 0.5
+    f4 = _corners(field)  # (H-1) x (W-1) x 4
+    h, w = field.distance_grid.shape
+    r0 = np.floor(gr).astype(np.int64)
+    c0 = np.floor(gc).astype(np.int64)
+    inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
+    np.minimum(np.maximum(r0, 0, out=r0), h - 2, out=r0)
+    np.minimum(np.maximum(c0, 0, out=c0), w - 2, out=c0)
+    fr = np.minimum(np.maximum(gr - r0, 0.0), 1.0)
+    fc = np.minimum(np.maximum(gc - c0, 0.0), 1.0)
+    corners = f4[r0, c0]  # n x 4
+    f00, f10, f01, f11 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+    d = f00 * (1 - fr) * (1 - fc) + f10 * fr * (1 - fc) + f01 * (1 - fr) * fc + f11 * fr * fc
+    d_row = ((f10 - f00) * (1 - fc) + (f11 - f01) * fc) / res
+    d_col = ((f01 - f00) * (1 - fr) + (f11 - f10) * fr) / res
+    g = np.empty((len(d), 2))
+    g[:, 0] = c * d_col - s * d_row
+    g[:, 1] = s * d_col + c * d_row
+    out = ~inside
+    if out.any():
+        d[out] = field.max_distance_m
+        g[out] = 0.0
+    return d, g
 
 
 def _residuals_jacobian(field: DistanceField, points: np.ndarray, pose: np.ndarray):
@@ -30,8 +75,10 @@ def _residuals_jacobian(field: DistanceField, points: np.ndarray, pose: np.ndarr
     px, py = points[:, 0], points[:, 1]
     rx = c * px - s * py  # rotated points, n
     ry = s * px + c * py
-    q = np.stack([rx + pose[0], ry + pose[1]], axis=1)  # n x 2
-    d, g = field.distance_and_gradient(q)  # n, n x 2
+    q = np.empty((len(points), 2))  # n x 2
+    q[:, 0] = rx + pose[0]
+    q[:, 1] = ry + pose[1]
+    d, g = bilinear_distance_and_gradient(field, q)  # n, n x 2
     J = np.empty((len(points), 3))
     J[:, 0] = g[:, 0]
     J[:, 1] = g[:, 1]
@@ -94,12 +141,12 @@ class FieldMatcher(ScanMatcher):
         self,
         grid,
         *,
-        iterations: int = 8,
+        iterations: int = 6,
         huber_m: float = 0.03,
         max_distance_m: float = 0.25,
         covariance_scale: float = 1.0,
         min_eigenvalue: float = 0.02,
-        tolerance: float = 1e-5,
+        tolerance: float = 1e-4,
         field: DistanceField | None = None,
     ) -> None:
         self.field = field if field is not None else DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
@@ -119,8 +166,7 @@ class FieldMatcher(ScanMatcher):
             H = (J * w[:, None]).T @ J + np.diag([1e-6, 1e-6, 1e-6])
             b = (J * w[:, None]).T @ d
             step = -np.linalg.solve(H, b)
-            step[:2] = np.clip(step[:2], -0.1, 0.1)
-            step[2] = np.clip(step[2], -0.1, 0.1)
+            step = np.minimum(np.maximum(step, -0.1), 0.1)
             pose += step
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break

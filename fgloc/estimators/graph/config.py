@@ -28,7 +28,7 @@ class OdomNoise(_Section):
 
 
 class MatchConfig(_Section):
-    backend: Literal["field", "icp", "icp-plane", "kiss"] = "icp"  # scan-to-map registration back end
+    backend: Literal["field", "icp", "icp-plane", "kiss"] = "field"  # scan-to-map registration back end
     max_points: int = 400  # scan points used per match (evenly thinned)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
@@ -41,9 +41,9 @@ class MatchConfig(_Section):
 class ImuNoise(_Section):
     accel_noise_mps2_sqrt_hz: float = 0.004  # white noise density (0.04 m/s^2 per sample at 100 Hz)
     gyro_noise_rad_s_sqrt_hz: float = 0.00053  # white noise density (0.3 deg/s per sample at 100 Hz)
-    accel_bias_walk: float = 0.0005  # m/s^2 / sqrt(s)
-    gyro_bias_walk: float = 0.00004  # rad/s / sqrt(s)
-    integration_sigma: float = 1e-4
+    accel_bias_walk: float = 0.002  # m/s^2 / sqrt(s) (above the simulated 0.0005: smaller is numerically indeterminate)
+    gyro_bias_walk: float = 0.0001  # rad/s / sqrt(s)
+    integration_sigma: float = 1e-3
     accel_bias_prior: float = 0.1  # m/s^2, sigma of the initial accelerometer bias
     gyro_bias_prior: float = 0.01  # rad/s, sigma of the initial gyro bias
     gravity_mps2: float = 9.80665
