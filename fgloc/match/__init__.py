@@ -1,7 +1,7 @@
 """Scan-to-map registration: a 2D scan (points in base_link) against an occupancy grid,
 -> planar pose + 3 x 3 covariance + fitness. Interchangeable back ends behind one signature:
 
-    matcher = make_matcher("field" | "icp" | "icp-plane" | "kiss", grid, **options)
+    matcher = make_matcher("field" | "icp" | "kiss", grid, **options)
     result = matcher.match(points_base, guess_xyyaw)   # MatchResult
 
 `field` (distance-field Gauss-Newton) is the default: fastest and most accurate on the
@@ -24,7 +24,7 @@ __all__ = [
     "scan_points_in_base",
 ]
 
-BACKENDS = ("field", "icp", "icp-plane", "kiss")
+BACKENDS = ("field", "icp", "kiss")
 
 
 def make_matcher(backend: str, grid, **options) -> ScanMatcher:
@@ -33,8 +33,6 @@ def make_matcher(backend: str, grid, **options) -> ScanMatcher:
         return FieldMatcher(grid, **options)
     if backend == "icp":
         return Open3dIcpMatcher(grid, method="point-to-point", **options)
-    if backend == "icp-plane":
-        return Open3dIcpMatcher(grid, method="point-to-plane", **options)
     if backend == "kiss":
         return KissIcpMatcher(grid, **options)
     raise ValueError(f"unknown registration back end {backend!r}; one of {', '.join(BACKENDS)}")

@@ -40,7 +40,8 @@ class _Scored(ScanMatcher):
 
 
 class Open3dIcpMatcher(_Scored):
-    """Open3D ICP (`method` "point-to-point" or "point-to-plane")."""
+    """Open3D ICP (`method` "point-to-point"; "point-to-plane" on z = 0 points leaves z, roll and
+    pitch unconstrained in Open3D's 6-DoF solve and diverges, so it is not offered as a back end)."""
 
     def __init__(
         self, grid, *, method: str = "point-to-point", max_correspondence_m: float = 0.25, iterations: int = 20,

@@ -28,7 +28,7 @@ class OdomNoise(_Section):
 
 
 class MatchConfig(_Section):
-    backend: Literal["field", "icp", "icp-plane", "kiss"] = "field"  # scan-to-map registration back end
+    backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
     max_points: int = 400  # scan points used per match (evenly thinned)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals

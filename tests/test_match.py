@@ -1,0 +1,100 @@
+"""Scan-to-map registration: every back end recovers a known offset on a synthetic room; the
+distance-field Jacobian agrees with numerical differences; a long corridor is degenerate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgloc.maps.field import DistanceField
+from fgloc.maps.grid import FREE, OCCUPIED, OccupancyGrid
+from fgloc.match import BACKENDS, make_matcher, scan_points_in_base
+from fgloc.match.field import _residuals_jacobian
+from fgloc.types import ScanRecord, matrix_from_xyz_rpy
+
+RES = 0.05
+
+
+def _room(width_m: float = 6.0, height_m: float = 4.0) -> tuple[OccupancyGrid, np.ndarray]:
+    """A walled room with a pillar and a box; walls drawn through cell centres. Returns the grid
+    and the wall segments (for ray casting)."""
+    w, h = int(width_m / RES) + 1, int(height_m / RES) + 1
+    data = np.full((h, w), FREE, np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = OCCUPIED
+    data[30:40, 40:42] = OCCUPIED  # pillar
+    data[10:14, 90:100] = OCCUPIED  # box
+    grid = OccupancyGrid(data, RES, origin=(-0.5 * RES, -0.5 * RES, 0.0))  # cell (r, c) centre at (c, r) * RES
+    return grid, data
+
+
+def _scan_of(grid: OccupancyGrid, pose: np.ndarray, laser_T: np.ndarray, beams: int = 720) -> ScanRecord:
+    """Ray-march the grid from the laser's pose (pose of base in the map, laser mounted at laser_T)."""
+    T = np.array([[np.cos(pose[2]), -np.sin(pose[2]), pose[0]], [np.sin(pose[2]), np.cos(pose[2]), pose[1]], [0, 0, 1]])
+    L = T @ np.array([[laser_T[0, 0], laser_T[0, 1], laser_T[0, 3]], [laser_T[1, 0], laser_T[1, 1], laser_T[1, 3]], [0, 0, 1]])
+    angles = -np.pi + 2 * np.pi * np.arange(beams) / beams
+    steps = np.arange(1, 2000) * 0.0025  # m
+    world_a = np.arctan2(L[1, 0], L[0, 0]) + angles
+    xs = L[0, 2] + np.cos(world_a)[:, None] * steps
+    ys = L[1, 2] + np.sin(world_a)[:, None] * steps
+    hit = grid.value_at(np.stack([xs.ravel(), ys.ravel()], 1)).reshape(xs.shape) >= OCCUPIED
+    first = np.where(hit.any(1), hit.argmax(1), -1)
+    ranges = np.where(first >= 0, steps[first], np.inf).astype(np.float32)
+    return ScanRecord(0, -np.pi, 2 * np.pi / beams, 0.1, 12.0, ranges)
+
+
+LASER = matrix_from_xyz_rpy(0.06, 0.0, 0.12, 0.0, 0.0, np.pi)  # mounted backwards
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_recovers_known_offset(backend):
+    grid, _ = _room()
+    truth = np.array([2.3, 1.7, 0.4])
+    scan = _scan_of(grid, truth, LASER)
+    pts = scan_points_in_base(scan, LASER)
+    matcher = make_matcher(backend, grid)
+    guess = truth + np.array([0.08, -0.06, 0.05])  # 10 cm, 2.9 deg off
+    res = matcher.match(pts, guess)
+    err = res.pose - truth
+    assert np.hypot(err[0], err[1]) < 0.02, (backend, err)
+    assert abs(err[2]) < np.radians(0.5), (backend, err)
+    assert res.fitness > 0.9
+    assert not res.degenerate
+    assert np.all(np.linalg.eigvalsh(res.covariance) > 0)
+
+
+def test_field_matcher_is_sub_centimetre_on_the_truth():
+    grid, _ = _room()
+    truth = np.array([4.1, 2.2, -1.2])
+    pts = scan_points_in_base(_scan_of(grid, truth, LASER), LASER)
+    res = make_matcher("field", grid).match(pts, truth + [0.03, 0.03, -0.02])
+    assert np.hypot(*(res.pose[:2] - truth[:2])) < 0.01
+    assert abs(res.pose[2] - truth[2]) < np.radians(0.2)
+
+
+def test_field_jacobian_matches_numerical_differences():
+    grid, _ = _room()
+    field = DistanceField(grid)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-1.5, -1.5], [1.5, 1.5], size=(200, 2))
+    pose = np.array([3.0, 2.0, 0.3])
+    d, J = _residuals_jacobian(field, pts, pose)
+    eps = 1e-6
+    for i in range(3):
+        dp = np.zeros(3)
+        dp[i] = eps
+        num = (_residuals_jacobian(field, pts, pose + dp)[0] - _residuals_jacobian(field, pts, pose - dp)[0]) / (2 * eps)
+        ok = np.abs(num - J[:, i]) < 1e-4  # differs only where a point sits on a cell edge (kink)
+        assert ok.mean() > 0.97, (i, ok.mean())
+
+
+def test_long_corridor_is_degenerate():
+    w, h = 400, 25  # 20 m x 1.25 m corridor, no features
+    data = np.full((h, w), FREE, np.int8)
+    data[0, :] = data[-1, :] = OCCUPIED
+    grid = OccupancyGrid(data, RES, origin=(-0.5 * RES, -0.5 * RES, 0.0))
+    truth = np.array([10.0, 0.6, 0.0])
+    scan = _scan_of(grid, truth, LASER)
+    scan = ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 4.0, scan.ranges)  # short range: no end walls
+    res = make_matcher("field", grid).match(scan_points_in_base(scan, LASER), truth + [0.05, 0.02, 0.01])
+    assert res.degenerate
+    assert res.eigenvalues[0] < 0.02 < res.eigenvalues[-1]
