@@ -266,9 +266,16 @@ def read_calibration(path: str | Path) -> Calibration:
         raise ConfigError(f"{where}: {what}{more}", path) from err
 
 
+class _CalibDumper(yaml.SafeDumper):
+    """Sections in block style, vectors on one line."""
+
+
+_CalibDumper.add_representer(list, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v, flow_style=True))
+
+
 def write_calibration(calibration: Calibration, path: str | Path) -> Path:
     """Write CALIB.yaml atomically, with the semantics as a comment header."""
-    text = HEADER + yaml.safe_dump(calibration.to_document(), sort_keys=False, default_flow_style=None)
+    text = HEADER + yaml.dump(calibration.to_document(), Dumper=_CalibDumper, sort_keys=False, default_flow_style=False)
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
