@@ -1,0 +1,331 @@
+"""The mapping pipeline: scan-to-submap odometry seeded by wheel odometry, a keyframe pose graph
+(ISAM2) with verified loop closures, and the occupancy grid ray cast from the optimised poses.
+
+`build_map(sensor_log)` returns a MappingResult (grid, trajectory at every scan stamp, loop
+closures); `map_bag(bag, out_yaml)` reads a recording, builds and writes the map (and TUM).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from fgloc.errors import DataError
+from fgloc.maps.grid import OccupancyGrid
+from fgloc.maps.slam.graph import KeyframeGraph, robust_noise
+from fgloc.maps.slam.matcher import (
+    LikelihoodGrid,
+    Submap,
+    compose,
+    correlative_search,
+    icp_point_to_line,
+    relative,
+    voxel_downsample,
+)
+from fgloc.maps.slam.raycast import occupancy_from_scans
+from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
+
+__all__ = ["MappingConfig", "MappingResult", "build_map", "map_bag"]
+
+log = logging.getLogger(__name__)
+
+
+class MappingConfig(BaseModel):
+    """One parameter set for every log (no per-log tuning)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    resolution: float = 0.05  # m per cell of the written grid
+    max_range_m: float = 30.0  # beams beyond this are not matched nor marked occupied
+    min_range_m: float = 0.2  # returns closer than this (the robot itself) are dropped
+    voxel_m: float = 0.05  # scan and submap down-sampling cell
+    keyframe_distance_m: float = 0.3  # a new keyframe after this much travel ...
+    keyframe_angle_deg: float = 10.0  # ... or this much turning
+    submap_keyframes: int = 30  # the front end matches against the last N keyframes
+    odom_prior_xy: tuple[float, float] = (0.02, 0.2)  # ICP prior sigma on the odometry prediction: a + b * distance (m)
+    odom_prior_yaw: tuple[float, float] = (0.01, 0.2)  # a + b * |turn| (rad)
+    min_inlier_ratio: float = 0.3  # front-end matches below this fall back to odometry
+    recover_below_inliers: float = 0.6  # below this the front end also tries a correlative search ...
+    recover_window_m: float = 0.4  # ... over this translation window around the prediction ...
+    recover_window_deg: float = 40.0  # ... and this yaw window
+    scan_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # keyframe-to-keyframe scan-match factor (m, m, rad)
+    odom_sigma: tuple[float, float] = (0.1, 0.1)  # odometry factor: sigma per metre travelled (xy) and per rad turned (yaw)
+    loop_every: int = 2  # search for a loop closure at every n-th keyframe
+    loop_min_path_m: float = 8.0  # candidates lie at least this far back along the path
+    loop_radius_m: tuple[float, float, float] = (2.0, 0.05, 10.0)  # search radius: a + b * path between, at most c
+    loop_window_m: tuple[float, float, float] = (0.5, 0.02, 3.0)  # correlative window: a + b * path, at most c
+    loop_window_deg: tuple[float, float, float] = (8.0, 0.2, 30.0)  # the same for the yaw window
+    loop_submap_keyframes: int = 10  # a candidate's submap spans its +- n keyframes
+    loop_candidates: int = 2  # at most this many candidates per search
+    loop_min_score: float = 0.45  # correlative score (mean likelihood) to refine a candidate
+    loop_min_inliers: float = 0.65  # verified: share of scan points on the submap after ICP
+    loop_max_rms_m: float = 0.035  # verified: RMS point-to-line distance of the inliers
+    loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)  # loop factor sigmas (Cauchy kernel)
+    loop_kernel_k: float = 1.0  # Cauchy kernel width (in sigmas)
+    map_max_range_m: float = 30.0  # ray casting: beams are used up to this range
+
+
+@dataclass(slots=True)
+class MappingResult:
+    grid: OccupancyGrid
+    trajectory: Trajectory  # base_link in map at every scan stamp
+    keyframe_stamps_ns: np.ndarray  # k
+    keyframe_poses: np.ndarray  # k x 3 optimised
+    loop_closures: list[tuple[int, int]] = field(default_factory=list)
+    wall_s: float = 0.0
+    frontend: Trajectory | None = None  # the scan-to-submap odometry alone, before the pose graph
+
+    @property
+    def n_loop_closures(self) -> int:
+        return len(self.loop_closures)
+
+
+def _scan_points(scan, extrinsic: np.ndarray, cfg: MappingConfig):
+    """Returns (base-frame points for matching m x 2, sensor-frame endpoints of all beams, ranges, hit mask)."""
+    r = scan.ranges.astype(float)
+    a = scan.angles
+    hit = scan.valid & (r >= cfg.min_range_m)
+    rr = np.where(np.isfinite(r), r, 0.0)
+    rr = np.where(hit, rr, cfg.map_max_range_m)  # no-returns clear free space to the range cap
+    pts_sensor = np.stack([rr * np.cos(a), rr * np.sin(a)], axis=1)
+    use = hit & (rr <= cfg.max_range_m)
+    ext = planar_from_matrix(extrinsic)
+    c, s = np.cos(ext[2]), np.sin(ext[2])
+    base = pts_sensor[use] @ np.array([[c, s], [-s, c]]) + ext[:2]
+    return voxel_downsample(base, cfg.voxel_m), pts_sensor, rr, hit
+
+
+def build_map(
+    sensor_log: SensorLog,
+    config: MappingConfig | None = None,
+    *,
+    on_progress: Callable[[int, int, int], None] | None = None,
+) -> MappingResult:
+    """SLAM over the log's scans and odometry. `on_progress(done, total, loops)` is called per scan."""
+    cfg = config or MappingConfig()
+    t_start = time.perf_counter()
+    scans = [s for s in sensor_log.scans if len(s.ranges)]
+    if not scans:
+        raise DataError("no laser scans to build a map from", sensor_log.source)
+    if not sensor_log.odom:
+        raise DataError("no odometry to seed the scan matcher", sensor_log.source)
+    frame = scans[0].frame_id
+    try:
+        extrinsic = sensor_log.extrinsic(frame)
+    except KeyError as err:
+        raise DataError(f"no extrinsic for the laser frame {frame!r} in {sensor_log.base_frame!r}", sensor_log.source) from err
+    sensor_pose = planar_from_matrix(extrinsic)
+
+    odom_stamps = np.array([o.stamp_ns for o in sensor_log.odom], dtype=np.int64)
+    odom_poses = np.stack([o.matrix for o in sensor_log.odom])
+    scan_stamps = np.array([s.stamp_ns for s in scans], dtype=np.int64)
+    odom_at_scan = planar_from_matrix(interpolate_poses(odom_stamps, odom_poses, scan_stamps))  # n x 3
+
+    graph = KeyframeGraph()
+    front = np.zeros((len(scans), 3))  # front-end pose of every scan
+    scan_kf = np.zeros(len(scans), dtype=np.int64)  # last keyframe at or before each scan
+    kf_scan: list[int] = []  # scan index of each keyframe
+    kf_front: list[np.ndarray] = []
+    kf_points: list[np.ndarray] = []  # base-frame points per keyframe
+    kf_path: list[float] = []
+    ray_data: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    submap: Submap | None = None
+    submap_lik: LikelihoodGrid | None = None
+    n_recovered = 0
+    path_m = 0.0
+    last_loop_kf = -10**9
+    noise_scan = robust_noise(np.array(cfg.scan_sigma), "huber", 1.345)
+    kf_angle = np.radians(cfg.keyframe_angle_deg)
+
+    for i, scan in enumerate(scans):
+        pts, pts_sensor, rr, hit = _scan_points(scan, extrinsic, cfg)
+        if i == 0:
+            pose = odom_at_scan[0].copy()
+        else:
+            d_odom = relative(odom_at_scan[i - 1], odom_at_scan[i])
+            pred = compose(front[i - 1], d_odom)
+            pose = pred
+            if submap is not None and len(pts) >= 10:
+                dist = float(np.hypot(*d_odom[:2]))
+                sig = np.array([cfg.odom_prior_xy[0] + cfg.odom_prior_xy[1] * dist] * 2
+                               + [cfg.odom_prior_yaw[0] + cfg.odom_prior_yaw[1] * abs(d_odom[2])])
+                res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
+                if res.inlier_ratio < cfg.recover_below_inliers:  # odometry glitch or fast turn: search wider
+                    if submap_lik is None:
+                        submap_lik = LikelihoodGrid(submap.points, margin_m=cfg.recover_window_m + 1.0)
+                    corr = correlative_search(submap_lik, pts, pred, window_m=cfg.recover_window_m,
+                                              window_rad=np.radians(cfg.recover_window_deg))
+                    alt = icp_point_to_line(submap, pts, corr.pose)
+                    if alt.inlier_ratio > res.inlier_ratio + 0.05:
+                        n_recovered += 1
+                        res = alt
+                if res.inlier_ratio >= cfg.min_inlier_ratio:
+                    pose = res.pose
+        front[i] = pose
+        new_kf = not kf_front
+        if kf_front:
+            step = relative(kf_front[-1], pose)
+            new_kf = np.hypot(step[0], step[1]) >= cfg.keyframe_distance_m or abs(step[2]) >= kf_angle
+        if new_kf:
+            k = graph.add_keyframe(pose if not kf_front else compose(graph.estimates[-1], relative(kf_front[-1], pose)))
+            if k > 0:
+                path_m += float(np.hypot(*relative(kf_front[-1], pose)[:2]))
+                graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise_scan)
+                d_odom = relative(odom_at_scan[kf_scan[-1]], odom_at_scan[i])
+                sig = np.array([0.02 + cfg.odom_sigma[0] * np.hypot(*d_odom[:2])] * 2 + [0.01 + cfg.odom_sigma[1] * abs(d_odom[2])])
+                graph.add_between(k - 1, k, d_odom, robust_noise(sig, "huber", 1.345))
+            kf_scan.append(i)
+            kf_front.append(pose.copy())
+            kf_points.append(pts)
+            kf_path.append(path_m)
+            ray_data.append((pts_sensor, rr, hit))
+            lo = max(0, len(kf_front) - cfg.submap_keyframes)
+            world = np.concatenate([_to_world(kf_front[j], kf_points[j]) for j in range(lo, len(kf_front))])
+            submap = Submap(voxel_downsample(world, cfg.voxel_m))
+            submap_lik = None
+            found = False
+            if k > 0 and k % cfg.loop_every == 0:
+                graph.update()
+                found = _search_loop(graph, k, kf_points, kf_path, cfg)
+            graph.update(full=found, extra_iterations=3 if found else 0)
+            if found:
+                last_loop_kf = k
+        scan_kf[i] = len(kf_front) - 1
+        if on_progress is not None:
+            on_progress(i + 1, len(scans), len(graph.loop_closures))
+
+    graph.update(full=True, extra_iterations=2)
+    est = graph.estimates
+    kf_front_arr = np.array(kf_front)
+    poses = np.array([compose(est[scan_kf[i]], relative(kf_front_arr[scan_kf[i]], front[i])) for i in range(len(scans))])
+    sensor_poses = np.array([compose(p, sensor_pose) for p in est])
+    grid = occupancy_from_scans(sensor_poses, ray_data, resolution=cfg.resolution, max_range_m=cfg.map_max_range_m)
+    log.info("mapping: %d scans, %d keyframes, %d loop closures, %d front-end recoveries",
+             len(scans), len(est), len(graph.loop_closures), n_recovered)
+    return MappingResult(
+        grid=grid,
+        trajectory=Trajectory.from_planar(scan_stamps, poses),
+        keyframe_stamps_ns=scan_stamps[kf_scan],
+        keyframe_poses=est.copy(),
+        loop_closures=list(graph.loop_closures),
+        wall_s=time.perf_counter() - t_start,
+        frontend=Trajectory.from_planar(scan_stamps, front),
+    )
+
+
+def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return pts @ np.array([[c, s], [-s, c]]) + pose[:2]
+
+
+def _ramp(params: Sequence[float], x: float) -> float:
+    a, b, c = params
+    return min(a + b * x, c)
+
+
+def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig) -> bool:
+    """Place search for keyframe k: candidates near its current estimate, at least
+    loop_min_path_m back along the path, searched within a radius and a correlative window
+    that grow with the path travelled between them; verified by ICP before they enter."""
+    est = graph.estimates
+    path = np.asarray(kf_path)
+    between = path[k] - path[:k]
+    eligible = np.flatnonzero(between >= cfg.loop_min_path_m)
+    if not len(eligible):
+        return False
+    d = np.hypot(*(est[eligible, :2] - est[k, :2]).T)
+    radius = np.minimum(cfg.loop_radius_m[0] + cfg.loop_radius_m[1] * between[eligible], cfg.loop_radius_m[2])
+    near = eligible[d <= radius]
+    if not len(near):
+        return False
+    order = near[np.argsort(np.hypot(*(est[near, :2] - est[k, :2]).T))]
+    chosen: list[int] = []
+    for j in order:  # candidates from different stretches of the path
+        if all(abs(path[j] - path[c]) > 3.0 for c in chosen):
+            chosen.append(int(j))
+        if len(chosen) >= cfg.loop_candidates:
+            break
+    scan = kf_points[k]
+    if len(scan) < 20:
+        return False
+    rng = np.random.default_rng(k)
+    coarse_pts = scan if len(scan) <= 150 else scan[rng.choice(len(scan), 150, replace=False)]
+    found = False
+    for j in chosen:
+        lo, hi = max(0, j - cfg.loop_submap_keyframes), min(k - 1, j + cfg.loop_submap_keyframes + 1)
+        members = [m for m in range(lo, hi) if path[k] - path[m] >= cfg.loop_min_path_m * 0.5]
+        if not members:
+            continue
+        world = voxel_downsample(np.concatenate([_to_world(est[m], kf_points[m]) for m in members]), cfg.voxel_m)
+        if len(world) < 50:
+            continue
+        trav = float(between[j])
+        lik = LikelihoodGrid(world, margin_m=_ramp(cfg.loop_window_m, trav) + 1.0)
+        corr = correlative_search(
+            lik, coarse_pts, est[k],
+            window_m=_ramp(cfg.loop_window_m, trav),
+            window_rad=np.radians(_ramp(cfg.loop_window_deg, trav)),
+        )
+        if corr.score < cfg.loop_min_score:
+            continue
+        res = icp_point_to_line(Submap(world), scan, corr.pose)
+        if res.inlier_ratio < cfg.loop_min_inliers or res.rms_m > cfg.loop_max_rms_m:
+            log.debug("loop %d-%d rejected: inliers %.2f rms %.3f", j, k, res.inlier_ratio, res.rms_m)
+            continue
+        graph.add_loop(j, k, relative(est[j], res.pose), robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k))
+        found = True
+    return found
+
+
+def map_bag(
+    bag: str | Path,
+    out_yaml: str | Path,
+    *,
+    trajectory_path: str | Path | None = None,
+    config: MappingConfig | None = None,
+    sensor_log: SensorLog | None = None,
+    show_progress: bool | None = None,
+    static_tf_words: Sequence[Sequence[str]] = (),
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+) -> MappingResult:
+    """Read `bag`, build the map, write it as map_server YAML + PGM (and the trajectory as TUM)."""
+    from fgloc.io.mapfile import write_map
+    from fgloc.io.tum import write_tum
+
+    if sensor_log is None:
+        from fgloc import api
+
+        sensor_log = api.load_sensor_log(
+            bag, static_tf_words=static_tf_words, scan_topic=scan_topic, odom_topic=odom_topic, require=("odom", "scan")
+        )
+    if show_progress is None:
+        show_progress = sys.stderr.isatty()
+    if show_progress:
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(
+            TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TextColumn("scans, {task.fields[loops]} loop closures"),
+            TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+        ) as progress:
+            task = progress.add_task("map", total=len(sensor_log.scans), loops=0)
+
+            def tick(done: int, total: int, loops: int) -> None:
+                if done % 20 == 0 or done == total:
+                    progress.update(task, completed=done, loops=loops)
+
+            result = build_map(sensor_log, config, on_progress=tick)
+    else:
+        result = build_map(sensor_log, config)
+    write_map(result.grid, out_yaml)
+    if trajectory_path is not None:
+        write_tum(result.trajectory, trajectory_path)
+    return result
