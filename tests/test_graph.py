@@ -1,0 +1,105 @@
+"""Factor-graph localization on the simulated office loop (seed 0): map-based online and batch,
+mapless against dead reckoning, IMU preintegration against a closed form, the CLI."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from fgloc.api import localize
+from fgloc.estimators import MethodOptions
+from fgloc.estimators.graph.config import ImuNoise, OdomNoise
+from fgloc.estimators.graph.factors import cov6_from_pose2, imu_params, odom_between_pose2, odom_sigmas
+from fgloc.eval import evaluate_trajectory
+from fgloc.io.mapfile import read_map
+from fgloc.io.tum import read_tum
+from fgloc.types import SensorLog
+
+
+def _log(sim, imu=True) -> SensorLog:
+    return SensorLog("sim", odom=sim.odom, imu=sim.imu if imu else [], scans=sim.scans, extrinsics=sim.extrinsics)
+
+
+def test_odometry_noise_grows_with_distance_and_rotation():
+    n = OdomNoise()
+    s0 = odom_sigmas(np.array([0.0, 0.0, 0.0]), n)
+    s1 = odom_sigmas(np.array([0.1, 0.0, 0.0]), n)
+    s2 = odom_sigmas(np.array([0.1, 0.0, 0.2]), n)
+    assert np.all(s1 > s0) and np.all(s2 > s1)
+    assert s2[2] == pytest.approx(n.alpha1 * 0.2 + n.alpha2 * 0.1 + n.min_sigma_rad)
+
+
+def test_odometry_between_factor_error_is_zero_at_the_measurement():
+    delta = gtsam.Pose2(0.1, 0.01, 0.05)
+    f = odom_between_pose2(0, 1, delta, OdomNoise())
+    v = gtsam.Values()
+    v.insert(0, gtsam.Pose2(1.0, 2.0, 0.3))
+    v.insert(1, gtsam.Pose2(1.0, 2.0, 0.3).compose(delta))
+    assert f.error(v) < 1e-12
+
+
+def test_pose2_covariance_rotates_into_the_map_frame():
+    cov = np.diag([0.04, 0.01, 0.001])
+    c6 = cov6_from_pose2(gtsam.Pose2(0, 0, np.pi / 2), cov)
+    assert c6[0, 0] == pytest.approx(0.01) and c6[1, 1] == pytest.approx(0.04) and c6[5, 5] == pytest.approx(0.001)
+    assert c6[2, 2] == c6[3, 3] == c6[4, 4] == 0.0
+
+
+def test_imu_preintegration_matches_constant_rate_closed_form():
+    """At rest with gravity (+g up) and a constant yaw rate w plus forward specific force a
+    (in the body frame) for T s: yaw = w T and, starting from rest, the closed-form body-frame
+    integration of a rotating constant acceleration."""
+    p = imu_params(ImuNoise(), np.eye(4))
+    pim = gtsam.PreintegratedCombinedMeasurements(p, gtsam.imuBias.ConstantBias())
+    w, a, dt, n = 0.5, 0.2, 0.01, 200
+    for _ in range(n):
+        pim.integrateMeasurement(np.array([a, 0.0, 9.80665]), np.array([0.0, 0.0, w]), dt)
+    state = pim.predict(gtsam.NavState(gtsam.Pose3(), np.zeros(3)), gtsam.imuBias.ConstantBias())
+    T = n * dt
+    assert state.pose().rotation().yaw() == pytest.approx(w * T, abs=1e-9)
+    # v(T) = a/w (sin wT, 1 - cos wT); p(T) = a/w^2 (1 - cos wT, wT - sin wT)
+    v_ref = a / w * np.array([np.sin(w * T), 1 - np.cos(w * T), 0.0])
+    p_ref = a / w**2 * np.array([1 - np.cos(w * T), w * T - np.sin(w * T), 0.0])
+    np.testing.assert_allclose(state.velocity(), v_ref, atol=2e-3)
+    np.testing.assert_allclose(state.pose().translation(), p_ref, atol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def office(office_loop):
+    return office_loop, read_map(office_loop.map_yaml)
+
+
+@pytest.mark.parametrize("mode", ["online", "batch"])
+def test_map_based_on_the_office_loop(office, mode):
+    sim, grid = office
+    r = localize(_log(sim, imu=False), "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid, mode=mode))
+    ev = evaluate_trajectory(sim.groundtruth, r.trajectory)
+    assert len(r.trajectory) == len(sim.scans)
+    # measured 0.035 m (online and batch): the bundled map puts walls that lie on cell edges
+    # into the upper cell, a half-cell (0.025 m in x and y) bias; 0.003 m with that corrected
+    assert ev.ate.rmse < 0.045
+    assert ev.success["strict"].both >= 0.99
+    assert ev.success["paper"].both == 1.0
+    assert r.trajectory.covariance is not None and np.all(r.trajectory.covariance[:, 0, 0] > 0)
+
+
+def test_mapless_beats_dead_reckoning(office):
+    sim, _ = office
+    dr = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "odom").trajectory, align_start=True)
+    fg = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "fg").trajectory, align_start=True)
+    # measured on seed 0: odometry 4.40 m, fg (odometry + IMU) 3.65 m
+    assert fg.ate.rmse < 0.9 * dr.ate.rmse
+
+
+def test_cli_localize_writes_tum_and_covariance(office, tmp_path):
+    sim, _ = office
+    x, y, yaw = sim.truth["start_pose_map"]
+    out = tmp_path / "est.tum"
+    res = run_cli("localize", sim.bag, "--method", "fg", "--map", sim.map_yaml, "--initial-pose", x, y, yaw, "--out", out)
+    assert res.code == 0, res.stderr
+    assert out.is_file() and (tmp_path / "est.cov.csv").is_file()
+    traj = read_tum(out)
+    assert traj.covariance is not None and len(traj) == len(sim.scans)
+    assert evaluate_trajectory(sim.groundtruth, traj).ate.rmse < 0.045
