@@ -74,7 +74,7 @@ PLUMBING = (
     "first_map_only", "always_reset_initial_pose", "allow_parameter_qos_overrides",
     "introspection_mode", "freespace_downsampling", "use_sim_time", "use_map_topic",
     "gui_publish_rate", "selective_resampling", "restore_defaults", "bond_heartbeat_period",
-    "initial_cov_xx", "initial_cov_yy", "initial_cov_aa", "receive_map_topic",
+    "receive_map_topic",
 )
 
 
@@ -129,6 +129,10 @@ class AmclParams(_Strict):
     # initial pose (used with set_initial_pose when the command line gives none)
     set_initial_pose: bool = False
     initial_pose: AmclInitialPose = Field(default_factory=AmclInitialPose)
+    # initial spread (ROS 1 amcl's names; nav2 fixes them at these values)
+    initial_cov_xx: float = Field(0.5**2, gt=0)
+    initial_cov_yy: float = Field(0.5**2, gt=0)
+    initial_cov_aa: float = Field((math.pi / 12.0) ** 2, gt=0)
     # input
     scan_topic: str | None = None  # nav2 default "scan"; None: fgloc's default (/scan)
     # fgloc's own
@@ -151,8 +155,8 @@ class AmclParams(_Strict):
 
     @property
     def initial_cov(self) -> tuple[float, float, float]:
-        """nav2's initial covariance for set_initial_pose: 0.5 m, 0.5 m, pi/12 rad standard deviations."""
-        return (0.5**2, 0.5**2, (math.pi / 12.0) ** 2)
+        """Variances of the initial Gaussian (nav2: 0.5 m, 0.5 m, pi/12 rad standard deviations)."""
+        return (self.initial_cov_xx, self.initial_cov_yy, self.initial_cov_aa)
 
 
 def _node_parameters(doc: dict[str, Any], path: Path) -> dict[str, Any]:
