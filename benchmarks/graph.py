@@ -1,0 +1,124 @@
+"""Factor-graph benchmark on the reserved seeds (never tune on these): registration back ends,
+map-based online / batch (ATE, success, per-scan latency, real-time factor), mapless drift, NEES.
+
+    .venv/bin/python benchmarks/graph.py [--seeds 1000-1009] [--routes loop,straight,curve] [--corrected-map]
+
+`--corrected-map` shifts the bundled map's origin by half a cell (-0.025, -0.025): the simulator
+puts walls lying on cell edges into the upper cell, a constant half-cell bias of every map-based
+method; this flag shows what the graph does on an unbiased map.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fgloc.api import localize
+from fgloc.estimators import MethodOptions
+from fgloc.estimators.graph import load_config
+from fgloc.estimators.graph.mapbased import MapGraph
+from fgloc.eval import evaluate_trajectory
+from fgloc.io.mapfile import read_map
+from fgloc.match import BACKENDS, make_matcher, scan_points_in_base
+from fgloc.sim import simulate
+from fgloc.types import ScanRecord, SensorLog, interpolate_poses, planar_from_matrix, wrap_angle
+
+
+def seeds_of(text: str) -> list[int]:
+    a, _, b = text.partition("-")
+    return list(range(int(a), int(b or a) + 1))
+
+
+def nees(gt, traj) -> float:
+    truth = planar_from_matrix(interpolate_poses(gt.stamps_ns, gt.poses, traj.stamps_ns))
+    est = traj.planar
+    e = est - truth
+    e[:, 2] = wrap_angle(e[:, 2])
+    idx = [0, 1, 5]
+    cov = traj.covariance[:, idx][:, :, idx]
+    return float(np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)))
+
+
+def backends(sim, grid, n_scans: int = 150) -> None:
+    rng = np.random.default_rng(0)
+    scans = sim.scans[:: max(1, len(sim.scans) // n_scans)]
+    truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, [s.stamp_ns for s in scans]))
+    guesses = truth + np.column_stack([rng.normal(0, 0.05, (len(scans), 2)), rng.normal(0, 0.03, len(scans))])
+    for name in BACKENDS:
+        m = make_matcher(name, grid)
+        err, ms = [], []
+        for s, tr, g in zip(scans, truth, guesses):
+            pts = scan_points_in_base(s, sim.extrinsics["laser"], max_points=400)
+            t0 = time.perf_counter()
+            r = m.match(pts, g)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            err.append([np.hypot(*(r.pose[:2] - tr[:2])), abs(wrap_angle(r.pose[2] - tr[2]))])
+        err = np.array(err)
+        print(f"  backend {name:6s} pos RMSE {np.sqrt(np.mean(err[:, 0] ** 2)):.4f} m  yaw RMSE {np.degrees(np.sqrt(np.mean(err[:, 1] ** 2))):.3f} deg  "
+              f"median {np.median(ms):.2f} ms  p99 {np.percentile(ms, 99):.2f} ms")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", default="1000-1009")
+    ap.add_argument("--routes", default="loop,straight,curve")
+    ap.add_argument("--world", default="office")
+    ap.add_argument("--corrected-map", action="store_true")
+    ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for route in args.routes.split(","):
+            for seed in seeds_of(args.seeds):
+                sim = simulate(Path(tmp) / f"{route}-{seed}", world=args.world, route=route, seed=seed)
+                grid = read_map(sim.map_yaml)
+                if args.corrected_map:
+                    grid.origin = (grid.origin[0] - 0.5 * grid.resolution, grid.origin[1] - 0.5 * grid.resolution, grid.origin[2])
+                if args.backends and route == "loop" and seed == seeds_of(args.seeds)[0]:
+                    backends(sim, grid)
+                log = SensorLog("sim", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
+                maplog = SensorLog("sim", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
+                start = tuple(sim.truth["start_pose_map"])
+                # online, timed per scan update (the odometry feeds are ~20 us each)
+                est = MapGraph(grid, sim.extrinsics, load_config(None).graph, initial_pose=start, mode="online")
+                scan_ms, estimates = [], []
+                t0 = time.perf_counter()
+                for rec in maplog.records():
+                    t1 = time.perf_counter()
+                    out = est.feed(rec)
+                    if out:
+                        scan_ms.append((time.perf_counter() - t1) * 1e3)
+                    estimates.extend(out)
+                estimates.extend(est.finish())
+                wall = time.perf_counter() - t0
+                from fgloc.estimators.base import _trajectory
+
+                traj = _trajectory(estimates)
+                ev = evaluate_trajectory(sim.groundtruth, traj)
+                t0 = time.perf_counter()
+                batch = localize(maplog, "fg", options=MethodOptions(initial_pose=start, grid=grid, mode="batch"))
+                batch_s = time.perf_counter() - t0
+                evb = evaluate_trajectory(sim.groundtruth, batch.trajectory)
+                ml = localize(log, "fg")
+                evm = evaluate_trajectory(sim.groundtruth, ml.trajectory, align_start=True)
+                row = dict(
+                    route=route, seed=seed, ate=ev.ate.rmse, strict=ev.success["strict"].both, paper=ev.success["paper"].both,
+                    med_ms=float(np.median(scan_ms)), p99_ms=float(np.percentile(scan_ms, 99)), rtf=sim.truth["duration_s"] / wall,
+                    nees=nees(sim.groundtruth, traj), batch_ate=evb.ate.rmse, batch_s=batch_s, batch_nees=nees(sim.groundtruth, batch.trajectory),
+                    drift=float(evm.position_error_m[-1] / max(sim.truth["path_length_m"], 1e-9)),
+                )
+                rows.append(row)
+                print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+    for route in args.routes.split(","):
+        rs = [r for r in rows if r["route"] == route]
+        agg = {k: float(np.mean([r[k] for r in rs])) for k in rs[0] if k not in ("route", "seed")}
+        agg["p99_ms"] = float(np.max([r["p99_ms"] for r in rs]))
+        print(f"{route}: " + " ".join(f"{k}={v:.4g}" for k, v in agg.items()))
+
+
+if __name__ == "__main__":
+    main()
