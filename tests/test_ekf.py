@@ -248,3 +248,18 @@ def test_cli_bad_config_is_one_line_error(tmp_path):
     assert_one_line_error(res, cfg)
     assert "odom0_confg" in res.stderr
     assert not out.exists()
+
+
+def test_dump_config_round_trips_the_defaults(tmp_path):
+    from conftest import run_cli
+
+    from fgloc.estimators.ekf import load_config
+
+    res = run_cli("dump-config", "--method", "ekf")
+    assert res.code == 0, res.stderr
+    path = tmp_path / "ekf.yaml"
+    path.write_text(res.stdout)
+    back, default = load_config(path).to_dict(), load_config(None).to_dict()
+    for key in ("source", "layout"):
+        back.pop(key), default.pop(key)
+    assert back == default

@@ -50,19 +50,3 @@ def calibrate(
     for line in run.lines:
         print(line)
     print(f"wrote {out}" + (" (merged)" if update else ""))
-
-
-def _register_on_script_app() -> None:
-    """`python -m fgloc.cli.main` runs main.py as `__main__`, a second module object whose
-    `app` is not the `fgloc.cli.main.app` imported above: register there too. (Remove once
-    main.py's `__main__` block calls `fgloc.cli.main._console_entry` from the imported module.)"""
-    import sys
-
-    script = sys.modules.get("__main__")
-    spec = getattr(script, "__spec__", None)
-    other = getattr(script, "app", None)
-    if spec is not None and spec.name == "fgloc.cli.main" and other is not None and other is not app:
-        other.command()(calibrate)
-
-
-_register_on_script_app()

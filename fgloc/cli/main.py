@@ -406,4 +406,8 @@ def _console_entry() -> None:
 
 
 if __name__ == "__main__":
-    _console_entry()
+    # `python -m fgloc.cli.main`: run the imported module's app, on which the command modules
+    # register, not this __main__ copy of it
+    from fgloc.cli.main import _console_entry as entry
+
+    entry()

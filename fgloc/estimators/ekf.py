@@ -667,6 +667,35 @@ def load_config(path: Path | None) -> RlParams:
     return planar_defaults() if path is None else load_rl_params(path)
 
 
+def dump_default_config() -> str:
+    """The planar defaults as a robot_localization parameter file (ROS 2 layout), which
+    `load_config` reads back to the same parameters."""
+    import yaml
+
+    cfg = planar_defaults()
+    params: dict = {"frequency": cfg.frequency, "two_d_mode": cfg.two_d_mode, "map_frame": cfg.map_frame,
+                    "odom_frame": cfg.odom_frame, "base_link_frame": cfg.base_link_frame, "world_frame": cfg.world}
+    if cfg.sensor_timeout is not None:
+        params["sensor_timeout"] = cfg.sensor_timeout
+    for name, sensor in (("odom0", cfg.odom), ("imu0", cfg.imu)):
+        if sensor is None:
+            continue
+        params[name] = sensor.topic
+        params[f"{name}_config"] = [bool(b) for b in sensor.config]
+        params[f"{name}_differential"] = sensor.differential
+        params[f"{name}_relative"] = sensor.relative
+        for key in ("pose", "twist") + (("linear_acceleration",) if sensor.kind == "imu" else ()):
+            value = getattr(sensor, f"{key}_rejection_threshold")
+            if math.isfinite(value):
+                params[f"{name}_{key}_rejection_threshold"] = value
+        if sensor.kind == "imu":
+            params[f"{name}_remove_gravitational_acceleration"] = sensor.remove_gravitational_acceleration
+    params["process_noise_covariance"] = [float(v) for v in cfg.process_noise_covariance.reshape(-1)]
+    params["initial_estimate_covariance"] = [float(v) for v in cfg.initial_estimate_covariance.reshape(-1)]
+    header = "# fgloc EKF defaults as a robot_localization parameter file (fgloc dump-config --method ekf)\n"
+    return header + yaml.safe_dump({"ekf_filter_node": {"ros__parameters": params}}, sort_keys=False, width=200)
+
+
 def config_input(cfg: RlParams):
     from fgloc.config import InputConfig
 
