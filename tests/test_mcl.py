@@ -386,3 +386,13 @@ def test_cli_bad_amcl_config_is_one_line(office_short_runs, tmp_path):
                   "--initial-pose", 1, 5, 0, "--config", cfg, "--out", tmp_path / "e.tum")
     assert_one_line_error(res, cfg)
     assert not (tmp_path / "e.tum").exists()
+
+
+def test_paper_variant_ekf_motion_input(office_short_runs):
+    """odom_source: ekf (the paper's MCL): the EKF of odometry + IMU drives the particles."""
+    sim = office_short_runs["curve"]
+    result, ev = _run(sim, {"odom_source": "ekf", "update_min_d": 0.1, "update_min_a": 0.1,
+                            "initial_cov_xx": 0.01, "initial_cov_yy": 0.01, "initial_cov_aa": 0.0027})
+    assert len(result.trajectory) == len(sim.scans)
+    assert ev.ate.rmse < 0.08
+    assert ev.success["paper"].heading >= 0.97

@@ -86,6 +86,7 @@ class MonteCarloLocalization(Estimator):
         initial_pose: tuple[float, float, float] | None = None,
         global_start: bool = False,
         seed: int | None = None,
+        motion_poses: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> None:
         if initial_pose is None and not global_start:
             raise ConfigError("mcl needs a start: --initial-pose X Y YAW, --global, or set_initial_pose in the AMCL config")
@@ -101,6 +102,7 @@ class MonteCarloLocalization(Estimator):
         if not len(self._free_cells):
             raise DataError("the map has no free cells")
         self._odom = OdometryBuffer()
+        self._motion_poses = motion_poses  # odometry stamp -> (position, quaternion) replacing the odometry's
         self._pending: deque[ScanRecord] = deque()
         self.initial_pose = initial_pose
         self.global_start = global_start
@@ -134,7 +136,12 @@ class MonteCarloLocalization(Estimator):
 
     def feed(self, record: Record) -> list[Estimate]:
         if isinstance(record, OdomRecord):
-            self._odom.add(record.stamp_ns, record.position, record.orientation)
+            if self._motion_poses is not None:
+                if record.stamp_ns not in self._motion_poses:
+                    return []
+                self._odom.add(record.stamp_ns, *self._motion_poses[record.stamp_ns])
+            else:
+                self._odom.add(record.stamp_ns, record.position, record.orientation)
         elif isinstance(record, ScanRecord):
             self._pending.append(record)
         else:
@@ -301,17 +308,30 @@ def build(sensor_log, cfg: AmclParams, options) -> MonteCarloLocalization:
     initial = options.initial_pose
     if initial is None and not options.global_start and cfg.set_initial_pose:
         initial = (cfg.initial_pose.x, cfg.initial_pose.y, cfg.initial_pose.yaw)
-    if cfg.odom_source == "ekf":
-        sensor_log = _ekf_motion_log(sensor_log)
+    motion_poses = _ekf_motion_poses(sensor_log) if cfg.odom_source == "ekf" else None
     return MonteCarloLocalization(
-        options.grid, cfg, extrinsic=sensor_log.extrinsic, initial_pose=initial, global_start=options.global_start
+        options.grid, cfg, extrinsic=sensor_log.extrinsic, initial_pose=initial, global_start=options.global_start,
+        motion_poses=motion_poses,
     )
 
 
-def _ekf_motion_log(sensor_log):
-    """The paper's variant: the log with its odometry replaced by an EKF of odometry + IMU."""
-    try:
-        from fgloc.estimators import ekf  # noqa: F401
-    except ImportError as err:
-        raise ConfigError("odom_source: ekf needs the EKF (fgloc.estimators.ekf), which is not available") from err
-    raise ConfigError("odom_source: ekf is not wired to fgloc.estimators.ekf yet")
+def _ekf_motion_poses(sensor_log) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The paper's variant: the motion input is the EKF of odometry + IMU
+    (fgloc.estimators.ekf with its planar defaults), evaluated at each odometry stamp in the
+    odom frame. The EKF is causal, so this equals running it alongside the filter."""
+    import dataclasses
+
+    from fgloc.estimators import MethodOptions, run_estimator
+    from fgloc.estimators import ekf
+
+    if not sensor_log.imu:
+        log.warning("%s: odom_source ekf without IMU records: the EKF runs on odometry alone", sensor_log.source)
+    odom_only = dataclasses.replace(sensor_log, scans=[])
+    estimator = ekf.build(odom_only, ekf.load_config(None), MethodOptions())
+    traj = run_estimator(estimator, odom_only.records()).trajectory
+    from fgloc.types import quat_from_matrix
+
+    poses = {int(t): (T[:3, 3].copy(), quat_from_matrix(T)) for t, T in zip(traj.stamps_ns, traj.poses)}
+    if not poses:
+        raise DataError("odom_source ekf: the EKF gave no poses", sensor_log.source)
+    return poses
