@@ -19,7 +19,7 @@ What AMCL does, with its parameter names and defaults (`fgloc.estimators.amcl_pa
   particle set's covariance (x, y, yaw in the 6 x 6).
 
 The paper's variant (`odom_source: ekf`) uses an EKF of wheel odometry + IMU as the motion
-input instead of the raw odometry, when `fgloc.estimators.ekf` is available.
+input instead of the raw odometry (fgloc.estimators.ekf with its planar defaults).
 """
 
 from __future__ import annotations
