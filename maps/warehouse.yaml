@@ -2,8 +2,8 @@ image: warehouse.pgm
 mode: trinary
 resolution: 0.05
 origin:
-- -1.0
-- -1.0
+- -1.025
+- -1.025
 - 0.0
 negate: 0
 occupied_thresh: 0.65

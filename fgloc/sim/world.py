@@ -311,11 +311,16 @@ def get_world(name: str) -> World:
 
 
 def world_map(world: World, resolution: float = MAP_RESOLUTION_M, margin: float = MAP_MARGIN_M) -> OccupancyGrid:
-    """Rasterise the mapped geometry: walls and mapped polygons occupied, floor free, outside unknown."""
+    """Rasterise the mapped geometry: walls and mapped polygons occupied, floor free, outside unknown.
+
+    The grid is offset by half a cell so that cell centres, not cell edges, lie on the walls'
+    round coordinates: a wall is then drawn centred on its true line (with the edges on round
+    coordinates, a wall fills only the cell above / right of it and every map-based method sees
+    a constant 0.025 m bias)."""
     xmin, xmax, ymin, ymax = world.building
-    ox, oy = xmin - margin, ymin - margin
-    width = int(round((xmax - xmin + 2 * margin) / resolution))
-    height = int(round((ymax - ymin + 2 * margin) / resolution))
+    ox, oy = xmin - margin - resolution / 2, ymin - margin - resolution / 2
+    width = int(round((xmax - xmin + 2 * margin) / resolution)) + 1
+    height = int(round((ymax - ymin + 2 * margin) / resolution)) + 1
     cols, rows = np.meshgrid(np.arange(width), np.arange(height))
     cx = ox + (cols + 0.5) * resolution  # H x W cell centres
     cy = oy + (rows + 0.5) * resolution
@@ -331,7 +336,7 @@ def world_map(world: World, resolution: float = MAP_RESOLUTION_M, margin: float 
         r = np.floor((y0 + t * (y1 - y0) - oy) / resolution).astype(int)
         ok = (r >= 0) & (r < height) & (c >= 0) & (c < width)
         data[r[ok], c[ok]] = OCCUPIED
-    return OccupancyGrid(data, resolution, (round(ox, 6), round(oy, 6), 0.0))
+    return OccupancyGrid(data, resolution, (round(ox, 9), round(oy, 9), 0.0))
 
 
 def write_bundled_maps(out_dir: str | Path) -> list[Path]:
