@@ -21,12 +21,16 @@ $(STAMP): pyproject.toml | sysdeps
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
 
-# The demo run: office world, loop route, seed 0; localize, evaluate, then the HTML report.
+# The demo run: office world, loop route, seed 0; localize with the factor graph, evaluate it,
+# then every method side by side in the HTML report (start pose from the simulator's truth).
+START = $$($(PY) -c "import json; print(*json.load(open('$(DEMO)/sim/truth.json'))['start_pose_map'])")
 demo: $(STAMP)
 	$(VENV)/bin/fgloc simulate $(DEMO)/sim --world office --route loop --seed 0 --overwrite
-	$(VENV)/bin/fgloc localize $(DEMO)/sim/bag --method odom --out $(DEMO)/odom.tum --timing $(DEMO)/odom.timing.json
-	$(VENV)/bin/fgloc evaluate $(DEMO)/sim/groundtruth.tum $(DEMO)/odom.tum --align-start --json $(DEMO)/odom.eval.json
-	$(VENV)/bin/fgloc compare $(DEMO)/sim/bag --map $(DEMO)/sim/map.yaml --groundtruth $(DEMO)/sim/groundtruth.tum --methods odom --out report
+	$(VENV)/bin/fgloc localize $(DEMO)/sim/bag --method fg --map $(DEMO)/sim/map.yaml --initial-pose $(START) \
+	  --out $(DEMO)/fg.tum --timing $(DEMO)/fg.timing.json
+	$(VENV)/bin/fgloc evaluate $(DEMO)/sim/groundtruth.tum $(DEMO)/fg.tum --json $(DEMO)/fg.eval.json
+	$(VENV)/bin/fgloc compare $(DEMO)/sim/bag --map $(DEMO)/sim/map.yaml --groundtruth $(DEMO)/sim/groundtruth.tum \
+	  --initial-pose $(START) --methods odom,ekf,mcl,fg-online,fg-batch --out report
 
 test: $(STAMP)
 	$(PY) -m pytest -q -x --durations=10

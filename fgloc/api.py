@@ -17,9 +17,9 @@ from fgloc.io import read_log
 from fgloc.io.atomic import atomic_path
 from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import write_tum
-from fgloc.types import Record, SensorLog, Trajectory
+from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
-__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "load_sensor_log", "localize", "write_localization", "write_timing"]
+__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -88,14 +88,25 @@ def localize(
     estimator = module.build(sensor_log, config, options)
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
-    run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record)
+    cycle = ScanRecord if sensor_log.scans else OdomRecord
+    run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record, cycle_kind=cycle)
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log)
 
 
+def timing_document(run: RunResult) -> dict:
+    """TIMING.json: the runner's per-update timing, plus the method's own timings (keys of its
+    config-in-effect ending in `_ms`, e.g. MCL's per-filter-update figures)."""
+    doc = run.timing.to_dict()
+    own = {k: v for k, v in run.config.items() if k.endswith("_ms")}
+    if own:
+        doc["method"] = own
+    return doc
+
+
 def write_timing(run: RunResult, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(run.timing.to_dict(), indent=2) + "\n")
+        tmp.write_text(json.dumps(timing_document(run), indent=2) + "\n")
     return Path(path)
 
 
@@ -104,6 +115,19 @@ def write_localization(result: LocalizeResult, out: str | Path, timing: str | Pa
     write_tum(result.trajectory, out)
     if timing is not None:
         write_timing(result.run, timing)
+
+
+MODES = ("batch", "online")
+
+
+def parse_method_label(label: str) -> tuple[str, str | None]:
+    """'fg-batch' -> ('fg', 'batch'); 'mcl' -> ('mcl', None). ValueError for unknown names."""
+    name, _, mode = label.partition("-")
+    if mode and mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} in {label!r}; modes: {', '.join(MODES)}")
+    if name not in available_methods():
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+    return name, mode or None
 
 
 @dataclass(slots=True)
@@ -133,6 +157,7 @@ def compare(
     groundtruth: str | Path | None = None,
     relations: str | Path | None = None,
     initial_pose: tuple[float, float, float] | None = None,
+    global_start: bool = False,
     input_cfg: InputConfig | None = None,
     method_configs: Mapping[str, Any] | None = None,
     static_tf_words: Sequence[Sequence[str]] = (),
@@ -141,14 +166,18 @@ def compare(
     imu_topic: str | None = None,
 ) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
-    OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing)."""
+    OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing).
+
+    A method label is a method name, optionally with a mode: `fg-batch`, `fg-online`.
+    `method_configs` maps a method name to its parsed config (default: the method's defaults)."""
     from fgloc.eval import evaluate_relations, evaluate_trajectory
     from fgloc.eval.report import write_report
     from fgloc.io.mapfile import read_map
     from fgloc.io.relations import read_relations
     from fgloc.io.tum import read_tum
 
-    modules = {m: method_module(m) for m in methods}
+    labels = {label: parse_method_label(label) for label in methods}
+    modules = {label: method_module(name) for label, (name, _) in labels.items()}
     grid = read_map(map_yaml) if map_yaml is not None else None
     gt = read_tum(groundtruth) if groundtruth is not None else None
     rel = read_relations(relations) if relations is not None else None
@@ -157,17 +186,21 @@ def compare(
         bag, input_cfg=input_cfg, static_tf_words=static_tf_words,
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
     )
-    options = MethodOptions(initial_pose=initial_pose, grid=grid, map_path=None if map_yaml is None else Path(map_yaml))
     out_dir = Path(out_dir)
     estimates, drawn, evaluations, rel_evals, timings, configs = {}, {}, {}, {}, {}, {}
-    for method in methods:
-        result = localize(sensor_log, method, config=(method_configs or {}).get(method), options=options)
-        timings[method] = result.run.timing.to_dict()
+    for method, (name, mode) in labels.items():
+        uses_map = modules[method].MAP != "none" and grid is not None
+        options = MethodOptions(
+            initial_pose=initial_pose, global_start=global_start and uses_map, grid=grid if uses_map else None,
+            map_path=Path(map_yaml) if uses_map else None, mode=mode,
+        )
+        result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options)
+        timings[method] = timing_document(result.run)
         configs[method] = result.run.config
         write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
         # score what was written, so the report equals `fgloc evaluate` on the same files
         traj = estimates[method] = read_tum(out_dir / f"{method}.tum")
-        mapless = (modules[method].MAP == "none" or grid is None) and initial_pose is None
+        mapless = not uses_map and initial_pose is None
         drawn[method] = _align_to(gt, traj) if gt is not None and mapless else traj
         if gt is not None:
             evaluations[method] = evaluate_trajectory(gt, traj, align_start=mapless)

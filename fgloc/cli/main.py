@@ -240,7 +240,7 @@ def evaluate(
 def compare(
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN log."),
     out: Path = typer.Option(..., "--out", help="Report folder: index.html, summary.md, results.json, one TUM per method."),
-    methods: str = typer.Option("odom", help="Comma-separated methods to run."),
+    methods: str = typer.Option("odom", help="Comma-separated methods, e.g. odom,ekf,mcl,fg-online,fg-batch."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (drawn under the trajectories)."),
     groundtruth: Optional[Path] = typer.Option(None, help="Ground truth TUM."),
     relations: Optional[Path] = typer.Option(None, help="Freiburg .relations file."),
@@ -257,27 +257,28 @@ def compare(
     Example: fgloc compare out/bag --map out/map.yaml --groundtruth out/groundtruth.tum --out report
     """
     from fgloc import api
-    from fgloc.estimators import available_methods, method_module
+    from fgloc.estimators import method_module
 
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in available_methods()]
-    if not chosen or unknown:
-        raise click.UsageError(
-            f"--methods: {', '.join(unknown) or 'none given'} not available; choose from {', '.join(available_methods())}"
-        )
+    if not chosen:
+        raise click.UsageError("--methods: none given")
+    try:
+        labels = {label: api.parse_method_label(label) for label in chosen}
+    except ValueError as err:
+        raise click.UsageError(f"--methods: {err}") from err
     if groundtruth is not None and relations is not None:
         raise click.UsageError("give --groundtruth or --relations, not both")
-    if global_:
-        raise click.UsageError("--global is not supported by compare yet")
+    if global_ and initial_pose is not None:
+        raise click.UsageError("--global and --initial-pose exclude each other")
     for path, what in ((map_yaml, "map YAML"), (groundtruth, "ground truth"), (relations, "relations file")):
         if path is not None:
             _existing(path, what)
-    needs_map = [m for m in chosen if method_module(m).MAP == "required"]
+    needs_map = [label for label, (name, _) in labels.items() if method_module(name).MAP == "required"]
     if needs_map and map_yaml is None:
         raise click.UsageError(f"--methods {', '.join(needs_map)} need --map MAP.yaml")
     result = api.compare(
         bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
-        initial_pose=initial_pose, input_cfg=_config(config).input,
+        initial_pose=initial_pose, global_start=global_, input_cfg=_config(config).input,
         static_tf_words=[words.split() for words in static_tf or ()],
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
     )

@@ -176,11 +176,18 @@ def run_estimator(
     *,
     data_duration_s: float = 0.0,
     on_record: Callable[[Record], None] | None = None,
+    cycle_kind: type | None = None,
 ) -> RunResult:
-    """Feed `records` (time order) through `estimator`, timing each update in-process."""
+    """Feed `records` (time order) through `estimator`, timing it in-process.
+
+    An update is one cycle of the output-defining record kind (`cycle_kind`: ScanRecord when the
+    log has scans, OdomRecord otherwise): the time spent on that record plus on every record
+    fed since the previous one, so methods that work per odometry or IMU message and methods
+    that work per scan are timed alike. Without `cycle_kind` every fed record is an update."""
     timing = Timing(data_s=data_duration_s)
     estimates: list[Estimate] = []
     clock = time.perf_counter
+    pending = 0.0
     start = clock()
     for record in records:
         if on_record is not None:
@@ -189,8 +196,11 @@ def run_estimator(
             continue
         t0 = clock()
         out = estimator.feed(record)
-        timing.update_ms.append((clock() - t0) * 1e3)
+        pending += clock() - t0
         estimates.extend(out)
+        if cycle_kind is None or isinstance(record, cycle_kind):
+            timing.update_ms.append(pending * 1e3)
+            pending = 0.0
     estimates.extend(estimator.finish())
     timing.wall_s = clock() - start
     timing.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
