@@ -32,7 +32,7 @@ from fgloc.maps.slam.matcher import (
 from fgloc.maps.slam.raycast import occupancy_from_scans
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
-__all__ = ["MappingConfig", "MappingResult", "build_map", "map_bag"]
+__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement", "map_bag"]
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ def _scan_points(scan, extrinsic: np.ndarray, cfg: MappingConfig):
     a = scan.angles
     hit = scan.valid & (r >= cfg.min_range_m)
     rr = np.where(np.isfinite(r), r, 0.0)
-    rr = np.where(hit, rr, cfg.map_max_range_m)  # no-returns clear free space to the range cap
+    rr = np.where(hit, rr, 0.0)  # no-returns (81.9 m in the Freiburg logs) clear nothing
     pts_sensor = np.stack([rr * np.cos(a), rr * np.sin(a)], axis=1)
     use = hit & (rr <= cfg.max_range_m)
     ext = planar_from_matrix(extrinsic)
@@ -106,9 +106,12 @@ def build_map(
     sensor_log: SensorLog,
     config: MappingConfig | None = None,
     *,
+    initial_pose: Sequence[float] | None = None,
     on_progress: Callable[[int, int, int], None] | None = None,
 ) -> MappingResult:
-    """SLAM over the log's scans and odometry. `on_progress(done, total, loops)` is called per scan."""
+    """SLAM over the log's scans and odometry. The map frame is the odometry frame at the first
+    scan, or the frame in which that scan's base pose is `initial_pose` (x, y, yaw).
+    `on_progress(done, total, loops)` is called per scan."""
     cfg = config or MappingConfig()
     t_start = time.perf_counter()
     scans = [s for s in sensor_log.scans if len(s.ranges)]
@@ -147,7 +150,7 @@ def build_map(
     for i, scan in enumerate(scans):
         pts, pts_sensor, rr, hit = _scan_points(scan, extrinsic, cfg)
         if i == 0:
-            pose = odom_at_scan[0].copy()
+            pose = odom_at_scan[0].copy() if initial_pose is None else np.asarray(initial_pose, dtype=float)
         else:
             d_odom = relative(odom_at_scan[i - 1], odom_at_scan[i])
             pred = compose(front[i - 1], d_odom)
@@ -188,7 +191,7 @@ def build_map(
             ray_data.append((pts_sensor, rr, hit))
             lo = max(0, len(kf_front) - cfg.submap_keyframes)
             world = np.concatenate([_to_world(kf_front[j], kf_points[j]) for j in range(lo, len(kf_front))])
-            submap = Submap(voxel_downsample(world, cfg.voxel_m))
+            submap = Submap(voxel_downsample(world, cfg.voxel_m, centroid=True))
             submap_lik = None
             found = False
             if k > 0 and k % cfg.loop_every == 0:
@@ -282,6 +285,22 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
         graph.add_loop(j, k, relative(est[j], res.pose), robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k))
         found = True
     return found
+
+
+def map_agreement(built: OccupancyGrid, truth: OccupancyGrid, *, tolerance_cells: int = 1) -> float:
+    """Share of the built map's occupied cells whose centre lies within `tolerance_cells` cells
+    of an occupied cell of `truth` (both in the same frame)."""
+    from scipy import ndimage
+
+    occ = np.argwhere(built.occupied)  # n x 2 row, col
+    if not len(occ):
+        return 0.0
+    near = ndimage.binary_dilation(truth.occupied, iterations=tolerance_cells, structure=np.ones((3, 3), bool))
+    rc = truth.world_to_cell(built.cell_to_world(occ))
+    ok = truth.inside(rc)
+    hit = np.zeros(len(rc), bool)
+    hit[ok] = near[rc[ok, 0], rc[ok, 1]]
+    return float(hit.mean())
 
 
 def map_bag(

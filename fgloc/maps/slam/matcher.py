@@ -58,13 +58,16 @@ def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ np.array([[c, s], [-s, c]]) + pose[:2]
 
 
-def voxel_downsample(pts: np.ndarray, voxel_m: float) -> np.ndarray:
-    """One point (the first) per voxel_m square cell: m x 2."""
+def voxel_downsample(pts: np.ndarray, voxel_m: float, *, centroid: bool = False) -> np.ndarray:
+    """One point per voxel_m square cell (the first, or the centroid of the cell's points): m x 2."""
     if len(pts) == 0:
         return pts
     keys = np.floor(pts / voxel_m).astype(np.int64)
-    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
-    return pts[np.sort(first)]
+    _, first, inverse = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True, return_inverse=True)
+    if not centroid:
+        return pts[np.sort(first)]
+    count = np.bincount(inverse)
+    return np.stack([np.bincount(inverse, pts[:, 0]) / count, np.bincount(inverse, pts[:, 1]) / count], axis=1)
 
 
 # ---------------------------------------------------------------- submap with normals
@@ -73,7 +76,7 @@ class Submap:
     """World points (n x 2) with unit normals from the local line fit of their neighbours, in a
     KD-tree. Points without a clear line (isolated, or scattered) are dropped."""
 
-    def __init__(self, points: np.ndarray, *, neighbours: int = 7, normal_radius_m: float = 0.3) -> None:
+    def __init__(self, points: np.ndarray, *, neighbours: int = 10, normal_radius_m: float = 0.4, max_flatness: float = 0.25) -> None:
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if len(pts) >= neighbours:
             tree = cKDTree(pts)
@@ -95,7 +98,7 @@ class Submap:
             det = cxx * cyy - cxy**2
             lam_small = 0.5 * tr - np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
             lam_big = tr - lam_small
-            good = (count >= 3) & (lam_small < 0.1 * np.maximum(lam_big, 1e-12))
+            good = (count >= 4) & (lam_small < max_flatness * np.maximum(lam_big, 1e-12))
             pts, normals = pts[good], normals[good]
         else:
             normals = np.zeros((0, 2))
@@ -126,14 +129,18 @@ def icp_point_to_line(
     prior_sigma: np.ndarray | None = None,
     max_iterations: int = 20,
     max_correspondence_m: tuple[float, ...] = (0.5, 0.3, 0.2, 0.12),
-    huber_m: float = 0.03,
-    inlier_m: float = 0.08,
+    huber_m: float = 0.02,
+    inlier_m: float = 0.05,
     sigma_m: float = 0.03,
+    range_scale_m: float = 4.0,
 ) -> IcpResult:
     """Point-to-line ICP (Gauss-Newton, Huber weights) of `scan_pts` (n x 2, scan frame) against
     `submap`, from `initial` (world pose). `prior` with `prior_sigma` (3) adds a Gaussian prior
-    on the pose (the odometry prediction), which keeps corridors from sliding."""
+    on the pose (the odometry prediction), which keeps corridors from sliding. Range noise grows
+    with range: a point at range r has its Huber width, inlier gate and sigma scaled by
+    1 + r / `range_scale_m`."""
     pose = np.asarray(initial, dtype=float).copy()
+    scale_all = 1.0 + np.hypot(scan_pts[:, 0], scan_pts[:, 1]) / range_scale_m  # n
     if submap.tree is None or len(scan_pts) < 5:
         return IcpResult(pose, 0.0, np.inf, np.zeros((3, 3)), 0)
     p_info = None if prior is None else np.diag(1.0 / np.asarray(prior_sigma) ** 2)
@@ -153,8 +160,9 @@ def icp_point_to_line(
         r = np.sum(n * (w_pts - q), axis=1)  # m
         rp = w_pts - pose[:2]  # rotated scan points
         J = np.stack([n[:, 0], n[:, 1], n[:, 0] * -rp[:, 1] + n[:, 1] * rp[:, 0]], axis=1)  # m x 3
-        a = np.abs(r)
-        wgt = np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, 1e-12))
+        sc = scale_all[ok]
+        a = np.abs(r) / sc
+        wgt = np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, 1e-12)) / sc**2
         H_data = (J * wgt[:, None]).T @ J / sigma_m**2
         g = (J.T @ (wgt * r)) / sigma_m**2
         H = H_data.copy()
@@ -172,10 +180,10 @@ def icp_point_to_line(
         if stage == len(max_correspondence_m) - 1 and np.abs(dx[:2]).max() < 1e-4 and abs(dx[2]) < 1e-4:
             break
     world = transform_points(pose, scan_pts)
-    dist, idx = submap.tree.query(world, distance_upper_bound=inlier_m * 2)
-    ok = np.isfinite(dist)
+    dist, idx = submap.tree.query(world, distance_upper_bound=3 * inlier_m * scale_all.max())
+    ok = np.isfinite(dist) & (dist < 3 * inlier_m * scale_all)
     if ok.any():
-        r = np.abs(np.sum(submap.normals[idx[ok]] * (world[ok] - submap.points[idx[ok]]), axis=1))
+        r = np.abs(np.sum(submap.normals[idx[ok]] * (world[ok] - submap.points[idx[ok]]), axis=1)) / scale_all[ok]
         inl = r < inlier_m
         ratio = float(inl.sum()) / len(scan_pts)
         rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else np.inf
