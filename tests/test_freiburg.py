@@ -94,7 +94,8 @@ def test_cli_localize_and_evaluate_relations(tmp_path):
     import json
 
     timing = json.loads((tmp_path / "timing.json").read_text())
-    assert timing["updates"] > 1988 and timing["median_update_ms"] > 0 and timing["wall_s"] > 0
+    assert timing["updates"] == 1988  # one update per scan cycle
+    assert timing["median_update_ms"] > 0 and timing["wall_s"] > 0
     res = run_cli("evaluate", "--relations", bag.with_name("mit-csail.relations"), est, "--json", tmp_path / "rel.json")
     assert res.code == 0, res.stderr
     doc = json.loads((tmp_path / "rel.json").read_text())
