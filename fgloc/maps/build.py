@@ -160,6 +160,13 @@ def build_map(
                 sig = np.array([cfg.odom_prior_xy[0] + cfg.odom_prior_xy[1] * dist] * 2
                                + [cfg.odom_prior_yaw[0] + cfg.odom_prior_yaw[1] * abs(d_odom[2])])
                 res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
+                if i >= 2:  # odometry can stall and then jump: also try the constant-velocity seed
+                    cv = compose(front[i - 1], relative(front[i - 2], front[i - 1]))
+                    gap = relative(pred, cv)
+                    if np.hypot(gap[0], gap[1]) > 0.05 or abs(gap[2]) > np.radians(3.0):
+                        alt = icp_point_to_line(submap, pts, cv, prior=cv, prior_sigma=sig)
+                        if alt.inlier_ratio > res.inlier_ratio + 0.02:
+                            res = alt
                 if res.inlier_ratio < cfg.recover_below_inliers:  # odometry glitch or fast turn: search wider
                     if submap_lik is None:
                         submap_lik = LikelihoodGrid(submap.points, margin_m=cfg.recover_window_m + 1.0)

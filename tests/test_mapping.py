@@ -1,0 +1,131 @@
+"""Mapping: the grid written loads with its origin and resolution, a simulated loop matches the
+true map, the mit-csail relations error stays below a measured bound, the CLI writes map + TUM,
+bad input is a one-line error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import assert_one_line_error, data_file, run_cli
+from fgloc.eval import evaluate_relations, evaluate_trajectory
+from fgloc.io import read_log
+from fgloc.io.mapfile import read_map, write_map
+from fgloc.io.relations import read_relations
+from fgloc.io.tum import read_tum
+from fgloc.maps.build import MappingConfig, build_map, map_agreement
+from fgloc.maps.grid import OccupancyGrid
+from fgloc.maps.slam.matcher import Submap, compose, icp_point_to_line, relative
+from fgloc.maps.slam.raycast import occupancy_from_scans
+from fgloc.types import interpolate_poses, planar_from_matrix
+
+MIT = ("freiburg-mit-csail", "mit-csail.sort.bag")
+
+
+def test_icp_recovers_a_known_offset():
+    rng = np.random.default_rng(0)
+    wall = np.concatenate([
+        np.stack([np.linspace(-3, 3, 200), np.full(200, 2.0)], 1),
+        np.stack([np.full(150, 3.0), np.linspace(-2, 2, 150)], 1),
+        np.stack([np.linspace(-3, 3, 200), np.full(200, -2.0)], 1),
+    ])
+    true = np.array([0.12, -0.07, np.radians(4.0)])
+    scan = compose(np.zeros(3), np.zeros(3))  # identity
+    c, s = np.cos(true[2]), np.sin(true[2])
+    pts = (wall - true[:2]) @ np.array([[c, -s], [s, c]])  # world -> scan frame
+    pts += rng.normal(0, 0.005, pts.shape)
+    res = icp_point_to_line(Submap(wall), pts, scan)
+    assert np.abs(res.pose[:2] - true[:2]).max() < 0.01
+    assert abs(res.pose[2] - true[2]) < np.radians(0.3)
+    assert res.inlier_ratio > 0.9
+
+
+def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
+    angles = np.linspace(-0.5, 0.5, 50)
+    rng_m = 2.0 / np.cos(angles)  # a wall at x = 2 seen from the origin
+    pts = np.stack([rng_m * np.cos(angles), rng_m * np.sin(angles)], 1)
+    grid = occupancy_from_scans(np.array([[0.0, 0.0, 0.0]]), [(pts, rng_m, np.ones(50, bool))], resolution=0.05)
+    assert grid.value_at(np.array([[2.01, 0.0]]))[0] == 100
+    assert grid.value_at(np.array([[1.0, 0.0]]))[0] == 0
+    assert grid.value_at(np.array([[-0.5, 0.0]]))[0] == -1
+    path = write_map(grid, tmp_path / "m.yaml")
+    back = read_map(path)
+    assert back.resolution == pytest.approx(0.05)
+    assert back.origin == pytest.approx(grid.origin)
+    np.testing.assert_array_equal(back.occupied, grid.occupied)
+
+
+@pytest.fixture(scope="module")
+def office_map(tmp_path_factory):
+    from fgloc.sim import simulate
+
+    sim = simulate(tmp_path_factory.mktemp("map") / "office", world="office", route="loop", seed=0)
+    log = read_log(sim.bag, require=("odom", "scan"))
+    gt = sim.groundtruth
+    start = planar_from_matrix(interpolate_poses(gt.stamps_ns, gt.poses, [log.scans[0].stamp_ns])[0])
+    return sim, build_map(log, initial_pose=start)
+
+
+def test_simulated_office_loop_matches_the_true_map(office_map):
+    sim, result = office_map
+    truth = read_map(sim.map_yaml)
+    # measured: 0.49 of the occupied cells within one cell of a true wall (0.58 within two)
+    assert map_agreement(result.grid, truth) >= 0.42
+    ev = evaluate_trajectory(sim.groundtruth, result.trajectory)
+    # measured: ATE mean 0.10 m, the front end alone 0.88 m
+    assert ev.ate.mean < 0.18
+    assert result.n_loop_closures > 0
+    assert len(result.trajectory) == len(sim.scans)
+
+
+def test_mit_csail_relations_error_bound():
+    log = read_log(data_file(*MIT), require=("odom", "scan"))
+    result = build_map(log)
+    ev = evaluate_relations(read_relations(data_file("freiburg-mit-csail", "mit-csail.relations")), result.trajectory)
+    assert ev.matched == ev.total
+    # measured: see benchmarks/mapping.py (raw odometry: 1.68 m / 5.07 deg)
+    assert ev.translation.mean < MIT_BOUND_M
+    assert ev.rotation_deg.mean < MIT_BOUND_DEG
+
+
+MIT_BOUND_M = 0.05
+MIT_BOUND_DEG = 0.8
+
+
+def test_cli_writes_map_and_trajectory(tmp_path, office_map):
+    sim, _ = office_map
+    out, tum = tmp_path / "maps" / "office.yaml", tmp_path / "slam.tum"
+    result = run_cli("map", sim.bag, "--out", out, "--trajectory", tum)
+    assert result.code == 0, result.stderr
+    assert "loop closures" in result.stdout
+    grid = read_map(out)
+    assert isinstance(grid, OccupancyGrid) and grid.resolution == pytest.approx(0.05)
+    assert out.with_suffix(".pgm").exists()
+    traj = read_tum(tum)
+    assert len(traj) == len(sim.scans)
+
+
+def test_cli_missing_bag(tmp_path):
+    out = tmp_path / "m.yaml"
+    result = run_cli("map", tmp_path / "nope.bag", "--out", out)
+    assert_one_line_error(result, tmp_path / "nope.bag")
+    assert not out.exists() and not out.with_suffix(".pgm").exists()
+
+
+def test_cli_not_a_bag(tmp_path):
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(b"not a bag at all")
+    out = tmp_path / "m.yaml"
+    result = run_cli("map", bad, "--out", out)
+    assert_one_line_error(result, bad)
+    assert not out.exists()
+
+
+def test_no_loop_closures_still_maps():
+    from fgloc.types import SensorLog
+
+    log = read_log(data_file(*MIT), require=("odom", "scan"))
+    short = SensorLog(source=log.source, odom=log.odom[:80], scans=log.scans[:60], extrinsics=log.extrinsics)
+    result = build_map(short)
+    assert result.n_loop_closures == 0
+    assert result.grid.occupied.sum() > 100
