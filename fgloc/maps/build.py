@@ -64,6 +64,7 @@ class MappingConfig(BaseModel):
     loop_window_deg: tuple[float, float, float] = (8.0, 0.2, 30.0)  # the same for the yaw window
     loop_submap_keyframes: int = 10  # a candidate's submap spans its +- n keyframes
     loop_candidates: int = 2  # at most this many candidates per search
+    loop_recent_keyframes: int = 10  # within this many keyframes of the last loop closure the windows stay at their minimum
     loop_min_score: float = 0.45  # correlative score (mean likelihood) to refine a candidate
     loop_min_inliers: float = 0.65  # verified: share of scan points on the submap after ICP
     loop_max_rms_m: float = 0.035  # verified: RMS point-to-line distance of the inliers
@@ -203,7 +204,7 @@ def build_map(
             found = False
             if k > 0 and k % cfg.loop_every == 0:
                 graph.update()
-                found = _search_loop(graph, k, kf_points, kf_path, cfg)
+                found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes)
             graph.update(full=found, extra_iterations=3 if found else 0)
             if found:
                 last_loop_kf = k
@@ -240,7 +241,8 @@ def _ramp(params: Sequence[float], x: float) -> float:
     return min(a + b * x, c)
 
 
-def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig) -> bool:
+def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig,
+                 *, recent_loop: bool = False) -> bool:
     """Place search for keyframe k: candidates near its current estimate, at least
     loop_min_path_m back along the path, searched within a radius and a correlative window
     that grow with the path travelled between them; verified by ICP before they enter."""
@@ -276,7 +278,7 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
         world = voxel_downsample(np.concatenate([_to_world(est[m], kf_points[m]) for m in members]), cfg.voxel_m)
         if len(world) < 50:
             continue
-        trav = float(between[j])
+        trav = 0.0 if recent_loop else float(between[j])  # just closed a loop: the estimate is good here
         lik = LikelihoodGrid(world, margin_m=_ramp(cfg.loop_window_m, trav) + 1.0)
         corr = correlative_search(
             lik, coarse_pts, est[k],
