@@ -141,6 +141,12 @@ class Estimator(ABC):
         """The parameters this run used, for reports."""
         return {}
 
+    def diagnostics(self) -> dict:
+        """What the report can show beyond the trajectory, JSON-ready or numpy arrays: e.g. MCL
+        particle snapshots, the factor graph's accepted / rejected scan matches. Keys are the
+        method's own; the report draws the ones it knows."""
+        return {}
+
 
 @dataclass(slots=True)
 class Timing:
@@ -168,6 +174,7 @@ class RunResult:
     trajectory: Trajectory
     timing: Timing
     config: dict
+    diagnostics: dict = field(default_factory=dict)
 
 
 def run_estimator(
@@ -204,7 +211,7 @@ def run_estimator(
     estimates.extend(estimator.finish())
     timing.wall_s = clock() - start
     timing.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return RunResult(_trajectory(estimates), timing, estimator.config_in_effect())
+    return RunResult(_trajectory(estimates), timing, estimator.config_in_effect(), estimator.diagnostics())
 
 
 def _trajectory(estimates: list[Estimate]) -> Trajectory:
