@@ -44,7 +44,8 @@ def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
     angles = np.linspace(-0.5, 0.5, 50)
     rng_m = 2.0 / np.cos(angles)  # a wall at x = 2 seen from the origin
     pts = np.stack([rng_m * np.cos(angles), rng_m * np.sin(angles)], 1)
-    grid = occupancy_from_scans(np.array([[0.0, 0.0, 0.0]]), [(pts, rng_m, np.ones(50, bool))], resolution=0.05)
+    scans = [(pts, rng_m, np.ones(50, bool))] * 5  # five looks: a single miss (p 0.4) is not yet "free"
+    grid = occupancy_from_scans(np.zeros((5, 3)), scans, resolution=0.05)
     assert grid.value_at(np.array([[2.01, 0.0]]))[0] == 100
     assert grid.value_at(np.array([[1.0, 0.0]]))[0] == 0
     assert grid.value_at(np.array([[-0.5, 0.0]]))[0] == -1
@@ -79,17 +80,21 @@ def test_simulated_office_loop_matches_the_true_map(office_map):
 
 
 def test_mit_csail_relations_error_bound():
+    """The first 1000 scans (210 s, with loop closures) keep the test short; the whole log is in
+    benchmarks/mapping.py (0.027 m / 0.35 deg)."""
     log = read_log(data_file(*MIT), require=("odom", "scan"))
+    log.scans = log.scans[:1000]
     result = build_map(log)
     ev = evaluate_relations(read_relations(data_file("freiburg-mit-csail", "mit-csail.relations")), result.trajectory)
-    assert ev.matched == ev.total
-    # measured: see benchmarks/mapping.py (raw odometry: 1.68 m / 5.07 deg)
+    assert ev.matched > 500
+    assert result.n_loop_closures > 20
+    # measured: 0.0263 m / 0.353 deg over 552 relations, 64 loop closures (raw odometry: 1.68 m / 5.07 deg)
     assert ev.translation.mean < MIT_BOUND_M
     assert ev.rotation_deg.mean < MIT_BOUND_DEG
 
 
-MIT_BOUND_M = 0.05
-MIT_BOUND_DEG = 0.8
+MIT_BOUND_M = 0.032
+MIT_BOUND_DEG = 0.45
 
 
 def test_cli_writes_map_and_trajectory(tmp_path, office_map):
