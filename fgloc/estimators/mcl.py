@@ -126,6 +126,9 @@ class MonteCarloLocalization(Estimator):
         self._cov6 = np.zeros((6, 6))
         self.filter_update_ms: list[float] = []
         self.particle_counts: list[int] = []
+        self.snapshot_every = 10  # filter updates between particle cloud snapshots (diagnostics())
+        self.snapshot_max_particles = 300  # particles kept per snapshot (an evenly strided subset)
+        self._snapshots: list[dict] = []
         if params.do_beamskip:
             log.warning("do_beamskip is not implemented; all sampled beams are used")
 
@@ -181,6 +184,7 @@ class MonteCarloLocalization(Estimator):
             self._pf_odom = pose
             resampled = self._update(scan, pose)
             self.filter_update_ms.append((time.perf_counter() - t0) * 1e3)
+            self._snapshot(scan.stamp_ns)
         else:
             delta = np.array([pose[0] - self._pf_odom[0], pose[1] - self._pf_odom[1], _angle_diff(pose[2], self._pf_odom[2])])
             p = self.params
@@ -190,6 +194,7 @@ class MonteCarloLocalization(Estimator):
                 self._pf_odom = pose
                 resampled = self._update(scan, pose)
                 self.filter_update_ms.append((time.perf_counter() - t0) * 1e3)
+                self._snapshot(scan.stamp_ns)
         if resampled or self._map_T_odom is None:
             mean = self.stats.best_mean
             self._map_T_odom = matrix_from_planar(*mean) @ np.linalg.inv(odom_T_base)
@@ -269,6 +274,26 @@ class MonteCarloLocalization(Estimator):
         self.weights = np.full(count, 1.0 / count)
         self.particle_counts.append(count)
         self.stats = cluster_stats(self.particles, self.weights)
+
+    def _snapshot(self, stamp_ns: int) -> None:
+        """Keep the particle cloud after every `snapshot_every`-th filter update (outside the
+        timed section; an evenly strided subset of at most `snapshot_max_particles`, with their weights)."""
+        if (len(self.filter_update_ms) - 1) % self.snapshot_every:
+            return
+        n = len(self.particles)
+        # an evenly strided subset: no draw from the filter's random stream
+        keep = slice(None) if n <= self.snapshot_max_particles else np.linspace(0, n - 1, self.snapshot_max_particles).astype(int)
+        cloud = self.particles[keep]  # k x 3
+        self._snapshots.append({
+            "stamp_ns": int(stamp_ns), "particles": n,
+            "x": cloud[:, 0].copy(), "y": cloud[:, 1].copy(), "yaw": cloud[:, 2].copy(),
+            "weight": self.weights[keep].copy(),
+        })
+
+    def diagnostics(self) -> dict:
+        """`particle_snapshots`: every `snapshot_every`-th filter update's cloud (stamp_ns, the
+        cloud's size, x / y / yaw / weight arrays of a subset)."""
+        return {"particle_snapshots": list(self._snapshots), "snapshot_every": self.snapshot_every}
 
     def config_in_effect(self) -> dict:
         ms = np.asarray(self.filter_update_ms) if self.filter_update_ms else np.zeros(1)
