@@ -56,3 +56,12 @@ def test_malformed_files_name_the_line(tmp_path, text, message):
     with pytest.raises(TrajectoryError, match=message) as err:
         read_tum(path)
     assert str(path) in str(err.value)
+
+
+def test_a_stale_covariance_file_is_removed(tmp_path):
+    stamps = np.arange(3) * 10**9
+    with_cov = Trajectory.from_planar(stamps, np.zeros((3, 3)), covariance=np.tile(np.eye(6), (3, 1, 1)))
+    write_tum(with_cov, tmp_path / "est.tum")
+    write_tum(Trajectory.from_planar(stamps[:2], np.zeros((2, 3))), tmp_path / "est.tum")
+    assert not (tmp_path / "est.cov.csv").exists()
+    assert read_tum(tmp_path / "est.tum").covariance is None

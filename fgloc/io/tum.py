@@ -113,8 +113,11 @@ def write_tum(trajectory: Trajectory, path: str | Path, *, write_cov: bool = Tru
     ]
     with atomic_path(path) as tmp:
         tmp.write_text("".join(lines))
-    if write_cov and trajectory.covariance is not None:
-        write_covariance(trajectory, cov_path_for(path))
+    if write_cov:
+        if trajectory.covariance is not None:
+            write_covariance(trajectory, cov_path_for(path))
+        elif cov_path_for(path).is_file():  # a previous run's covariance would be read with this TUM
+            cov_path_for(path).unlink()
     return path
 
 
