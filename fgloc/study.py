@@ -40,6 +40,7 @@ __all__ = [
     "run_specs",
     "study_seeds",
     "summarize",
+    "validate_variants",
     "wilson_interval",
 ]
 
@@ -398,6 +399,16 @@ def parse_overrides(words: Iterable[str]) -> tuple[tuple[str, Any], ...]:
             raise ValueError(f"override {word!r} is not KEY=VALUE")
         pairs.append((key.strip(), yaml.safe_load(value)))
     return tuple(pairs)
+
+
+def validate_variants(variants: Iterable[Variant]) -> None:
+    """Load every variant's config once here, so a bad key fails before any run (ConfigError,
+    ValueError for an unknown method label)."""
+    from fgloc import api
+
+    for variant in variants:
+        name, _ = api.parse_method_label(variant.method)
+        method_config(name, variant.overrides)
 
 
 def variants_from(labels: Iterable[str], overrides: Mapping[str, Sequence[tuple[str, Any]]] | None = None) -> tuple[Variant, ...]:
