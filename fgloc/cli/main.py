@@ -142,7 +142,7 @@ def localize(
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
     imu_topic: Optional[str] = typer.Option(None, help="Imu topic (default /imu)."),
     realtime: bool = typer.Option(False, help="Replay at the recorded rate (online mode)."),
-    rate: Optional[float] = typer.Option(None, help="Replay rate factor with --realtime."),
+    rate: Optional[float] = typer.Option(None, help="With --realtime: replay R times faster than recorded."),
     timing: Optional[Path] = typer.Option(None, "--timing", help="Write TIMING.json."),
 ) -> None:
     """Localize a recording with one method and write its trajectory as TUM.
@@ -162,9 +162,10 @@ def localize(
         raise click.UsageError(f"--method {method} needs --map MAP.yaml")
     if global_ and map_yaml is None:
         raise click.UsageError("--global needs --map MAP.yaml")
-    for flag, value in (("--realtime", realtime or None), ("--rate", rate)):
-        if value is not None:
-            raise click.UsageError(f"{flag} is not supported yet")
+    if rate is not None and not realtime:
+        raise click.UsageError("--rate needs --realtime (it scales the recorded rate)")
+    if rate is not None and not rate > 0:
+        raise click.UsageError(f"--rate must be positive, got {rate}")
     grid = None
     if map_yaml is not None:
         if module.MAP == "none":
@@ -194,9 +195,26 @@ def localize(
         initial_pose=initial_pose, global_start=global_, grid=grid, map_path=map_yaml,
         mode=None if mode is None else mode.value, calibration=calibration,
     )
-    with _progress(f"{method}", len(sensor_log.odom) + len(sensor_log.imu) + len(sensor_log.scans)) as tick:
-        result = api.localize(sensor_log, method, config=cfg, options=options, on_record=tick)
-    api.write_localization(result, out, timing)
+    if realtime:  # replay on the recorded schedule, live pose + latency, deadline misses
+        from fgloc.io.atomic import atomic_path
+        from fgloc.online import LivePrinter, localize_realtime
+
+        live = LivePrinter(method)
+        try:
+            result, replay_report = localize_realtime(sensor_log, method, config=cfg, options=options, rate=rate or 1.0, on_estimate=live)
+        finally:
+            live.close()
+        api.write_localization(result, out)
+        r = replay_report.to_dict()
+        if timing is not None:
+            with atomic_path(timing) as tmp:
+                tmp.write_text(json.dumps({**api.timing_document(result.run), "replay": r}, indent=2) + "\n")
+        print(f"{method}: replay at {rate or 1.0:g}x: {r['deadline_misses']} of {r['deadlines']} deadlines missed, "
+              f"latency median {r['latency_median_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms")
+    else:
+        with _progress(f"{method}", len(sensor_log.odom) + len(sensor_log.imu) + len(sensor_log.scans)) as tick:
+            result = api.localize(sensor_log, method, config=cfg, options=options, on_record=tick)
+        api.write_localization(result, out, timing)
     _print_warnings(sensor_log)
     t = result.run.timing.to_dict()
     print(f"{method}: {len(result.trajectory)} poses -> {out} (median update {t['median_update_ms']:.3f} ms, wall {t['wall_s']:.2f} s)")
