@@ -14,6 +14,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fgloc.errors import ConfigError
+from fgloc.io.safeyaml import load_yaml
 from fgloc.sim.config import SimConfig
 
 __all__ = ["FglocConfig", "InputConfig", "OdomConfig", "load_config"]
@@ -46,16 +47,7 @@ class FglocConfig(_Section):
 def load_config(path: str | Path) -> FglocConfig:
     """Read a YAML config (a subset of FglocConfig's sections)."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
-            raise ConfigError(f"config is over {MAX_CONFIG_BYTES} bytes", path)
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise ConfigError("config file not found", path) from err
-    except OSError as err:
-        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("config is not valid YAML", path) from err
+    doc = load_yaml(path, ConfigError, "config", max_bytes=MAX_CONFIG_BYTES)
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

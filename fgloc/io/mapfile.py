@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from fgloc.errors import MapError
+from fgloc.io.safeyaml import load_yaml
 from fgloc.maps.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = ["MAX_MAP_CELLS", "read_map", "read_pgm", "write_map", "write_pgm"]
@@ -37,6 +38,9 @@ def read_pgm(path: Path, *, max_cells: int = MAX_MAP_CELLS) -> np.ndarray:
     """Read a P2 (ASCII) or P5 (binary) PGM into an H x W array of shades in [0, 1]
     (top image row first)."""
     try:
+        size = path.stat().st_size
+        if size > max_cells * 8 + 65536:  # an ASCII raster needs at most ~7 bytes a cell
+            raise MapError(f"map image of {size} bytes is over the limit for {max_cells} cells", path)
         raw = path.read_bytes()
     except OSError as err:
         raise MapError(f"cannot read map image: {err.strerror}", path) from err
@@ -78,7 +82,12 @@ def read_pgm(path: Path, *, max_cells: int = MAX_MAP_CELLS) -> np.ndarray:
 
 def _read_image(path: Path, max_cells: int) -> tuple[np.ndarray, np.ndarray | None]:
     """Shades (H x W in [0, 1]) and, for images with alpha, the alpha channel in [0, 1]."""
-    if path.suffix.lower() in (".pgm", ".pnm") or path.read_bytes()[:2] in (b"P2", b"P5"):
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(2)
+    except OSError as err:
+        raise MapError(f"cannot read map image: {err.strerror}", path) from err
+    if path.suffix.lower() in (".pgm", ".pnm") or magic in (b"P2", b"P5"):
         return read_pgm(path, max_cells=max_cells), None
     try:
         from PIL import Image
@@ -118,16 +127,7 @@ def read_map(yaml_path: str | Path, *, allow_outside: bool = False, max_cells: i
     """Load a map_server map. The image must lie in the YAML's folder (or below it) unless
     `allow_outside` is set."""
     path = Path(yaml_path)
-    try:
-        if path.stat().st_size > MAX_YAML_BYTES:
-            raise MapError(f"map YAML is over {MAX_YAML_BYTES} bytes", path)
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise MapError("map YAML not found", path) from err
-    except OSError as err:
-        raise MapError(f"cannot read map YAML: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise MapError("map YAML is not valid YAML", path) from err
+    doc = load_yaml(path, MapError, "map YAML", max_bytes=MAX_YAML_BYTES)
     if not isinstance(doc, dict):
         raise MapError("map YAML must be a mapping of map_server fields", path)
     missing = [k for k in _REQUIRED if k not in doc]
@@ -155,7 +155,7 @@ def read_map(yaml_path: str | Path, *, allow_outside: bool = False, max_cells: i
     if mode not in _MODES:
         raise MapError(f"map mode must be one of {', '.join(_MODES)}, got {doc['mode']!r}", path)
     image = doc["image"]
-    if not isinstance(image, str) or not image:
+    if not isinstance(image, str) or not image or "\x00" in image or len(image) > 4096:
         raise MapError(f"map YAML field 'image' must be a file name, got {image!r}", path)
 
     image_path = Path(image)

@@ -29,6 +29,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+MAX_STAMP_S = 9_000_000_000  # int64 nanoseconds end at 9.22e9 s (year 2262)
+MAX_TEXT_BYTES = 512_000_000  # a TUM, covariance or relations file larger than this is refused
+
 
 def parse_stamp(text: str) -> int:
     """Decimal seconds ('976052857.337012', '1.5e9') to integer nanoseconds, exactly."""
@@ -38,6 +41,8 @@ def parse_stamp(text: str) -> int:
         raise ValueError(f"not a time stamp: {text!r}") from err
     if not value.is_finite():
         raise ValueError(f"not a finite time stamp: {text!r}")
+    if value.adjusted() > 9 or abs(value) >= MAX_STAMP_S:  # checked before scaling: '1e999999999'
+        raise ValueError(f"time stamp out of range (|t| < {MAX_STAMP_S} s): {text[:40]!r}")
     return int((value * 1_000_000_000).to_integral_value())
 
 
@@ -53,6 +58,8 @@ def data_lines(path: Path) -> list[tuple[int, list[str]]]:
     """(line number, fields) of the non-empty, non-comment lines of a text file (commas count
     as spaces); TrajectoryError naming the file when it cannot be read."""
     try:
+        if path.stat().st_size > MAX_TEXT_BYTES:
+            raise TrajectoryError(f"file is over {MAX_TEXT_BYTES} bytes", path)
         text = path.read_text()
     except FileNotFoundError as err:
         raise TrajectoryError("file not found", path) from err
@@ -82,8 +89,9 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
             raise TrajectoryError(f"line {number}: {err}", path) from err
         if not np.all(np.isfinite(row)):
             raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
-        if np.linalg.norm(row[3:]) < 1e-9:
-            raise TrajectoryError(f"line {number}: quaternion is zero", path)
+        norm = float(np.linalg.norm(row[3:]))
+        if not 1e-9 < norm < 1e9:
+            raise TrajectoryError(f"line {number}: quaternion is zero or not normalizable (norm {norm:.3g})", path)
         values.append(row)
     if not stamps:
         raise TrajectoryError("no poses in file", path)
@@ -154,6 +162,8 @@ def read_covariance(path: str | Path, stamps_ns: np.ndarray | None = None) -> np
             covs.append([float(v) for v in fields[1:]])
         except ValueError as err:
             raise TrajectoryError(f"line {number}: {err}", path) from err
+        if not np.all(np.isfinite(covs[-1])):
+            raise TrajectoryError(f"line {number}: covariance holds NaN or inf", path)
     cov = np.asarray(covs, dtype=float).reshape(-1, 6, 6)
     if stamps_ns is not None:
         index = {t: i for i, t in enumerate(stamps)}

@@ -1,0 +1,67 @@
+"""YAML from user files: safe loading only, with limits on size, aliases and nesting.
+
+`yaml.safe_load` builds no Python objects beyond plain data, but a small file can still expand
+(aliases of aliases: a "billion laughs" that validators then walk) or nest deep enough to
+overflow the recursion limit. `load_yaml` refuses both with the caller's error type.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fgloc.errors import FglocError
+
+__all__ = ["MAX_YAML_ALIASES", "MAX_YAML_BYTES", "MAX_YAML_DEPTH", "load_yaml"]
+
+MAX_YAML_BYTES = 1_000_000
+MAX_YAML_ALIASES = 100  # `*anchor` references; a parameter file needs a handful at most
+MAX_YAML_DEPTH = 64  # nesting of mappings and sequences
+
+
+def _check_events(text: str) -> None:
+    aliases = depth = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise ValueError(f"more than {MAX_YAML_ALIASES} aliases")
+        elif isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                raise ValueError(f"nested deeper than {MAX_YAML_DEPTH} levels")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+
+
+def load_yaml(path: str | Path, error: type[FglocError], what: str = "YAML file", *, max_bytes: int = MAX_YAML_BYTES) -> Any:
+    """The document in `path` (None for an empty file); `error(message, path)` when the file is
+    missing, unreadable, over `max_bytes`, not YAML, or over the alias or nesting limits."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise error(f"{what} is over {max_bytes} bytes", path)
+        with open(path, "rb") as fh:
+            text = fh.read(max_bytes + 1).decode("utf-8")
+    except FileNotFoundError as err:
+        raise error(f"{what} not found", path) from err
+    except IsADirectoryError as err:
+        raise error(f"{what} is a folder, not a file", path) from err
+    except OSError as err:
+        raise error(f"cannot read {what}: {err.strerror}", path) from err
+    except UnicodeDecodeError as err:
+        raise error(f"{what} is not UTF-8 text", path) from err
+    try:
+        _check_events(text)
+        return yaml.safe_load(text)
+    except (ValueError, OverflowError) as err:  # our limits, and bad timestamps and the like
+        raise error(f"{what} refused: {err}", path) from err
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise error(f"{what} is not valid YAML{where}", path) from err
+    except RecursionError as err:
+        raise error(f"{what} is nested too deeply", path) from err
