@@ -187,7 +187,7 @@ def compare(
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
     )
     out_dir = Path(out_dir)
-    estimates, drawn, evaluations, rel_evals, timings, configs = {}, {}, {}, {}, {}, {}
+    estimates, drawn, evaluations, rel_evals, timings, configs, diagnostics = {}, {}, {}, {}, {}, {}, {}
     for method, (name, mode) in labels.items():
         uses_map = modules[method].MAP != "none" and grid is not None
         options = MethodOptions(
@@ -197,6 +197,7 @@ def compare(
         result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options)
         timings[method] = timing_document(result.run)
         configs[method] = result.run.config
+        diagnostics[method] = result.run.diagnostics  # particle snapshots, scan matches: drawn in the report
         write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
         # score what was written, so the report equals `fgloc evaluate` on the same files
         traj = estimates[method] = read_tum(out_dir / f"{method}.tum")
@@ -217,5 +218,6 @@ def compare(
     index = write_report(
         out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
         title=f"fgloc comparison: {Path(bag).name}", config=config_doc, timings=timings, relations=rel_evals or None,
+        diagnostics=diagnostics,
     )
     return CompareResult(index, sensor_log)

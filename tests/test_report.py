@@ -21,6 +21,9 @@ S = 1_000_000_000
 class _MetricsTable(HTMLParser):
     def __init__(self) -> None:
         super().__init__()
+        self.numbers: list[tuple[str, int, float, list[str]]] = []  # data-path, decimals, scale, text
+        self.number: list[str] | None = None
+        self.ids: set[str] = set()
         self.inside = False
         self.rows: list[list[str]] = []
         self.cell: list[str] | None = None
@@ -28,6 +31,11 @@ class _MetricsTable(HTMLParser):
 
     def handle_starttag(self, tag, attrs):
         attrs = dict(attrs)
+        if "id" in attrs:
+            self.ids.add(attrs["id"])
+        if "data-path" in attrs:
+            self.number = []
+            self.numbers.append((attrs["data-path"], int(attrs["data-decimals"]), float(attrs["data-scale"]), self.number))
         if tag == "table" and attrs.get("id") == "metrics":
             self.inside = True
         elif self.inside and tag == "tr":
@@ -39,6 +47,8 @@ class _MetricsTable(HTMLParser):
             self.images += 1
 
     def handle_endtag(self, tag):
+        if tag in ("td", "span"):
+            self.number = None
         if tag == "table":
             self.inside = False
         elif self.inside and tag in ("td", "th") and self.cell is not None:
@@ -46,6 +56,8 @@ class _MetricsTable(HTMLParser):
             self.cell = None
 
     def handle_data(self, data):
+        if self.number is not None:
+            self.number.append(data)
         if self.cell is not None:
             self.cell.append(data)
 
@@ -73,7 +85,7 @@ def test_report_html_table_equals_json(tmp_path):
     results = json.loads((tmp_path / "rep" / "results.json").read_text())
     parser = _MetricsTable()
     parser.feed(index.read_text())
-    assert parser.images == 3
+    assert parser.images == 4  # trajectories, error vs time, error vs distance, CDFs (no covariance here)
     header, *rows = parser.rows
     assert header[0] == "method" and len(rows) == 2
     checked = 0
@@ -95,7 +107,33 @@ def test_report_html_table_equals_json(tmp_path):
     assert "min_particles" in index.read_text()
     assert results["versions"]["numpy"] == np.__version__
     assert not list((tmp_path / "rep").glob(".*tmp"))
+    # every tagged number of the page (headline, side-by-side table, agreement, health) is a results.json number
+    assert_numbers_equal_json(parser, results)
+    assert {"headline", "paper-table", "agreement-position_rms_m", "health", "fig-error-distance"} <= parser.ids
+    assert results["headline"]["best"] == "fg-batch"
+    ratio = results["headline"]["ratio_to_best"]["ekf"]
+    assert ratio == pytest.approx(results["evaluations"]["ekf"]["ate_m"]["rmse"] / results["evaluations"]["fg-batch"]["ate_m"]["rmse"])
+    assert ratio > 2.0
+    # the two noisy estimates are about sqrt(0.06^2 + 0.02^2) * sqrt(2) apart in position
+    apart = results["agreement"]["ekf"]["fg-batch"]["position_rms_m"]
+    assert apart == pytest.approx(np.hypot(0.06, 0.02) * np.sqrt(2), rel=0.15)
+    assert results["agreement"]["ekf"]["fg-batch"]["common"] == 400
 
+
+def assert_numbers_equal_json(parser: _MetricsTable, results: dict) -> None:
+    checked = 0
+    for path, decimals, scale, text in parser.numbers:
+        cell = "".join(text).strip()
+        try:
+            value = lookup(results, path)
+        except (KeyError, IndexError):
+            value = None  # e.g. a timing figure the run did not give
+        if value is None:
+            assert cell == "n/a", path
+            continue
+        assert float(cell) == pytest.approx(value * scale, abs=0.5 * 10 ** -decimals + 1e-12), path
+        checked += 1
+    assert checked > 0
 
 def test_report_without_groundtruth_still_draws(tmp_path):
     _, estimates, _ = _case()
@@ -106,6 +144,41 @@ def test_report_without_groundtruth_still_draws(tmp_path):
     assert parser.images == 1 and parser.rows == []
     results = json.loads((tmp_path / "r" / "results.json").read_text())
     assert results["evaluations"] == {} and results["estimates"]["ekf"]["poses"] == 400
+    # without ground truth the first screen compares the methods with each other
+    assert results["headline"] is None and "agreement" in parser.ids and "headline" in parser.ids
+    assert "how far the methods are apart" in index.read_text()
+    assert_numbers_equal_json(parser, results)
+    assert results["agreement"]["fg-batch"]["ekf"]["position_rms_m"] > 0.05
+
+
+def test_report_draws_particles_and_scan_matches(tmp_path):
+    gt, estimates, grid = _case()
+    t = estimates["ekf"].stamps_ns
+    cov = np.zeros((len(t), 6, 6))
+    cov[:, 0, 0], cov[:, 1, 1], cov[:, 5, 5] = 1e-4, 4e-4, 1e-3
+    estimates["fg-online"] = Trajectory(t, estimates["fg-batch"].poses, cov)
+    rng = np.random.default_rng(1)
+    snapshots = [{"stamp_ns": int(t[i]), "particles": 500, "x": gt.planar[i, 0] + rng.normal(0, 0.1, 200),
+                  "y": gt.planar[i, 1] + rng.normal(0, 0.1, 200), "yaw": rng.normal(0, 0.1, 200),
+                  "weight": np.full(200, 1 / 200)} for i in range(0, 400, 40)]
+    accepted = np.arange(400) % 7 != 0
+    matches = [{"stamp_ns": int(t[i]), "x": gt.planar[i, 0], "y": gt.planar[i, 1], "yaw": gt.planar[i, 2],
+                "accepted": bool(accepted[i]), "reason": None if accepted[i] else ("fitness" if i % 2 else "degenerate"),
+                "fitness": 0.9 if accepted[i] else 0.2} for i in range(400)]
+    evaluations = {name: evaluate_trajectory(gt, est) for name, est in estimates.items()}
+    index = write_report(tmp_path / "d", groundtruth=gt, estimates=estimates, evaluations=evaluations, grid=grid,
+                         title="diagnostics", config={"methods": {"ekf": {"method": "ekf"}}}, timings=None,
+                         diagnostics={"ekf": {"particle_snapshots": snapshots}, "fg-online": {"scan_matches": matches}})
+    parser = _MetricsTable()
+    parser.feed(index.read_text())
+    assert {"fig-particles-ekf", "fig-matches-fg-online", "fig-covariance"} <= parser.ids
+    results = json.loads((tmp_path / "d" / "results.json").read_text())
+    summary = results["diagnostics"]["fg-online"]["scan_matches"]
+    assert summary["accepted"] == int(accepted.sum()) and summary["rejected"] == 400 - int(accepted.sum())
+    assert sum(summary["rejected_by_reason"].values()) == summary["rejected"]
+    assert results["diagnostics"]["ekf"]["particle_snapshots"] == 10
+    assert "scan matches accepted" in index.read_text()
+    assert_numbers_equal_json(parser, results)
 
 
 def test_trajectory_plot_draws_grid_at_its_origin_and_resolution():

@@ -19,28 +19,41 @@ from typing import Any, Mapping
 import numpy as np
 
 import fgloc
-from fgloc.eval.metrics import TrajectoryEvaluation
-from fgloc.eval.plot import _pyplot, figure_png, plot_error_cdf, plot_errors_over_time, plot_trajectories
+from fgloc.eval.agreement import pairwise_agreement
+from fgloc.eval.metrics import BOUNDS, TrajectoryEvaluation
+from fgloc.eval.plot import (
+    _pyplot, figure_png, method_colours, plot_covariance_ellipses, plot_error_cdf, plot_errors_over_distance,
+    plot_errors_over_time, plot_particle_snapshot, plot_scan_matches, plot_trajectories,
+)
 from fgloc.eval.relations import RelationsEvaluation
-from fgloc.eval.table import comparison_rows, display_number, format_comparison_table
+from fgloc.eval.table import PAPER_COLUMNS, comparison_rows, display_number, format_comparison_table, lookup
 from fgloc.io.atomic import atomic_path
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import Trajectory
 
-__all__ = ["versions", "write_report"]
+__all__ = ["headline", "scan_matches_of", "versions", "write_report"]
 
 log = logging.getLogger(__name__)
 
 _CSS = """
-body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 1200px;
-       color: #222; line-height: 1.45; padding: 0 1em; }
-h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.2em; margin-top: 1.8em; border-bottom: 1px solid #ddd; }
-table { border-collapse: collapse; font-size: 0.9em; margin: 0.8em 0; }
-th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; } th { background: #f3f3f3; }
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 1.5em auto; max-width: 1250px;
+       color: #222; line-height: 1.45; padding: 0 1em; background: #fff; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.25em; margin-top: 1.8em; border-bottom: 1px solid #ddd; }
+h3 { font-size: 1.02em; margin: 1.2em 0 0.3em; }
+table { border-collapse: collapse; font-size: 0.88em; margin: 0.6em 0; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.55em; } th { background: #f3f3f3; font-weight: 600; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
+tr.best td { background: #eef8ee; font-weight: 600; }
 img { max-width: 100%; border: 1px solid #eee; }
-pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.85em; }
+pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.8em; max-height: 30em; }
 .meta { color: #555; font-size: 0.9em; }
+.headline { background: #f4f8fc; border: 1px solid #c9d9ea; border-radius: 6px; padding: 0.8em 1.2em; margin: 1em 0; }
+.headline .big { font-size: 1.35em; font-weight: 600; margin: 0 0 0.3em; }
+.headline ul { margin: 0.3em 0; padding-left: 1.3em; }
+.warn { color: #a33; }
+nav a { margin-right: 1em; font-size: 0.9em; }
+details { margin: 0.4em 0; } summary { cursor: pointer; font-weight: 600; }
+.grid2 { display: grid; grid-template-columns: 1fr 1fr; gap: 1em; align-items: start; }
 """
 
 
@@ -81,21 +94,159 @@ def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
 
 
-def _figures(groundtruth, estimates, evaluations, grid) -> list[tuple[str, bytes]]:
+
+
+def _flat(prefix: str, value: Any) -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1} (timing documents hold the method's own figures nested)."""
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flat(f"{prefix}.{k}" if prefix else str(k), v))
+        return out
+    return {prefix: value}
+
+
+def _num(results: Mapping[str, Any], path: str, decimals: int, scale: float = 1.0, *, tag: str = "td", suffix: str = "") -> str:
+    """A number of results.json, printed through display_number and tagged with its path (the
+    test reads every data-path back and compares it with results.json)."""
+    try:
+        value = lookup(results, path)
+    except (KeyError, IndexError, TypeError):
+        value = None
+    text = display_number(value, decimals, scale) if not isinstance(value, bool) else str(value)
+    cls = ' class="num"' if tag == "td" else ""
+    return (f'<{tag}{cls} data-path="{html.escape(path)}" data-decimals="{decimals}" data-scale="{scale:g}">'
+            f"{html.escape(text)}</{tag}>{suffix}")
+
+
+def headline(evaluations: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] | None:
+    """The best method by ATE RMSE and every method's ATE as a multiple of the best one's
+    (from the evaluations' to_dict())."""
+    ate = {name: d["ate_m"]["rmse"] for name, d in evaluations.items() if d["ate_m"]["rmse"] is not None
+           and math.isfinite(d["ate_m"]["rmse"])}
+    if not ate:
+        return None
+    best = min(ate, key=ate.get)
+    ratios = {name: (value / ate[best] if ate[best] > 0 else None) for name, value in ate.items() if name != best}
+    return {"best": best, "ate_rmse_m": ate[best], "ratio_to_best": ratios}
+
+
+def scan_matches_of(diagnostics: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+    """The factor graph's scan matches as equal-length arrays (stamp_ns, x, y, yaw, accepted,
+    reason, fitness), from a list of records or a dict of arrays, with the pose as x / y / yaw
+    or as `pose` (n x 3); None when the method has none."""
+    raw = diagnostics.get("scan_matches")
+    if raw is None or not len(raw):
+        return None
+    if isinstance(raw, Mapping):
+        cols = {k: np.asarray(v) for k, v in raw.items()}
+    else:
+        keys = {k for r in raw for k in r}
+        cols = {k: np.asarray([r.get(k) for r in raw]) for k in keys}
+    if "pose" in cols and "x" not in cols:
+        pose = np.asarray(cols.pop("pose"), float).reshape(-1, 3)
+        cols["x"], cols["y"], cols["yaw"] = pose[:, 0], pose[:, 1], pose[:, 2]
+    if not {"x", "y", "accepted"} <= set(cols):
+        log.warning("scan_matches without x / y / accepted: not drawn")
+        return None
+    if "reason" in cols:
+        cols["reason"] = np.asarray(["" if r is None else str(r) for r in cols["reason"]], dtype=object)
+    if "stamp_ns" not in cols:
+        cols["stamp_ns"] = np.arange(len(cols["x"]), dtype=np.int64) * 10**8
+    return cols
+
+
+def _diagnostics_summary(diagnostics: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, diag in diagnostics.items():
+        summary: dict[str, Any] = {}
+        if diag.get("particle_snapshots"):
+            summary["particle_snapshots"] = len(diag["particle_snapshots"])
+        matches = scan_matches_of(diag)
+        if matches is not None:
+            ok = np.asarray(matches["accepted"], bool)
+            reasons: dict[str, int] = {}
+            for r in matches.get("reason", np.full(len(ok), "rejected", dtype=object))[~ok]:
+                reasons[str(r) or "unknown"] = reasons.get(str(r) or "unknown", 0) + 1
+            summary["scan_matches"] = {"total": int(len(ok)), "accepted": int(ok.sum()), "rejected": int((~ok).sum()),
+                                       "rejected_by_reason": reasons}
+        if summary:
+            out[name] = summary
+    return out
+
+
+def _pose_at(trajectory: Trajectory, stamp_ns: int) -> tuple[float, float, float] | None:
+    """The trajectory's planar pose nearest to `stamp_ns` (for drawing)."""
+    if not len(trajectory):
+        return None
+    i = int(np.clip(np.searchsorted(trajectory.stamps_ns, stamp_ns), 0, len(trajectory) - 1))
+    T = trajectory.poses[i]
+    return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def _figures(groundtruth, estimates, evaluations, grid, diagnostics) -> list[tuple[str, str, bytes]]:
+    """(section id, caption, PNG) of every figure the data allows."""
     plt = _pyplot()
+    colours = method_colours(estimates)
     figures = []
-    fig, ax = plt.subplots(figsize=(8, 7))
-    plot_trajectories(ax, estimates, grid, groundtruth)
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    plot_trajectories(ax, estimates, grid, groundtruth, colours)
     ax.set_title("trajectories" + (" over the map" if grid is not None else ""))
-    figures.append(("Trajectories", figure_png(fig)))
+    figures.append(("fig-trajectories", "Trajectories of all methods" + (" over the map" if grid is not None else ""), figure_png(fig)))
     if evaluations:
-        fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-        plot_errors_over_time(a, b, evaluations)
-        figures.append(("Position and heading error against time", figure_png(fig)))
-        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-        plot_error_cdf(a, b, evaluations)
-        figures.append(("Error CDF", figure_png(fig)))
+        fig, (a, b) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+        plot_errors_over_time(a, b, evaluations, colours)
+        figures.append(("fig-error-time", "Position and heading error against time", figure_png(fig)))
+        fig, (a, b) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+        plot_errors_over_distance(a, b, evaluations, colours)
+        figures.append(("fig-error-distance", "Position and heading error against distance travelled", figure_png(fig)))
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+        plot_error_cdf(a, b, evaluations, colours, BOUNDS)
+        figures.append(("fig-cdf", "Error CDFs (dotted: the success bounds)", figure_png(fig)))
+    with_cov = [name for name, t in estimates.items() if t.covariance is not None and len(t)]
+    if with_cov:
+        cols = min(3, len(with_cov))
+        rows = -(-len(with_cov) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.2 * rows), squeeze=False)
+        for ax, name in zip(axes.ravel(), with_cov):
+            scale = plot_covariance_ellipses(ax, estimates[name], grid, groundtruth=groundtruth, colour=colours[name])
+            ax.set_title(f"{name}: 3-sigma" + (f" x {scale:g}" if scale != 1.0 else ""), fontsize="medium")
+            ax.tick_params(labelsize="x-small")
+        for ax in axes.ravel()[len(with_cov):]:
+            ax.axis("off")
+        figures.append(("fig-covariance", "Covariance ellipses (x-y, 3-sigma) at intervals along each path", figure_png(fig)))
+    for name, diag in diagnostics.items():
+        snapshots = diag.get("particle_snapshots") or []
+        if snapshots:
+            pick = np.unique(np.linspace(0, len(snapshots) - 1, min(8, len(snapshots))).astype(int))
+            cols = min(4, len(pick))
+            rows = -(-len(pick) // cols)
+            fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.3 * rows), squeeze=False)
+            t0 = snapshots[0]["stamp_ns"]
+            for ax, i in zip(axes.ravel(), pick):
+                snap = snapshots[i]
+                truth = _pose_at(groundtruth, snap["stamp_ns"]) if groundtruth is not None else None
+                est = _pose_at(estimates[name], snap["stamp_ns"]) if name in estimates else None
+                plot_particle_snapshot(ax, snap, grid, truth_xy=None if truth is None else truth[:2], estimate_pose=est)
+                ax.set_title(f"t = {(snap['stamp_ns'] - t0) / 1e9:.1f} s, {snap.get('particles', len(snap['x']))} particles",
+                             fontsize="small")
+            for ax in axes.ravel()[len(pick):]:
+                ax.axis("off")
+            figures.append((f"fig-particles-{name}", f"{name}: particle clouds (colour: weight; black +: ground truth; "
+                            "red arrow: the estimate)", figure_png(fig)))
+        matches = scan_matches_of(diag)
+        if matches is not None:
+            fig, (a, b) = plt.subplots(2, 1, figsize=(8, 8.5), gridspec_kw={"height_ratios": [3, 1]})
+            plot_scan_matches(a, b, matches, grid, estimates.get(name))
+            a.set_title(f"{name}: scan-to-map matches along the path")
+            figures.append((f"fig-matches-{name}", f"{name}: scan matches accepted / rejected along the path", figure_png(fig)))
     return figures
+
+
+def _table(headers: list[str], rows: list[str], table_id: str = "") -> str:
+    ident = f' id="{table_id}"' if table_id else ""
+    return (f"<table{ident}><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in headers) + "</tr></thead><tbody>"
+            + "".join(rows) + "</tbody></table>")
 
 
 def write_report(
@@ -109,76 +260,201 @@ def write_report(
     config: Mapping[str, Any],
     timings: Mapping[str, Mapping[str, Any]] | None,
     relations: Mapping[str, RelationsEvaluation] | None = None,
+    diagnostics: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
-    """Write index.html, summary.md and results.json into `out_dir`; returns the HTML path."""
+    """Write index.html, summary.md and results.json into `out_dir`; returns the HTML path.
+
+    `diagnostics` maps a method label to its RunResult.diagnostics (MCL particle snapshots,
+    the factor graph's scan matches); the covariance ellipses come from the estimates'
+    covariance. Every number of the HTML is a results.json number (its `data-path`)."""
     out_dir = Path(out_dir)
     evaluations = dict(evaluations or {})
+    diagnostics = {k: dict(v) for k, v in (diagnostics or {}).items() if v}
     generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
     env = versions()
+    eval_dicts = {name: ev.to_dict() for name, ev in evaluations.items()}
+    agreement = pairwise_agreement(estimates) if len(estimates) > 1 else {}
     results = _json_ready({
         "title": title,
         "generated": generated,
         "versions": env,
+        "headline": headline(eval_dicts),
         "config": dict(config),
-        "evaluations": {name: ev.to_dict() for name, ev in evaluations.items()},
+        "evaluations": eval_dicts,
         "relations": {name: ev.to_dict() for name, ev in (relations or {}).items()},
         "timings": dict(timings or {}),
-        "estimates": {name: {"poses": len(t), "duration_s": t.duration_s, "path_length_m": t.path_length_m}
+        "agreement": {a: {b: ag.to_dict() for b, ag in row.items()} for a, row in agreement.items()},
+        "estimates": {name: {"poses": len(t), "duration_s": t.duration_s, "path_length_m": t.path_length_m,
+                             "covariance": t.covariance is not None}
                       for name, t in estimates.items()},
+        "diagnostics": _diagnostics_summary(diagnostics),
     })
+    names = list(estimates)
+    timings = results["timings"]
+    head = results["headline"]
 
     parts = [
         "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
+        '<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">',
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
-        f'<p class="meta">generated {generated}; methods: {html.escape(", ".join(estimates) or "none")}; '
-        f"ground truth: {'yes, ' + str(len(groundtruth)) + ' poses' if groundtruth is not None else 'none'}; "
-        f"map: {'%d x %d cells at %g m' % (grid.width, grid.height, grid.resolution) if grid is not None else 'none'}</p>",
+        f'<p class="meta">generated {generated} &middot; methods: {html.escape(", ".join(names) or "none")} &middot; '
+        f"ground truth: {'yes, ' + str(len(groundtruth)) + ' poses' if groundtruth is not None else 'none'} &middot; "
+        f"map: {'%d x %d cells at %g m' % (grid.width, grid.height, grid.resolution) if grid is not None else 'none'} &middot; "
+        + " ".join(f"{html.escape(k)} {html.escape(env[k])}" for k in ("fgloc", "gtsam", "numpy")) + "</p>",
     ]
+    # ---------------------------------------------------------------- the first screen
+    parts.append('<div class="headline" id="headline">')
+    if head is not None:
+        best = head["best"]
+        parts.append(f'<p class="big">Best: {html.escape(best)}, ATE RMSE '
+                     + _num(results, "headline.ate_rmse_m", 4, tag="span") + " m</p><ul>")
+        for other in head["ratio_to_best"]:
+            parts.append(f"<li>{html.escape(other)}: ATE RMSE " + _num(results, f"evaluations.{other}.ate_m.rmse", 4, tag="span")
+                         + " m, " + _num(results, f"headline.ratio_to_best.{other}", 1, tag="span")
+                         + f" x that of {html.escape(best)}</li>")
+        parts.append("</ul>")
+    elif agreement:
+        pairs = [(a, b) for a in names for b in names if a < b and results["agreement"][a][b]["position_rms_m"] is not None]
+        parts.append('<p class="big">No ground truth: how far the methods are apart</p><ul>')
+        for a, b in sorted(pairs, key=lambda p: results["agreement"][p[0]][p[1]]["position_rms_m"]):
+            parts.append(f"<li>{html.escape(a)} vs {html.escape(b)}: "
+                         + _num(results, f"agreement.{a}.{b}.position_rms_m", 3, tag="span") + " m RMS, "
+                         + _num(results, f"agreement.{a}.{b}.heading_rms_deg", 2, tag="span") + " deg RMS</li>")
+        parts.append("</ul>")
+    else:
+        parts.append('<p class="big">No ground truth: trajectories only.</p>')
+    if timings:
+        fastest = min(timings, key=lambda m: timings[m].get("median_update_ms") or math.inf)
+        parts.append(f"<p>Fastest per update: {html.escape(fastest)}, median "
+                     + _num(results, f"timings.{fastest}.median_update_ms", 3, tag="span") + " ms, p99 "
+                     + _num(results, f"timings.{fastest}.p99_update_ms", 3, tag="span") + " ms.</p>")
+    parts.append("</div>")
+    parts.append("<nav>" + "".join(f'<a href="#{a}">{t}</a>' for a, t in (
+        ("paper", "side by side"), ("agreement", "agreement"), ("health", "health"), ("timing", "timing"),
+        ("figures", "figures"), ("config", "config"), ("versions", "versions"))) + "</nav>")
+
+    # ---------------------------------------------------------------- the paper's table
+    parts.append('<h2 id="paper">Side by side (the paper\'s table)</h2>')
+    columns = [c for c in PAPER_COLUMNS if evaluations or not c.path.startswith("evaluations.")]
+    rows = []
+    for name in names:
+        best_row = head is not None and name == head["best"]
+        row_class = ' class="best"' if best_row else ""
+        rows.append(f'<tr{row_class}><td class="method">{html.escape(name)}</td>'
+                    + "".join(_num(results, c.path_for(name), c.decimals, c.scale) for c in columns) + "</tr>")
+    parts.append(_table(["method"] + [c.header for c in columns], rows, "paper-table"))
+    parts.append('<p class="meta">Success: share of scored estimates within the bound, position and heading apart as the '
+                 "paper reports them (paper-style 0.10 m / 5 deg, strict 0.05 m / 2 deg). Time per update: one scan "
+                 "cycle (the scan plus the odometry / IMU records since the previous one), measured in-process. Peak RSS "
+                 "is the process's high-water mark after the method ran (the methods run one after another in one process).</p>")
     if evaluations:
-        headers, rows = comparison_rows(evaluations)
-        parts.append("<h2>Metrics</h2>")
+        headers, rows_text = comparison_rows(evaluations)
+        parts.append("<h3>All accuracy measures</h3>")
         parts.append('<table id="metrics"><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in headers)
                      + "</tr></thead><tbody>")
-        for row in rows:
+        for row in rows_text:
             cells = [f'<td class="method">{html.escape(row[0])}</td>'] + [f'<td class="num">{html.escape(c)}</td>' for c in row[1:]]
             parts.append("<tr>" + "".join(cells) + "</tr>")
         parts.append("</tbody></table>")
-        parts.append('<p class="meta">Success rates: share of scored estimates within the bound (paper-style '
-                     "0.10 m / 5 deg, strict 0.05 m / 2 deg). RPE: translation RMSE over consecutive pairs "
-                     "1 frame and 1 m of path apart. Grubbs: outliers flagged by the iterative two-sided test "
-                     "(alpha 0.05) on position / heading errors; the numbers above are raw, the screened ones are "
-                     "in results.json.</p>")
-    elif not relations:
-        parts.append("<p>No ground truth: trajectories only.</p>")
+        parts.append('<p class="meta">RPE: translation RMSE over consecutive pairs 1 frame and 1 m of path apart. '
+                     "Grubbs: outliers flagged by the iterative two-sided test (alpha 0.05) on position / heading errors; "
+                     "the numbers above are raw, the screened ones are in results.json.</p>")
     if relations:
-        parts.append("<h2>Freiburg relations</h2><table><tr><th>method</th><th>matched</th>"
-                     "<th>translation mean m</th><th>translation std m</th><th>rotation mean deg</th>"
-                     "<th>rotation std deg</th></tr>")
+        parts.append("<h3>Freiburg relations</h3>")
+        rows = []
         for name, rel in relations.items():
-            d = results["relations"][name]
-            cells = [f"{rel.matched} / {rel.total}",
-                     display_number(d["translation_m"]["mean"], 4), display_number(d["translation_m"]["std"], 4),
-                     display_number(d["rotation_deg"]["mean"], 3), display_number(d["rotation_deg"]["std"], 3)]
-            parts.append(f"<tr><td>{html.escape(name)}</td>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells) + "</tr>")
-        parts.append("</table>")
+            rows.append(f"<tr><td>{html.escape(name)}</td><td>{rel.matched} / {rel.total}</td>"
+                        + _num(results, f"relations.{name}.translation_m.mean", 4) + _num(results, f"relations.{name}.translation_m.std", 4)
+                        + _num(results, f"relations.{name}.rotation_deg.mean", 3) + _num(results, f"relations.{name}.rotation_deg.std", 3) + "</tr>")
+        parts.append(_table(["method", "matched", "translation mean m", "translation std m", "rotation mean deg", "rotation std deg"], rows))
+
+    # ---------------------------------------------------------------- agreement between methods
+    if agreement:
+        parts.append('<h2 id="agreement">Agreement between methods</h2>')
+        parts.append('<p class="meta">Position (and heading) difference of the row method\'s trajectory against the column '
+                     "method's, interpolated at the row's stamps: RMS over the common stamps. Needs no ground truth. "
+                     "Mapless methods without a start pose are drawn in their own odom frame.</p>")
+        parts.append('<div class="grid2">')
+        for key, unit, decimals, caption in (("position_rms_m", "m", 3, "position RMS [m]"), ("heading_rms_deg", "deg", 2, "heading RMS [deg]")):
+            rows = []
+            for a in names:
+                cells = "".join(_num(results, f"agreement.{a}.{b}.{key}", decimals) if b != a else '<td class="num">&ndash;</td>' for b in names)
+                rows.append(f"<tr><td>{html.escape(a)}</td>{cells}</tr>")
+            parts.append("<div>" + f"<h3>{caption}</h3>" + _table(["row vs column"] + names, rows, f"agreement-{key}") + "</div>")
+        parts.append("</div>")
+
+    # ---------------------------------------------------------------- health
+    parts.append('<h2 id="health">Health</h2>')
+    rows = []
+    for name in names:
+        e = results["estimates"][name]
+        scored = "" if name not in eval_dicts else (
+            f'<td class="num">{eval_dicts[name]["scored"]} / {eval_dicts[name]["estimates"]}</td>')
+        d = results["diagnostics"].get(name, {})
+        notes = []
+        if "scan_matches" in d:
+            m = d["scan_matches"]
+            why = ", ".join(f"{k} {v}" for k, v in m["rejected_by_reason"].items())
+            notes.append(f"scan matches accepted {m['accepted']} / {m['total']}" + (f" (rejected: {why})" if why else ""))
+        if "particle_snapshots" in d:
+            notes.append(f"{d['particle_snapshots']} particle snapshots")
+        cfg = (config.get("methods") or {}).get(name, {}) if isinstance(config, Mapping) else {}
+        if isinstance(cfg, Mapping) and "filter_updates" in cfg:
+            notes.append(f"{cfg['filter_updates']} filter updates, mean {cfg.get('mean_particles', 0):.0f} particles")
+        if isinstance(cfg, Mapping) and isinstance(cfg.get("stats"), Mapping):
+            notes.append(", ".join(f"{k} {v}" for k, v in cfg["stats"].items()))
+        rows.append(f"<tr><td>{html.escape(name)}</td>" + _num(results, f"estimates.{name}.poses", 0)
+                    + _num(results, f"estimates.{name}.duration_s", 1) + _num(results, f"estimates.{name}.path_length_m", 2)
+                    + f"<td>{'yes' if e['covariance'] else 'no'}</td>" + scored
+                    + f"<td>{html.escape('; '.join(notes))}</td></tr>")
+    headers = ["method", "poses", "duration s", "path m", "covariance"] + (["scored"] if eval_dicts else []) + ["notes"]
+    parts.append(_table(headers, rows, "health"))
+    warnings = (config.get("input_warnings") if isinstance(config, Mapping) else None) or []
+    if warnings:
+        parts.append('<p class="warn">Input warnings: ' + html.escape("; ".join(map(str, warnings))) + "</p>")
+
+    # ---------------------------------------------------------------- timing
     if timings:
-        keys = sorted({k for t in timings.values() for k in t})
-        parts.append("<h2>Timing</h2><table><tr><th>method</th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>")
-        for name, t in timings.items():
-            parts.append(f"<tr><td>{html.escape(name)}</td>" + "".join(
+        flat = {name: _flat("", t) for name, t in timings.items()}
+        keys = sorted({k for t in flat.values() for k in t})
+        parts.append('<h2 id="timing">Timing</h2>')
+        rows = []
+        for name in names if set(names) >= set(flat) else flat:
+            t = flat.get(name, {})
+            rows.append(f"<tr><td>{html.escape(name)}</td>" + "".join(
                 f'<td class="num">{html.escape(_timing_cell(t.get(k)))}</td>' for k in keys) + "</tr>")
-        parts.append("</table>")
-    parts.append("<h2>Figures</h2>")
-    for caption, png in _figures(groundtruth, estimates, evaluations, grid):
-        parts.append(f"<h3>{html.escape(caption)}</h3>{_img(png, caption)}")
-    parts.append("<h2>Versions</h2><table>" + "".join(
+        parts.append(_table(["method"] + [k.replace("method.", "own: ") for k in keys], rows, "timing-table"))
+        parts.append('<p class="meta">"own:" columns are the method\'s own figures (e.g. MCL per filter update, '
+                     "which runs only after the robot moved update_min_d / update_min_a).</p>")
+
+    # ---------------------------------------------------------------- figures
+    parts.append('<h2 id="figures">Figures</h2>')
+    for ident, caption, png in _figures(groundtruth, estimates, evaluations, grid, diagnostics):
+        parts.append(f'<h3 id="{html.escape(ident)}">{html.escape(caption)}</h3>{_img(png, caption)}')
+
+    # ---------------------------------------------------------------- reproducibility
+    parts.append('<h2 id="config">Config in effect</h2>')
+    method_cfgs = (results["config"].get("methods") or {}) if isinstance(results["config"], Mapping) else {}
+    for name, cfg in method_cfgs.items():
+        parts.append(f"<details><summary>{html.escape(name)}</summary><pre>"
+                     + html.escape(json.dumps(cfg, indent=2, sort_keys=True)) + "</pre></details>")
+    rest = {k: v for k, v in results["config"].items() if k != "methods"} if isinstance(results["config"], Mapping) else {}
+    parts.append("<details open><summary>inputs</summary><pre>" + html.escape(json.dumps(rest, indent=2, sort_keys=True)) + "</pre></details>")
+    parts.append('<h2 id="versions">Versions</h2><table>' + "".join(
         f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in env.items()) + "</table>")
-    parts.append("<h2>Config in effect</h2><pre>" + html.escape(json.dumps(results["config"], indent=2, sort_keys=True)) + "</pre>")
     parts.append("</body></html>\n")
 
-    summary = [f"# {title}", "", f"generated {generated}", ""]
+    # ---------------------------------------------------------------- summary.md
+    summary = [f"# {title}", "", f"generated {generated}; " + ", ".join(f"{k} {env[k]}" for k in ("fgloc", "gtsam", "numpy")), ""]
+    if head is not None:
+        summary.append(f"**Best: {head['best']}**, ATE RMSE {display_number(head['ate_rmse_m'], 4)} m; "
+                       + "; ".join(f"{o} {display_number(r, 1)} x" for o, r in head["ratio_to_best"].items()) + "\n")
+    md_rows = [[name] + [display_number(_lookup_or_none(results, c.path_for(name)), c.decimals, c.scale) for c in columns] for name in names]
+    summary.append("| " + " | ".join(["method"] + [c.header for c in columns]) + " |")
+    summary.append("|" + "|".join(["---"] + ["---:"] * len(columns)) + "|")
+    summary += ["| " + " | ".join(r) + " |" for r in md_rows]
+    summary.append("")
     summary.append(format_comparison_table(evaluations, markdown=True) if evaluations else "No ground truth: trajectories only.\n")
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -190,3 +466,10 @@ def write_report(
     with atomic_path(index) as tmp:
         tmp.write_text("\n".join(parts))
     return index
+
+
+def _lookup_or_none(data: Mapping[str, Any], path: str) -> Any:
+    try:
+        return lookup(data, path)
+    except (KeyError, IndexError, TypeError):
+        return None

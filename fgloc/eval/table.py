@@ -16,6 +16,8 @@ from fgloc.eval.relations import RelationsEvaluation
 
 __all__ = [
     "COMPARISON_COLUMNS",
+    "PAPER_COLUMNS",
+    "ReportColumn",
     "Column",
     "comparison_rows",
     "display_number",
@@ -66,6 +68,37 @@ COMPARISON_COLUMNS: tuple[Column, ...] = (
     Column("RPE 1 frame m", "rpe.0.translation_m.rmse", 4),
     Column("RPE 1 m, m", "rpe.1.translation_m.rmse", 4),
     Column("Grubbs pos/head", "", 0),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ReportColumn:
+    """A column of the report's side-by-side table: `path` into results.json with `{method}`
+    standing for the row's method label."""
+
+    header: str
+    path: str
+    decimals: int
+    scale: float = 1.0
+
+    def path_for(self, method: str) -> str:
+        return self.path.replace("{method}", method)
+
+
+# The paper's table, side by side: success at both bounds, mean errors, latency, whole run, memory.
+PAPER_COLUMNS: tuple[ReportColumn, ...] = (
+    ReportColumn("ATE RMSE m", "evaluations.{method}.ate_m.rmse", 4),
+    ReportColumn("pos<=0.10m %", "evaluations.{method}.success.paper.position", 1, 100.0),
+    ReportColumn("head<=5deg %", "evaluations.{method}.success.paper.heading", 1, 100.0),
+    ReportColumn("pos<=0.05m %", "evaluations.{method}.success.strict.position", 1, 100.0),
+    ReportColumn("head<=2deg %", "evaluations.{method}.success.strict.heading", 1, 100.0),
+    ReportColumn("mean pos err m", "evaluations.{method}.mean_position_error_m", 4),
+    ReportColumn("mean head err deg", "evaluations.{method}.mean_heading_error_deg", 3),
+    ReportColumn("median ms / update", "timings.{method}.median_update_ms", 3),
+    ReportColumn("p99 ms / update", "timings.{method}.p99_update_ms", 3),
+    ReportColumn("whole run s", "timings.{method}.wall_s", 2),
+    ReportColumn("real-time factor", "timings.{method}.realtime_factor", 1),
+    ReportColumn("peak RSS MB", "timings.{method}.peak_rss_mb", 0),
 )
 
 
