@@ -2,6 +2,7 @@
 map-based online / batch (ATE, success, per-scan latency, real-time factor), mapless drift, NEES.
 
     .venv/bin/python benchmarks/graph.py [--seeds 1000-1009] [--routes loop,straight,curve] [--corrected-map]
+    .venv/bin/python benchmarks/graph.py --global-start --seeds 1000-1019 --routes loop
 
 `--corrected-map` shifts the bundled map's origin by half a cell (-0.025, -0.025): the simulator
 puts walls lying on cell edges into the upper cell, a constant half-cell bias of every map-based
@@ -62,6 +63,28 @@ def backends(sim, grid, n_scans: int = 150) -> None:
               f"median {np.median(ms):.2f} ms  p99 {np.percentile(ms, 99):.2f} ms")
 
 
+def global_start(world: str, route: str, seeds: list[int], tmp: Path) -> None:
+    """`--global`: seconds from the first scan until the error stays below 0.10 m for good."""
+    settled = []
+    for seed in seeds:
+        sim = simulate(tmp / f"global-{route}-{seed}", world=world, route=route, seed=seed)
+        grid = read_map(sim.map_yaml)
+        maplog = SensorLog("sim", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
+        r = localize(maplog, "fg", options=MethodOptions(grid=grid, global_start=True))
+        tr = r.trajectory
+        truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, tr.stamps_ns))
+        err = np.hypot(*(tr.planar[:, :2] - truth[:, :2]).T)
+        t = (tr.stamps_ns - tr.stamps_ns[0]) * 1e-9
+        bad = np.nonzero(err >= 0.10)[0]
+        t_ok = 0.0 if not len(bad) else (float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else np.inf)
+        conv = r.run.diagnostics["converged_stamp_ns"]
+        t_hand = (conv[0] - tr.stamps_ns[0]) * 1e-9 if len(conv) else np.inf
+        settled.append(t_ok)
+        print(f"  global {world}/{route} seed {seed}: hand-over {t_hand:.1f} s, error < 0.10 m from {t_ok:.1f} s on", flush=True)
+    s = np.asarray(settled)
+    print(f"global {world}/{route}: converged within 10 s in {np.mean(s <= 10.0):.0%} of {len(s)} runs, median {np.median(s):.1f} s, max {s.max():.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", default="1000-1009")
@@ -69,8 +92,14 @@ def main() -> None:
     ap.add_argument("--world", default="office")
     ap.add_argument("--corrected-map", action="store_true")
     ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
+    ap.add_argument("--global-start", action="store_true", help="only the --global convergence test (20 runs: --seeds 1000-1019)")
     args = ap.parse_args()
     rows = []
+    if args.global_start:
+        with tempfile.TemporaryDirectory() as tmp:
+            for route in args.routes.split(","):
+                global_start(args.world, route, seeds_of(args.seeds), Path(tmp))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         for route in args.routes.split(","):
             for seed in seeds_of(args.seeds):

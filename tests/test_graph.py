@@ -103,3 +103,43 @@ def test_cli_localize_writes_tum_and_covariance(office, tmp_path):
     traj = read_tum(out)
     assert traj.covariance is not None and len(traj) == len(sim.scans)
     assert evaluate_trajectory(sim.groundtruth, traj).ate.rmse < 0.045
+
+
+def _errors(sim, traj):
+    from fgloc.types import interpolate_poses, planar_from_matrix
+
+    gt = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, traj.stamps_ns))
+    t = (traj.stamps_ns - traj.stamps_ns[0]) * 1e-9
+    return t, np.hypot(*(traj.planar[:, :2] - gt[:, :2]).T)
+
+
+def test_global_start_converges_on_the_office_loop(office):
+    """The particle-filter initialiser: uniform over the free cells, hand-over to the graph once
+    unimodal and confirmed by a scan match. Measured on seed 0: hand-over after 5.6 s, and the
+    error below 0.10 m from then on (ATE 0.003 m after it)."""
+    sim, grid = office
+    r = localize(_log(sim, imu=False), "fg", options=MethodOptions(grid=grid, global_start=True))
+    t, err = _errors(sim, r.trajectory)
+    assert len(r.trajectory) == len(sim.scans)
+    d = r.run.diagnostics
+    assert len(d["converged_stamp_ns"]) == 1
+    t_conv = (d["converged_stamp_ns"][0] - r.trajectory.stamps_ns[0]) * 1e-9
+    assert t_conv < 8.0
+    assert np.all(err[t >= t_conv] < 0.10) and np.sqrt(np.mean(err[t >= t_conv] ** 2)) < 0.01
+    # before the hand-over the particle filter's covariance is reported (large at the start)
+    cov = r.trajectory.covariance
+    assert cov[0, 0, 0] > 1.0 and cov[-1, 0, 0] < 0.01
+    # diagnostics: one entry per scan, the first ones the initialiser's
+    assert len(d["stamp_ns"]) == len(sim.scans) and d["reason"][0] == "init" and not d["accepted"][0]
+    assert np.mean(d["accepted"][t >= t_conv]) > 0.95 and set(d) >= {"x", "y", "yaw", "fitness"}
+
+
+def test_rearms_after_failing_matches(office):
+    """A start pose 2 m off (the robot 'kidnapped' before the run): matches fail on fitness,
+    the particle filter is re-armed after rearm_after of them and relocalises the robot."""
+    sim, grid = office
+    x, y, yaw = sim.truth["start_pose_map"]
+    r = localize(_log(sim, imu=False), "fg", options=MethodOptions(initial_pose=(x + 2.0, y, yaw + 0.5), grid=grid))
+    assert r.run.config["stats"]["rearms"] >= 1
+    t, err = _errors(sim, r.trajectory)
+    assert np.all(err[t > 15.0] < 0.10)

@@ -45,14 +45,15 @@ def build(sensor_log, cfg: FgSettings, options):
     if mode not in ("online", "batch"):
         raise FglocError(f"unknown mode {mode!r}: online or batch")
     if options.grid is not None:
-        if options.global_start:
-            raise FglocError("fg --global needs the particle-filter initialiser (MCL likelihood field), not available yet")
         from fgloc.estimators.graph.mapbased import MapGraph
 
         initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose
-        if initial is None:
+        if initial is None and not options.global_start:
             raise FglocError("fg with --map needs --initial-pose X Y YAW (or --global)")
-        return MapGraph(options.grid, sensor_log.extrinsics, graph_cfg, initial_pose=initial, mode=mode)
+        if not sensor_log.scans:
+            raise DataError("fg with --map needs laser scans and the log has none", sensor_log.source)
+        return MapGraph(options.grid, sensor_log.extrinsics, graph_cfg, initial_pose=None if options.global_start else initial,
+                        mode=mode, global_start=options.global_start)
     from fgloc.estimators.graph.mapless import MaplessGraph
 
     initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose

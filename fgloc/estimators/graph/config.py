@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fgloc.errors import ConfigError
 
-__all__ = ["FgConfig", "GraphConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "InitConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -38,6 +38,33 @@ class MatchConfig(_Section):
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
 
 
+class InitConfig(_Section):
+    """The particle-filter initialiser (`--global`, re-armed after failing matches)."""
+
+    max_particles: int = 5000  # uniform spread over the free cells at the start / re-arm
+    min_particles: int = 300  # KLD lower bound
+    pf_err: float = 0.01  # KLD error bound (nav2 kld_err)
+    pf_z: float = 0.99  # KLD quantile (nav2 kld_z)
+    max_beams: int = 60  # beams per likelihood-field update
+    z_hit: float = 0.95
+    z_rand: float = 0.05
+    sigma_hit: float = 0.1  # m
+    alpha1: float = 0.1  # motion noise (AMCL alpha1..alpha4, variances per unit motion)
+    alpha2: float = 0.1
+    alpha3: float = 0.1
+    alpha4: float = 0.1
+    update_min_d: float = 0.05  # m driven between filter updates
+    update_min_a: float = 0.05  # rad turned between filter updates
+    min_updates: int = 3  # filter updates before the estimate may be trusted
+    converge_weight: float = 0.9  # heaviest cluster's share of the weight
+    converge_std_m: float = 0.1  # position std of the heaviest cluster
+    converge_std_deg: float = 3.0  # yaw std of the heaviest cluster
+    confirm_fitness: float = 0.8  # the confirming scan-to-map match's inlier share
+    confirm_distance_m: float = 0.2  # the confirming match may move the PF mean at most this far
+    rearm_after: int = 20  # consecutive scans whose match fails on fitness: re-arm (kidnapping)
+    seed: int = 0  # random seed of the particle filter
+
+
 class ImuNoise(_Section):
     accel_noise_mps2_sqrt_hz: float = 0.004  # white noise density (0.04 m/s^2 per sample at 100 Hz)
     gyro_noise_rad_s_sqrt_hz: float = 0.00053  # white noise density (0.3 deg/s per sample at 100 Hz)
@@ -56,6 +83,7 @@ class GraphConfig(_Section):
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)  # m, m, rad of the initial-pose prior
     odom: OdomNoise = Field(default_factory=OdomNoise)
     match: MatchConfig = Field(default_factory=MatchConfig)
+    init: InitConfig = Field(default_factory=InitConfig)
     use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
     imu: ImuNoise = Field(default_factory=ImuNoise)
     odom_yaw_sigma_with_imu: float = 0.3  # mapless with IMU: yaw noise per rad turned (the gyro leads)

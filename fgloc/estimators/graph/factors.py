@@ -17,6 +17,7 @@ __all__ = [
     "odom_between_pose3",
     "odom_sigmas",
     "planar_prior",
+    "pose_prior_pose2",
     "pose2_from_matrix",
     "pose3_from_matrix",
     "scan_to_map_factor",
@@ -67,6 +68,17 @@ def scan_to_map_factor(key: int, pose_xyyaw: np.ndarray, covariance_world: np.nd
     cov_body = R @ covariance_world @ R.T
     base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov_body + cov_body.T))
     model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(robust_k), base)
+    return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose_xyyaw)), model)
+
+
+def pose_prior_pose2(key: int, pose_xyyaw: np.ndarray, covariance_world: np.ndarray) -> gtsam.PriorFactorPose2:
+    """A Gaussian Pose2 prior whose covariance (x, y, yaw in the map frame) is rotated into the
+    pose's tangent (body) frame: the start of a graph segment (initial pose, or the particle
+    filter's hand-over)."""
+    c, s = math.cos(pose_xyyaw[2]), math.sin(pose_xyyaw[2])
+    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> body
+    cov_body = R @ np.asarray(covariance_world, dtype=float) @ R.T
+    model = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov_body + cov_body.T))
     return gtsam.PriorFactorPose2(key, gtsam.Pose2(*map(float, pose_xyyaw)), model)
 
 

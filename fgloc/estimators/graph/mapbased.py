@@ -2,7 +2,11 @@
 scan-to-map pose factors (registration outside the graph, entered as a robust Pose2 prior with
 the registration covariance). Online: a fixed-lag smoother, only new factors / values per update,
 each pose emitted with its marginal covariance as its scan is processed. Batch: the whole run,
-Levenberg-Marquardt, covariances from gtsam.Marginals."""
+Levenberg-Marquardt, covariances from gtsam.Marginals.
+
+With `--global` (or no initial pose) a particle filter (fgloc.estimators.graph.init) runs
+first and hands its pose and covariance to the graph once it is unimodal, tight and confirmed
+by a scan-to-map match; it is re-armed when matches keep failing on fitness (kidnapping)."""
 
 from __future__ import annotations
 
@@ -15,11 +19,12 @@ import numpy as np
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
-    cov6_from_pose2, odom_between_pose2, pose2_from_matrix, scan_to_map_factor,
+    cov6_from_pose2, odom_between_pose2, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
 )
+from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.keys import X
 from fgloc.match import make_matcher, scan_points_in_base
-from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar
+from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
 __all__ = ["MapGraph"]
 
@@ -38,28 +43,51 @@ def make_smoother(kind: str, lag_s: float):
 
 
 class MapGraph(Estimator):
+    """Map-based factor graph behind the streaming API (module docstring). `initial_pose`
+    (x, y, yaw) starts the graph there; `global_start` (or no initial pose) starts the particle
+    filter instead."""
+
     name = "fg"
 
-    def __init__(self, grid, extrinsics: dict, cfg: GraphConfig, *, initial_pose, mode: str) -> None:
+    def __init__(self, grid, extrinsics: dict, cfg: GraphConfig, *, initial_pose=None, mode: str, global_start: bool = False) -> None:
         self.cfg = cfg
         self.mode = mode
+        self.grid = grid
         m = cfg.match
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
                                     covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue)
         self.extrinsics = extrinsics
-        self.initial_pose = np.asarray(initial_pose, dtype=float)
+        self.initial_pose = None if initial_pose is None else np.asarray(initial_pose, dtype=float)
         self._odom = OdometryBuffer()
         self._pending: deque[ScanRecord] = deque()
         self._k = -1
         self._last_odom: np.ndarray | None = None  # odom pose at the last keyframe, 4 x 4
         self._last_est: gtsam.Pose2 | None = None
-        self._stamps: list[int] = []
-        self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_degenerate": 0}
-        if mode == "online":
-            self.smoother = make_smoother(cfg.smoother, cfg.lag_s)
+        self._stamps: list[int] = []  # stamp of each key (batch)
+        self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_degenerate": 0, "dropped_points": 0,
+                      "initialisations": 0, "rearms": 0}
+        self._init: GlobalInitializer | None = None
+        self._initialising = False
+        self._lost = 0  # consecutive matches rejected on fitness
+        self._segment_prior: tuple[np.ndarray, np.ndarray] | None = None  # (x y yaw, 3 x 3) starting the next key
+        self.converged_stamps_ns: list[int] = []  # particle-filter hand-overs
+        self._held: list[Estimate] = []  # batch: the particle filter's estimates, merged at the end
+        self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness")}
+        if global_start or self.initial_pose is None:
+            self._arm()
         else:
+            self._segment_prior = (self.initial_pose, np.diag(np.asarray(cfg.initial_sigma, dtype=float) ** 2))
+        if mode != "online":
             self.graph = gtsam.NonlinearFactorGraph()
             self.values = gtsam.Values()
+
+    def _arm(self) -> None:
+        if self._init is None:
+            self._init = GlobalInitializer(self.grid, self.cfg.init, np.random.default_rng(self.cfg.init.seed))
+        else:
+            self._init.reset()
+        self._initialising = True
+        self._lost = 0
 
     def uses(self, record: Record) -> bool:
         return isinstance(record, (OdomRecord, ScanRecord))
@@ -85,17 +113,65 @@ class MapGraph(Estimator):
                     out.append(est)
         if self.mode == "batch":
             out.extend(self._solve_batch())
+            out.extend(self._held)
+            out.sort(key=lambda e: e.stamp_ns)
         return out
+
+    def _laser(self, scan: ScanRecord) -> np.ndarray:
+        return self.extrinsics.get(scan.frame_id, np.eye(4)) if scan.frame_id else np.eye(4)
+
+    def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float) -> None:
+        d = self._diag
+        d["stamp_ns"].append(stamp)
+        d["x"].append(float(pose[0]))
+        d["y"].append(float(pose[1]))
+        d["yaw"].append(float(pose[2]))
+        d["accepted"].append(accepted)
+        d["reason"].append(reason)
+        d["fitness"].append(float(fitness))
+
+    def _initialise(self, scan: ScanRecord, odom_T: np.ndarray) -> Estimate | None:
+        """One particle-filter step; hand over to the graph once confident and confirmed."""
+        odom = planar_from_matrix(odom_T)
+        ext = self._laser(scan)
+        self._init.update(scan, odom, ext)
+        mean, cov = self._init.estimate(odom)
+        fitness = float("nan")
+        if self._init.confident:
+            pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
+            res = self.matcher.match(pts, mean) if len(pts) >= 20 else None
+            c = self.cfg.init
+            if res is not None:
+                fitness = res.fitness
+                if res.fitness >= c.confirm_fitness and not res.degenerate and np.hypot(*(res.pose[:2] - mean[:2])) <= c.confirm_distance_m:
+                    self._initialising = False
+                    self.stats["initialisations"] += 1
+                    self.converged_stamps_ns.append(scan.stamp_ns)
+                    self._segment_prior = (res.pose, cov)
+                    return None  # the graph takes this scan
+        self._record(scan.stamp_ns, mean, False, "init", fitness)
+        est = Estimate(scan.stamp_ns, matrix_from_planar(*mean), cov6_from_pose2(gtsam.Pose2(), cov))
+        if self.mode == "batch":
+            self._held.append(est)
+            return None
+        return est
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
+        if self._initialising:
+            est = self._initialise(scan, odom_T)
+            if self._initialising or est is not None:
+                return est
         k = self._k + 1
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        if k == 0:
-            guess = gtsam.Pose2(*map(float, self.initial_pose))
-            sig = np.asarray(self.cfg.initial_sigma, dtype=float)
-            graph.add(gtsam.PriorFactorPose2(X(0), guess, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        if self._segment_prior is not None:
+            pose0, cov0 = self._segment_prior
+            self._segment_prior = None
+            guess = gtsam.Pose2(*map(float, pose0))
+            graph.add(pose_prior_pose2(X(k), pose0, cov0))
+            if self.mode == "online":
+                self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s)
         else:
             delta = pose2_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
             guess = self._last_est.compose(delta)
@@ -104,6 +180,10 @@ class MapGraph(Estimator):
         values.insert(X(k), matched if matched is not None else guess)
         self._k, self._last_odom = k, odom_T
         self._stamps.append(scan.stamp_ns)
+        if self._lost >= self.cfg.init.rearm_after:
+            self.stats["rearms"] += 1
+            log.info("fg: %d consecutive scan matches failed; re-arming the particle filter", self._lost)
+            self._arm()
         if self.mode == "batch":
             self.graph.push_back(graph)
             self.values.insert(values)
@@ -118,18 +198,25 @@ class MapGraph(Estimator):
         return Estimate(scan.stamp_ns, matrix_from_planar(est.x(), est.y(), est.theta()), cov6_from_pose2(est, cov))
 
     def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph) -> gtsam.Pose2 | None:
-        ext = self.extrinsics.get(scan.frame_id, np.eye(4)) if scan.frame_id else np.eye(4)
-        pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
+        pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
+        g = np.array([guess.x(), guess.y(), guess.theta()])
         if len(pts) < 20:
+            self.stats["dropped_points"] += 1
+            self._record(scan.stamp_ns, g, False, "points", 0.0)
             return None
-        res = self.matcher.match(pts, np.array([guess.x(), guess.y(), guess.theta()]))
+        res = self.matcher.match(pts, g)
         if res.fitness < self.cfg.match.min_fitness:
             self.stats["dropped_fitness"] += 1
+            self._lost += 1
+            self._record(scan.stamp_ns, res.pose, False, "fitness", res.fitness)
             return None
         if res.degenerate:
             self.stats["dropped_degenerate"] += 1
+            self._record(scan.stamp_ns, res.pose, False, "degenerate", res.fitness)
             return None
+        self._lost = 0
         self.stats["matches"] += 1
+        self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness)
         graph.add(scan_to_map_factor(X(k), res.pose, res.covariance, self.cfg.match.robust_k))
         return gtsam.Pose2(*map(float, res.pose))
 
@@ -144,6 +231,31 @@ class MapGraph(Estimator):
             p = result.atPose2(X(k))
             out.append(Estimate(stamp, matrix_from_planar(p.x(), p.y(), p.theta()), cov6_from_pose2(p, marginals.marginalCovariance(X(k)))))
         return out
+
+    def diagnostics(self) -> dict:
+        """The scan matches along the path, one entry per scan (numpy arrays of equal length):
+
+        - `stamp_ns` (int64): the scan stamp;
+        - `x`, `y`, `yaw` (float, m, m, rad, map frame): the registered pose (the guess when no
+          match ran; the particle filter's estimate while it initialises);
+        - `accepted` (bool): the match entered the graph as a scan-to-map factor;
+        - `reason` (str): "ok" (accepted), "fitness" (inlier share below match.min_fitness),
+          "degenerate" (weak Hessian direction, e.g. a corridor), "points" (too few valid
+          returns), "init" (the particle filter is running: no factor);
+        - `fitness` (float): inlier share of the match (NaN when none ran);
+        - `converged_stamp_ns` (int64): the stamps at which the particle filter handed over.
+        """
+        d = self._diag
+        return {
+            "stamp_ns": np.asarray(d["stamp_ns"], dtype=np.int64),
+            "x": np.asarray(d["x"], dtype=float),
+            "y": np.asarray(d["y"], dtype=float),
+            "yaw": np.asarray(d["yaw"], dtype=float),
+            "accepted": np.asarray(d["accepted"], dtype=bool),
+            "reason": np.asarray(d["reason"], dtype=str),
+            "fitness": np.asarray(d["fitness"], dtype=float),
+            "converged_stamp_ns": np.asarray(self.converged_stamps_ns, dtype=np.int64),
+        }
 
     def config_in_effect(self) -> dict:
         return {"method": "fg", "mode": self.mode, "map": True, "graph": self.cfg.model_dump(mode="json"), "stats": dict(self.stats)}

@@ -1,0 +1,125 @@
+"""Particle-filter initialiser of the map-based graph (`--global`, and re-armed when scan
+matches keep failing): the MCL pieces (fgloc.estimators.particles) over the map's free space.
+
+    init = GlobalInitializer(grid, laser_in_base, InitConfig(), rng)
+    init.update(scan, odom_xyyaw)      # motion from odometry, likelihood field, KLD resampling
+    init.estimate(odom_xyyaw)          # (x, y, yaw), 3 x 3 covariance: the heaviest cluster
+    init.confident                     # unimodal (cluster weight) and tight (std x, y, yaw)
+
+Until confident, the estimate's covariance is the whole particle set's (large while the set is
+spread or multimodal). The graph confirms the hand-over with a scan-to-map match (MapGraph).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from fgloc.estimators.graph.config import InitConfig
+from fgloc.estimators.particles import (
+    cluster_stats,
+    kld_sample_count,
+    likelihood_field_weights,
+    low_variance_indices,
+    sample_differential,
+    scan_beams,
+    uniform_free_poses,
+)
+from fgloc.maps.field import DistanceField
+from fgloc.types import ScanRecord, wrap_angle
+
+__all__ = ["GlobalInitializer"]
+
+log = logging.getLogger(__name__)
+
+
+class GlobalInitializer:
+    """A KLD-adaptive particle filter started uniform over the free cells of `grid`."""
+
+    def __init__(self, grid, cfg: InitConfig, rng: np.random.Generator, field: DistanceField | None = None) -> None:
+        self.grid = grid
+        self.cfg = cfg
+        self.rng = rng
+        self.field = field if field is not None else DistanceField(grid, max_distance_m=2.0)
+        self._free_cells = np.argwhere(grid.free)
+        self.alphas = (cfg.alpha1, cfg.alpha2, cfg.alpha3, cfg.alpha4)
+        self.reset()
+
+    def reset(self) -> None:
+        """Spread the particles uniformly again (kidnapping: the re-arm)."""
+        n = self.cfg.max_particles
+        self.particles = uniform_free_poses(self.grid, n, self.rng, self._free_cells)  # n x 3
+        self.weights = np.full(n, 1.0 / n)
+        self.stats = cluster_stats(self.particles, self.weights)
+        self._pf_odom: np.ndarray | None = None  # odometry (x, y, yaw) at the last filter update
+        self.updates = 0
+        self.driven_m = 0.0
+
+    def update(self, scan: ScanRecord, odom: np.ndarray, laser_in_base: np.ndarray) -> bool:
+        """Motion (odometry since the last update) + sensor update + resampling, once the robot
+        moved update_min_d / update_min_a (and at the first scan). True if the filter updated."""
+        c = self.cfg
+        if self._pf_odom is not None:
+            delta = np.array([odom[0] - self._pf_odom[0], odom[1] - self._pf_odom[1], wrap_angle(odom[2] - self._pf_odom[2])])
+            if math.hypot(delta[0], delta[1]) < c.update_min_d and abs(delta[2]) < c.update_min_a:
+                return False
+            self.particles = sample_differential(self.particles, delta, float(self._pf_odom[2]), self.alphas, self.rng)
+            self.driven_m += math.hypot(delta[0], delta[1])
+        self._pf_odom = np.asarray(odom, dtype=float).copy()
+        ranges, directions, origin, range_max = scan_beams(scan.ranges, scan.angles, scan.range_min, scan.range_max, c.max_beams, laser_in_base)
+        factor = likelihood_field_weights(self.particles, self.field, ranges, directions, origin, range_max,
+                                          z_hit=c.z_hit, z_rand=c.z_rand, sigma_hit=c.sigma_hit)
+        w = self.weights * factor
+        total = float(w.sum())
+        self.weights = w / total if total > 0 else np.full(len(w), 1.0 / len(w))
+        self._resample()
+        self.updates += 1
+        return True
+
+    def _resample(self) -> None:
+        c = self.cfg
+        idx = low_variance_indices(self.weights, c.max_particles, self.rng)
+        candidates = self.particles[idx[self.rng.permutation(len(idx))]]
+        count = kld_sample_count(candidates, pf_err=c.pf_err, pf_z=c.pf_z, min_particles=c.min_particles, max_particles=c.max_particles)
+        self.particles = candidates[:count]
+        self.weights = np.full(count, 1.0 / count)
+        self.stats = cluster_stats(self.particles, self.weights)
+
+    def _best(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Mean, covariance (x, y, yaw) and weight of the heaviest cluster."""
+        st = self.stats
+        b = st.best
+        m = st.labels == b
+        p, w = self.particles[m], self.weights[m]
+        w = w / w.sum()
+        mean = st.cluster_means[b]
+        e = p - mean
+        e[:, 2] = wrap_angle(e[:, 2])
+        cov = (e * w[:, None]).T @ e
+        return mean, cov, float(st.cluster_weights[b] / st.cluster_weights.sum())
+
+    @property
+    def confident(self) -> bool:
+        """Unimodal (heaviest cluster above converge_weight) and tight (std below the bounds)."""
+        if self.updates < self.cfg.min_updates:
+            return False
+        _, cov, weight = self._best()
+        c = self.cfg
+        return (weight >= c.converge_weight and math.sqrt(max(cov[0, 0], cov[1, 1])) <= c.converge_std_m
+                and math.sqrt(cov[2, 2]) <= math.radians(c.converge_std_deg))
+
+    def estimate(self, odom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y, yaw) of the heaviest cluster moved by the odometry since the last update, and
+        its covariance: the cluster's own once unimodal, else the whole set's."""
+        mean, cov, weight = self._best()
+        if weight < self.cfg.converge_weight:
+            cov = self.stats.set_cov.copy()
+        if self._pf_odom is not None:
+            d = odom[:2] - self._pf_odom[:2]
+            a = mean[2] - self._pf_odom[2]
+            ca, sa = math.cos(a), math.sin(a)
+            mean = np.array([mean[0] + ca * d[0] - sa * d[1], mean[1] + sa * d[0] + ca * d[1],
+                             wrap_angle(mean[2] + odom[2] - self._pf_odom[2])])
+        return mean, cov
