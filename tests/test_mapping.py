@@ -17,6 +17,7 @@ from fgloc.maps.build import MappingConfig, build_map, map_agreement
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.maps.slam.matcher import Submap, compose, icp_point_to_line, relative
 from fgloc.maps.slam.raycast import occupancy_from_scans
+from fgloc.sim import simulate
 from fgloc.types import interpolate_poses, planar_from_matrix
 
 MIT = ("freiburg-mit-csail", "mit-csail.sort.bag")
@@ -58,8 +59,6 @@ def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
 
 @pytest.fixture(scope="module")
 def office_map(tmp_path_factory):
-    from fgloc.sim import simulate
-
     sim = simulate(tmp_path_factory.mktemp("map") / "office", world="office", route="loop", seed=0)
     log = read_log(sim.bag, require=("odom", "scan"))
     gt = sim.groundtruth
@@ -97,8 +96,8 @@ MIT_BOUND_M = 0.032
 MIT_BOUND_DEG = 0.45
 
 
-def test_cli_writes_map_and_trajectory(tmp_path, office_map):
-    sim, _ = office_map
+def test_cli_writes_map_and_trajectory(tmp_path):
+    sim = simulate(tmp_path / "sim", world="office", route="straight", seed=2)  # short: the CLI path only
     out, tum = tmp_path / "maps" / "office.yaml", tmp_path / "slam.tum"
     result = run_cli("map", sim.bag, "--out", out, "--trajectory", tum)
     assert result.code == 0, result.stderr
