@@ -19,8 +19,9 @@ Run (ROS 2 Humble or later, fgloc installed in the Python that runs rclpy):
 Sensor extrinsics: give each sensor frame as --static-tf PARENT CHILD X Y Z ROLL PITCH YAW
 (the same words as `fgloc localize`); frames equal to base_link need none. Messages are fed in
 stamp order through a short reorder buffer (--reorder-s, default 0.1 s). The estimator is
-built when the first message of each needed kind has arrived (odometry, plus scans for the
-map-based methods). Limitation: mcl with `odom_source: ekf` (the paper's variant, the default)
+built when the first message of each subscribed kind has arrived (or after 1 s of data
+without one: that sensor is taken as absent; odometry, and scans for the map-based methods,
+are always needed), so it sees the same sensor set as `fgloc localize` on a bag. Limitation: mcl with `odom_source: ekf` (the paper's variant, the default)
 precomputes its motion input from the whole log; live, use `odom_source: odom` in its config.
 
 The logic (message -> record -> estimator -> pose + map->odom) is `LocalizerLogic`, a plain
@@ -42,6 +43,9 @@ from fgloc.estimators import Estimate, MethodOptions, OdometryBuffer, method_mod
 from fgloc.io.frames import StaticTransform
 from fgloc.io.rosbag import imu_from_msg, odom_from_msg, scan_from_msg
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, SensorLog
+
+
+KIND_RANK = {OdomRecord: 0, ImuRecord: 1, ScanRecord: 2}
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +74,8 @@ class LocalizerLogic:
         extrinsics: dict[str, np.ndarray] | None = None,
         reorder_s: float = 0.0,
         use_imu: bool = True,
+        use_scan: bool = True,
+        wait_s: float = 1.0,
     ) -> None:
         self.module = method_module(method)
         self.method = method
@@ -77,11 +83,13 @@ class LocalizerLogic:
         self.options = options or MethodOptions()
         self.extrinsics = dict(extrinsics or {})
         self.use_imu = use_imu
+        self.use_scan = use_scan
+        self.wait_ns = int(wait_s * 1e9)
         self.map_based = self.module.MAP != "none" and self.options.grid is not None
         self.frame_id = "map" if self.map_based else "odom"
         self.reorder_ns = int(reorder_s * 1e9)
         self.estimator = None
-        self._queue: list[tuple[int, int, Record]] = []  # (stamp, arrival order, record)
+        self._queue: list[tuple[int, int, int, Record]] = []  # (stamp, kind rank, arrival order, record)
         self._order = itertools.count()
         self._early: list[Record] = []  # records before the estimator is built
         self._odom = OdometryBuffer()
@@ -100,17 +108,18 @@ class LocalizerLogic:
     # ---------------------------------------------------------------- record flow
     def push(self, record: Record) -> list[PoseOutput]:
         """Queue a record; release (in stamp order) those older than the reorder window."""
-        heapq.heappush(self._queue, (record.stamp_ns, next(self._order), record))
+        # equal stamps: odometry before IMU before scans, as SensorLog.records() orders them
+        heapq.heappush(self._queue, (record.stamp_ns, KIND_RANK[type(record)], next(self._order), record))
         self._newest = max(self._newest, record.stamp_ns)
         out = []
         while self._queue and self._queue[0][0] <= self._newest - self.reorder_ns:
-            out += self._release(heapq.heappop(self._queue)[2])
+            out += self._release(heapq.heappop(self._queue)[3])
         return out
 
     def finish(self) -> list[PoseOutput]:
         out = []
         while self._queue:
-            out += self._release(heapq.heappop(self._queue)[2])
+            out += self._release(heapq.heappop(self._queue)[3])
         if self.estimator is None and self._early:
             self._build()
             for record in self._early:
@@ -120,12 +129,17 @@ class LocalizerLogic:
             out += [self._output(e) for e in self.estimator.finish()]
         return out
 
-    def _needed(self) -> set[type]:
+    def _ready(self) -> bool:
+        """Build when every needed kind has arrived, and every subscribed one too (or
+        `wait_s` of data has passed without it: that sensor is absent)."""
         kinds = {"odom": OdomRecord, "imu": ImuRecord, "scan": ScanRecord}
-        need = {kinds[k] for k in self.module.REQUIRES}
-        if self.map_based:
-            need.add(ScanRecord)
-        return need
+        need = {kinds[k] for k in self.module.REQUIRES} | ({ScanRecord} if self.map_based else set())
+        wanted = need | {OdomRecord} | ({ScanRecord} if self.use_scan else set()) | ({ImuRecord} if self.use_imu else set())
+        have = {type(r) for r in self._early}
+        if not need <= have:
+            return False
+        waited = self._early[-1].stamp_ns - self._early[0].stamp_ns >= self.wait_ns
+        return wanted <= have or waited
 
     def _build(self) -> None:
         first = {kind: [r for r in self._early if isinstance(r, kind)][:1] for kind in (OdomRecord, ImuRecord, ScanRecord)}
@@ -136,8 +150,7 @@ class LocalizerLogic:
     def _release(self, record: Record) -> list[PoseOutput]:
         if self.estimator is None:
             self._early.append(record)
-            have = {type(r) for r in self._early}
-            if not self._needed() <= have:
+            if not self._ready():
                 return []
             self._build()
             out = []
