@@ -23,7 +23,7 @@ MAX_CONFIG_BYTES = 1_000_000
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # NaN / inf are wrong types here
 
 
 class InputConfig(_Section):

@@ -18,12 +18,13 @@ from __future__ import annotations
 import gzip
 import logging
 import math
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from fgloc.errors import BagError
-from fgloc.io.tidy import tidy_stream
+from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.io.tum import parse_stamp
 from fgloc.types import OdomRecord, ScanRecord, SensorLog, matrix_from_planar
 
@@ -31,6 +32,7 @@ __all__ = ["flaser_geometry", "read_carmen"]
 
 log = logging.getLogger(__name__)
 
+MAX_LINE_CHARS = 2_000_000  # a ROBOTLASER1 line of MAX_SCAN_BEAMS ranges and remissions fits
 FLASER_MAX_RANGE_M = 80.0  # readings above this (81.83, 81.91 in the Freiburg logs) are no-returns
 _ZERO6 = np.zeros((6, 6))
 
@@ -75,8 +77,10 @@ def read_carmen(path: str | Path) -> SensorLog:
     laser_in_base: np.ndarray | None = None
     bad = 0
     try:
-        with _open_text(path) as fh:
-            for number, line in enumerate(fh, 1):
+        with _open_text(path) as fh, np.errstate(over="ignore"):  # 1e308 -> float32 inf: a no-return
+            for number, line in enumerate(iter(lambda: fh.readline(MAX_LINE_CHARS + 1), ""), 1):
+                if len(line) > MAX_LINE_CHARS:
+                    raise BagError(f"line {number} is over {MAX_LINE_CHARS} characters: not a CARMEN log", path)
                 words = line.split()
                 if not words or words[0].startswith("#"):
                     continue
@@ -109,19 +113,21 @@ def read_carmen(path: str | Path) -> SensorLog:
                         continue
                     else:
                         continue  # PARAM, SYNC, NEFF, TRUEPOS, ...: not needed
-                except (ValueError, IndexError):
+                except (ValueError, IndexError):  # ValueError includes a stamp out of range
                     bad += 1
                     if bad == 1:
                         log.debug("%s: line %d unreadable", path, number)
                     continue
+                if n > MAX_SCAN_BEAMS:
+                    raise BagError(f"line {number}: a scan of {n} beams, over the limit of {MAX_SCAN_BEAMS}", path)
                 scans.append(
                     ScanRecord(stamp, angle_min, increment, 0.0, max_range, ranges, frame_id="laser")
                 )
                 odom_from_laser.append(_odom(stamp, ox, oy, oth))
                 if laser_in_base is None:
                     laser_in_base = np.linalg.inv(matrix_from_planar(ox, oy, oth)) @ matrix_from_planar(lx, ly, lth)
-    except (OSError, EOFError, gzip.BadGzipFile) as err:
-        raise BagError(f"cannot read log to its end ({err})", path) from err
+    except (OSError, EOFError, zlib.error) as err:  # gzip.BadGzipFile is an OSError
+        raise BagError(f"cannot read log to its end ({type(err).__name__}: {err})", path) from err
     if not scans and not odom_lines:
         raise BagError("no FLASER, ROBOTLASER1 or ODOM lines: not a CARMEN log", path)
     sensor_log = SensorLog(source=str(path), topics={"scan": "FLASER", "odom": "ODOM" if odom_lines else "FLASER"})

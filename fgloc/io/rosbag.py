@@ -15,10 +15,10 @@ import numpy as np
 
 from fgloc.errors import BagError, DataError
 from fgloc.io.frames import StaticTransform, TransformTree
-from fgloc.io.tidy import tidy_stream
+from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog, matrix_from_xyz_quat
 
-__all__ = ["DEFAULT_TOPICS", "MSGTYPES", "read_bag", "bag_topics"]
+__all__ = ["DEFAULT_TOPICS", "MAX_MESSAGE_BYTES", "MSGTYPES", "read_bag", "bag_topics"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,7 @@ MSGTYPES = {
 }
 DEFAULT_TOPICS = {"scan": "/scan", "odom": "/odom", "imu": "/imu"}
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+MAX_MESSAGE_BYTES = 8_000_000  # a LaserScan of MAX_SCAN_BEAMS ranges and intensities is 0.8 MB
 
 
 def _stamp_ns(header) -> int:
@@ -72,6 +73,8 @@ def imu_from_msg(msg) -> ImuRecord:
 
 
 def scan_from_msg(msg) -> ScanRecord:
+    if len(msg.ranges) > MAX_SCAN_BEAMS:
+        raise BagError(f"a LaserScan has {len(msg.ranges)} beams, over the limit of {MAX_SCAN_BEAMS}")
     return ScanRecord(
         stamp_ns=_stamp_ns(msg.header),
         angle_min=float(msg.angle_min),
@@ -179,10 +182,17 @@ def _select_topics(
 
 
 def _transforms(reader, connections) -> Iterable[StaticTransform]:
+    """The finite transforms of TFMessages (one with NaN / inf is skipped: a missing extrinsic
+    is then reported with its fix, never used)."""
     for conn, _, raw in reader.messages(connections=connections):
+        if len(raw) > MAX_MESSAGE_BYTES:
+            raise BagError(f"a message on {conn.topic} is {len(raw)} bytes, over the limit of {MAX_MESSAGE_BYTES}")
         msg = reader.deserialize(raw, conn.msgtype)
         for tr in msg.transforms:
-            T = matrix_from_xyz_quat(_vec3(tr.transform.translation), _quat(tr.transform.rotation))
+            xyz, q = _vec3(tr.transform.translation), _quat(tr.transform.rotation)
+            if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q)) and np.linalg.norm(q) < 1e9):
+                continue
+            T = matrix_from_xyz_quat(xyz, q)
             yield StaticTransform(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"), T)
 
 
@@ -242,11 +252,17 @@ def read_bag(
         records: dict[str, list] = {kind: [] for kind in chosen}
         try:
             for conn, _, raw in reader.messages(connections=conns) if conns else ():
+                if len(raw) > MAX_MESSAGE_BYTES:
+                    raise BagError(
+                        f"a message on {conn.topic} is {len(raw)} bytes, over the limit of {MAX_MESSAGE_BYTES}", path
+                    )
                 kind = by_topic[conn.topic]
                 records[kind].append(_CONVERT[kind](reader.deserialize(raw, conn.msgtype)))
             static_conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_TYPE]
             bag_static = list(_transforms(reader, static_conns)) if static_conns else []
-        except BagError:
+        except BagError as err:
+            if err.path is None:
+                raise BagError(str(err), path) from err
             raise
         except Exception as err:
             hint = " (for a ROS1 bag, try `rosbag reindex`)" if path.suffix == ".bag" else ""
@@ -268,6 +284,8 @@ def read_bag(
             if tf_conns:
                 try:
                     from_tf = _static_from_tf(reader, tf_conns, (odom_frame, base))
+                except BagError as err:
+                    raise BagError(str(err), path) from err
                 except Exception as err:
                     raise BagError(f"bag is truncated or corrupt: {_reason(err)}", path) from err
                 tree = _tree(from_tf, bag_static, static_tfs)

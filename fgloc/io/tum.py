@@ -89,7 +89,8 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
             raise TrajectoryError(f"line {number}: {err}", path) from err
         if not np.all(np.isfinite(row)):
             raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
-        norm = float(np.linalg.norm(row[3:]))
+        with np.errstate(over="ignore"):
+            norm = float(np.linalg.norm(row[3:]))
         if not 1e-9 < norm < 1e9:
             raise TrajectoryError(f"line {number}: quaternion is zero or not normalizable (norm {norm:.3g})", path)
         values.append(row)
