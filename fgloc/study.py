@@ -376,6 +376,7 @@ def plot_study(outcomes: Sequence[MethodOutcome], path: str | Path) -> Path:
             ax.axhline(0.10, color="grey", ls="--", lw=0.8)
             ax.axhline(0.05, color="grey", ls=":", lw=0.8)
             ax.set_yscale("log")
+            ax.set_ylim(bottom=1e-4)  # mapless runs start at exactly zero error (aligned start)
             ax.grid(alpha=0.3)
         ax_t.set(title=f"{route}: position error against time (median, 25-75 %)", xlabel="time s", ylabel="position error m")
         ax_f.set(title=f"{route}: final position error per run", xlabel="seed", ylabel="final position error m")
