@@ -155,6 +155,13 @@ def plot_covariance_ellipses(ax, trajectory: Trajectory, grid: OccupancyGrid | N
         ax.plot(groundtruth.xy[:, 0], groundtruth.xy[:, 1], "k--", lw=0.8, zorder=2)
     ax.plot(trajectory.xy[:, 0], trajectory.xy[:, 1], lw=0.8, color=colour, zorder=3)
     ax.set_aspect("equal")
+    if len(trajectory):  # the view is the map (or the path), not the ellipses: a filter's may be huge
+        if grid is not None:
+            x0, x1, y0, y1 = grid.extent
+        else:
+            (x0, y0), (x1, y1) = trajectory.xy.min(axis=0) - 1.0, trajectory.xy.max(axis=0) + 1.0
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
     if trajectory.covariance is None or not len(trajectory):
         return 1.0
     idx = np.unique(np.linspace(0, len(trajectory) - 1, count).astype(int))

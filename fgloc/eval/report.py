@@ -53,6 +53,7 @@ pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.8em; m
 .warn { color: #a33; }
 nav a { margin-right: 1em; font-size: 0.9em; }
 details { margin: 0.4em 0; } summary { cursor: pointer; font-weight: 600; }
+.wide { overflow-x: auto; max-width: 100%; }
 .grid2 { display: grid; grid-template-columns: 1fr 1fr; gap: 1em; align-items: start; }
 """
 
@@ -63,7 +64,15 @@ def versions() -> dict[str, str]:
     for name in ("gtsam", "scipy", "matplotlib"):
         try:
             module = importlib.import_module(name)
-            out[name] = str(getattr(module, "__version__", "unknown"))
+            version = getattr(module, "__version__", None)
+            if version is None:  # gtsam's wheel has no __version__: ask the installed distribution
+                from importlib.metadata import PackageNotFoundError, version as dist_version
+
+                try:
+                    version = dist_version(name)
+                except PackageNotFoundError:
+                    version = "unknown"
+            out[name] = str(version)
         except Exception:  # noqa: BLE001 - an optional module may fail to import in many ways
             out[name] = "not importable"
     return out
@@ -245,8 +254,8 @@ def _figures(groundtruth, estimates, evaluations, grid, diagnostics) -> list[tup
 
 def _table(headers: list[str], rows: list[str], table_id: str = "") -> str:
     ident = f' id="{table_id}"' if table_id else ""
-    return (f"<table{ident}><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in headers) + "</tr></thead><tbody>"
-            + "".join(rows) + "</tbody></table>")
+    return (f'<div class="wide"><table{ident}><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in headers) + "</tr></thead><tbody>"
+            + "".join(rows) + "</tbody></table></div>")
 
 
 def write_report(
@@ -307,12 +316,23 @@ def write_report(
     parts.append('<div class="headline" id="headline">')
     if head is not None:
         best = head["best"]
+        def cost(name: str) -> str:
+            if name not in timings:
+                return ""
+            return (", " + _num(results, f"timings.{name}.median_update_ms", 2, tag="span") + " ms median / "
+                    + _num(results, f"timings.{name}.p99_update_ms", 2, tag="span") + " ms p99 per update")
+
         parts.append(f'<p class="big">Best: {html.escape(best)}, ATE RMSE '
-                     + _num(results, "headline.ate_rmse_m", 4, tag="span") + " m</p><ul>")
-        for other in head["ratio_to_best"]:
-            parts.append(f"<li>{html.escape(other)}: ATE RMSE " + _num(results, f"evaluations.{other}.ate_m.rmse", 4, tag="span")
-                         + " m, " + _num(results, f"headline.ratio_to_best.{other}", 1, tag="span")
-                         + f" x that of {html.escape(best)}</li>")
+                     + _num(results, "headline.ate_rmse_m", 4, tag="span") + " m, "
+                     + _num(results, f"evaluations.{best}.success.strict.position", 1, 100.0, tag="span")
+                     + " % of positions within 0.05 m</p>"
+                     + f"<p>{html.escape(best)}" + cost(best) + ". The others, by ATE RMSE:</p><ul>")
+        for other in sorted(head["ratio_to_best"], key=lambda m: head["ratio_to_best"][m] or math.inf):
+            parts.append(f"<li><b>{html.escape(other)}</b>: " + _num(results, f"headline.ratio_to_best.{other}", 2, tag="span")
+                         + f" x the error of {html.escape(best)} (ATE RMSE "
+                         + _num(results, f"evaluations.{other}.ate_m.rmse", 4, tag="span") + " m, "
+                         + _num(results, f"evaluations.{other}.success.strict.position", 1, 100.0, tag="span")
+                         + " % within 0.05 m)" + cost(other) + "</li>")
         parts.append("</ul>")
     elif agreement:
         pairs = [(a, b) for a in names for b in names if a < b and results["agreement"][a][b]["position_rms_m"] is not None]
@@ -324,7 +344,7 @@ def write_report(
         parts.append("</ul>")
     else:
         parts.append('<p class="big">No ground truth: trajectories only.</p>')
-    if timings:
+    if timings and head is None:
         fastest = min(timings, key=lambda m: timings[m].get("median_update_ms") or math.inf)
         parts.append(f"<p>Fastest per update: {html.escape(fastest)}, median "
                      + _num(results, f"timings.{fastest}.median_update_ms", 3, tag="span") + " ms, p99 "
@@ -351,12 +371,12 @@ def write_report(
     if evaluations:
         headers, rows_text = comparison_rows(evaluations)
         parts.append("<h3>All accuracy measures</h3>")
-        parts.append('<table id="metrics"><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+        parts.append('<div class="wide"><table id="metrics"><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in headers)
                      + "</tr></thead><tbody>")
         for row in rows_text:
             cells = [f'<td class="method">{html.escape(row[0])}</td>'] + [f'<td class="num">{html.escape(c)}</td>' for c in row[1:]]
             parts.append("<tr>" + "".join(cells) + "</tr>")
-        parts.append("</tbody></table>")
+        parts.append("</tbody></table></div>")
         parts.append('<p class="meta">RPE: translation RMSE over consecutive pairs 1 frame and 1 m of path apart. '
                      "Grubbs: outliers flagged by the iterative two-sided test (alpha 0.05) on position / heading errors; "
                      "the numbers above are raw, the screened ones are in results.json.</p>")
