@@ -361,7 +361,7 @@ def write_report(
     for name in names:
         best_row = head is not None and name == head["best"]
         row_class = ' class="best"' if best_row else ""
-        rows.append(f'<tr{row_class}><td class="method">{html.escape(name)}</td>'
+        rows.append(f'<tr{row_class}><td class="label">{html.escape(name)}</td>'
                     + "".join(_num(results, c.path_for(name), c.decimals, c.scale) for c in columns) + "</tr>")
     parts.append(_table(["method"] + [c.header for c in columns], rows, "paper-table"))
     parts.append('<p class="meta">Success: share of scored estimates within the bound, position and heading apart as the '
