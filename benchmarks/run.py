@@ -104,19 +104,22 @@ def tables(rows: list[dict], methods: list[str]) -> str:
     baselines = [m for m in ("mcl", "ekf") if m in methods]
     if fg and baselines:
         out += ["### The factor graph against the baselines (all scenarios)", "",
-                "ATE ratio: the baseline's ATE RMSE / fg's (> 1: fg is more accurate); latency ratio: fg's median "
-                "time per update / the baseline's (> 1: fg is slower). Per scenario the ATE ratio is taken run by run, "
-                "then the geometric mean over runs.", "",
-                "| fg | vs | ATE ratio (pooled means) | ATE ratio (geometric mean of runs) | latency ratio (median) | "
-                "strict success fg / baseline % |", "|---|---|---:|---:|---:|---:|"]
+                "ATE ratio: the baseline's ATE RMSE / fg's (> 1: fg is more accurate), from the means over all runs and "
+                "as the geometric mean of the run-by-run ratios. Latency ratio: fg's median time per update / the "
+                "baseline's (> 1: fg is slower); per scan cycle, and against MCL's own per-filter-update median (MCL "
+                "updates its filter only after the robot moved update_min_d / update_min_a, so most of its scan cycles "
+                "only propagate odometry).", "",
+                "| fg | vs | ATE ratio (means) | ATE ratio (geometric mean of runs) | latency ratio per scan cycle | "
+                "latency ratio vs MCL filter update | strict success fg / baseline % |", "|---|---|---:|---:|---:|---:|---:|"]
         for f in fg:
             for b in baselines:
                 pairs = [(rf["ate_m"], rb["ate_m"]) for rf in rows if rf["method"] == f
                          for rb in rows if rb["method"] == b and (rb["world"], rb["route"], rb["seed"]) == (rf["world"], rf["route"], rf["seed"])]
                 geo = float(np.exp(np.mean([np.log(bb / ff) for ff, bb in pairs if ff > 0 and bb > 0]))) if pairs else float("nan")
                 of, ob = overall[f], overall[b]
+                per_filter = _f(of["median_ms"] / ob["filter_median_ms"], ".2f") if ob["filter_median_ms"] else ""
                 out.append(f"| {f} | {b} | {ob['ate_m'] / of['ate_m']:.1f} | {geo:.1f} | {of['median_ms'] / ob['median_ms']:.2f} "
-                           f"| {100 * of['strict']:.1f} / {100 * ob['strict']:.1f} |")
+                           f"| {per_filter} | {100 * of['strict']:.1f} / {100 * ob['strict']:.1f} |")
         out.append("")
     out += ["### Per scenario (mean over seeds)", "",
             "| world / route | method | runs | ATE RMSE m | strict % | paper % | median ms | p99 ms | real-time factor |",
@@ -140,6 +143,7 @@ def main() -> int:
     parser.add_argument("--routes", default=",".join(ROUTES))
     parser.add_argument("--methods", default=METHODS)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results.md")
+    parser.add_argument("--json", type=Path, default=None, help="also write every run's measurements here")
     args = parser.parse_args()
 
     from fgloc.eval.report import versions
@@ -160,6 +164,10 @@ def main() -> int:
                         print(f"{world}/{route} seed {seed} {r['method']:10s} ATE {r['ate_m']:.4f} m  strict {100 * r['strict']:5.1f} %  "
                               f"paper {100 * r['paper']:5.1f} %  median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
                               f"RTF {_f(r['rtf'], '.1f')}", flush=True)
+    if args.json is not None:
+        import json
+
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
     text = tables(rows, methods)
     env = versions()
     command = "benchmarks/run.py" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "")
