@@ -45,7 +45,7 @@ def tiny_records(n_odom: int = 20, dt: int = S // 20):
     return SimpleNamespace(
         odom=odom, imu=imu, scans=scans,
         extrinsics={"laser": matrix_from_xyz_rpy(0.1, 0, 0, 0, 0, 0), "imu_link": np.eye(4)},
-        groundtruth=SimpleNamespace(stamps_ns=np.array([T0])),
+        groundtruth=SimpleNamespace(stamps_ns=[T0]),
     )
 
 
