@@ -167,7 +167,9 @@ def test_report_draws_particles_and_scan_matches(tmp_path):
                 "fitness": 0.9 if accepted[i] else 0.2} for i in range(400)]
     evaluations = {name: evaluate_trajectory(gt, est) for name, est in estimates.items()}
     index = write_report(tmp_path / "d", groundtruth=gt, estimates=estimates, evaluations=evaluations, grid=grid,
-                         title="diagnostics", config={"methods": {"ekf": {"method": "ekf"}}}, timings=None,
+                         title="diagnostics", config={"methods": {"ekf": {"method": "ekf"}}},
+                         timings={"ekf": {"median_update_ms": 0.1, "p99_update_ms": 0.5,
+                                          "method": {"median_filter_update_ms": 20.0, "p99_filter_update_ms": 40.0}}},
                          diagnostics={"ekf": {"particle_snapshots": snapshots}, "fg-online": {"scan_matches": matches}})
     parser = _MetricsTable()
     parser.feed(index.read_text())
@@ -178,6 +180,7 @@ def test_report_draws_particles_and_scan_matches(tmp_path):
     assert sum(summary["rejected_by_reason"].values()) == summary["rejected"]
     assert results["diagnostics"]["ekf"]["particle_snapshots"] == 10
     assert "scan matches accepted" in index.read_text()
+    assert "filter update: " in index.read_text()  # MCL-like methods: their own per-filter-update figure too
     assert_numbers_equal_json(parser, results)
 
 

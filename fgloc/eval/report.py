@@ -42,7 +42,7 @@ h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.25em; margin-to
 h3 { font-size: 1.02em; margin: 1.2em 0 0.3em; }
 table { border-collapse: collapse; font-size: 0.88em; margin: 0.6em 0; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.55em; } th { background: #f3f3f3; font-weight: 600; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 tr.best td { background: #eef8ee; font-weight: 600; }
 img { max-width: 100%; border: 1px solid #eee; }
 pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.8em; max-height: 30em; }
@@ -319,8 +319,12 @@ def write_report(
         def cost(name: str) -> str:
             if name not in timings:
                 return ""
+            own = ""
+            if (timings[name].get("method") or {}).get("median_filter_update_ms") is not None:
+                own = (" (filter update: " + _num(results, f"timings.{name}.method.median_filter_update_ms", 2, tag="span")
+                       + " ms median / " + _num(results, f"timings.{name}.method.p99_filter_update_ms", 2, tag="span") + " ms p99)")
             return (", " + _num(results, f"timings.{name}.median_update_ms", 2, tag="span") + " ms median / "
-                    + _num(results, f"timings.{name}.p99_update_ms", 2, tag="span") + " ms p99 per update")
+                    + _num(results, f"timings.{name}.p99_update_ms", 2, tag="span") + " ms p99 per update" + own)
 
         parts.append(f'<p class="big">Best: {html.escape(best)}, ATE RMSE '
                      + _num(results, "headline.ate_rmse_m", 4, tag="span") + " m, "
