@@ -196,3 +196,15 @@ def test_trajectory_plot_draws_grid_at_its_origin_and_resolution():
     assert image.origin == "lower"
     assert grid_image(grid)[0, 5] == 0.0 and grid_image(grid)[1, 5] == 1.0  # row 0 (lowest y) occupied
     plt.close(fig)
+
+
+def test_scan_matches_in_the_graphs_own_layout():
+    from fgloc.eval.report import scan_matches_of
+
+    flat = {"stamp_ns": np.arange(5, dtype=np.int64), "x": np.zeros(5), "y": np.ones(5), "yaw": np.zeros(5),
+            "accepted": np.array([1, 1, 0, 1, 0], bool), "reason": np.array(["ok", "ok", "fitness", "ok", "init"]),
+            "fitness": np.array([0.9, 0.8, 0.1, 0.9, np.nan]), "converged_stamp_ns": np.array([3], np.int64)}
+    matches = scan_matches_of(flat)
+    assert matches is not None and "converged_stamp_ns" not in matches
+    assert list(matches["reason"][~matches["accepted"]]) == ["fitness", "init"]
+    assert scan_matches_of({"particle_snapshots": []}) is None

@@ -142,9 +142,13 @@ def headline(evaluations: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] | N
 
 def scan_matches_of(diagnostics: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
     """The factor graph's scan matches as equal-length arrays (stamp_ns, x, y, yaw, accepted,
-    reason, fitness), from a list of records or a dict of arrays, with the pose as x / y / yaw
-    or as `pose` (n x 3); None when the method has none."""
+    reason, fitness): the diagnostics' own arrays (MapGraph.diagnostics() layout), or under
+    `scan_matches` as a list of records or a dict of arrays, the pose as x / y / yaw or as `pose`
+    (n x 3); None when the method has none."""
     raw = diagnostics.get("scan_matches")
+    if raw is None and {"x", "y", "accepted"} <= set(diagnostics):  # the graph's own layout: arrays at the top
+        n = len(diagnostics["x"])
+        raw = {k: v for k, v in diagnostics.items() if hasattr(v, "__len__") and not isinstance(v, str) and len(v) == n}
     if raw is None or not len(raw):
         return None
     if isinstance(raw, Mapping):
