@@ -40,11 +40,27 @@ class ScanMatcher(ABC):
     def match(self, points_base: np.ndarray, guess: np.ndarray) -> MatchResult: ...
 
 
+_DIRECTIONS: dict[tuple, np.ndarray] = {}  # scan geometry + extrinsic -> beam unit vectors in base_link
+
+
+def _directions(scan: ScanRecord, extrinsic: np.ndarray) -> np.ndarray:
+    """Unit vectors of every beam rotated into base_link (n x 2), cached per scan geometry."""
+    key = (len(scan.ranges), float(scan.angle_min), float(scan.angle_increment), extrinsic[:2, :2].tobytes())
+    u = _DIRECTIONS.get(key)
+    if u is None:
+        a = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges))
+        u = np.stack([np.cos(a), np.sin(a)], axis=1) @ extrinsic[:2, :2].T
+        if len(_DIRECTIONS) > 64:
+            _DIRECTIONS.clear()
+        _DIRECTIONS[key] = u
+    return u
+
+
 def scan_points_in_base(scan: ScanRecord, extrinsic: np.ndarray, *, max_points: int | None = None) -> np.ndarray:
     """Valid returns of `scan` in base_link (m x 2), through the laser's 4 x 4 pose in base_link
     (a lidar mounted backwards has yaw = pi there); optionally thinned evenly to `max_points`."""
-    pts = scan.points()  # m x 2 in the laser frame
-    if max_points is not None and len(pts) > max_points:
-        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
-    R = extrinsic[:2, :2]
-    return pts @ R.T + extrinsic[:2, 3]
+    idx = np.flatnonzero(scan.valid)
+    if max_points is not None and len(idx) > max_points:
+        idx = idx[np.linspace(0, len(idx) - 1, max_points).astype(np.int64)]
+    r = scan.ranges[idx].astype(float)
+    return r[:, None] * _directions(scan, extrinsic)[idx] + extrinsic[:2, 3]

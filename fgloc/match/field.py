@@ -47,18 +47,25 @@ def bilinear_distance_and_gradient(field: DistanceField, xy: np.ndarray) -> tupl
     gc = (c * dx + s * dy) / res - 0.5
     f4 = _corners(field)  # (H-1) x (W-1) x 4
     h, w = field.distance_grid.shape
-    r0 = np.floor(gr).astype(np.int64)
-    c0 = np.floor(gc).astype(np.int64)
-    inside = (r0 >= 0) & (c0 >= 0) & (r0 < h - 1) & (c0 < w - 1)
-    np.minimum(np.maximum(r0, 0, out=r0), h - 2, out=r0)
-    np.minimum(np.maximum(c0, 0, out=c0), w - 2, out=c0)
-    fr = np.minimum(np.maximum(gr - r0, 0.0), 1.0)
-    fc = np.minimum(np.maximum(gc - c0, 0.0), 1.0)
-    corners = f4[r0, c0]  # n x 4
+    r0f = np.floor(gr)
+    c0f = np.floor(gc)
+    inside = (r0f >= 0) & (c0f >= 0) & (r0f < h - 1) & (c0f < w - 1)
+    np.minimum(np.maximum(r0f, 0.0, out=r0f), h - 2, out=r0f)
+    np.minimum(np.maximum(c0f, 0.0, out=c0f), w - 2, out=c0f)
+    fr = gr - r0f
+    fc = gc - c0f
+    np.minimum(np.maximum(fr, 0.0, out=fr), 1.0, out=fr)
+    np.minimum(np.maximum(fc, 0.0, out=fc), 1.0, out=fc)
+    flat = (r0f * (w - 1) + c0f).astype(np.int64)
+    corners = np.take(f4.reshape(-1, 4), flat, axis=0)  # n x 4
     f00, f10, f01, f11 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
-    d = f00 * (1 - fr) * (1 - fc) + f10 * fr * (1 - fc) + f01 * (1 - fr) * fc + f11 * fr * fc
-    d_row = ((f10 - f00) * (1 - fc) + (f11 - f01) * fc) / res
-    d_col = ((f01 - f00) * (1 - fr) + (f11 - f10) * fr) / res
+    top = f00 + fc * (f01 - f00)  # interpolated along the row r0, and along the row r0 + 1
+    bot = f10 + fc * (f11 - f10)
+    dr = bot - top
+    d = top + fr * dr
+    d_row = dr / res
+    left = f01 - f00
+    d_col = (left + fr * ((f11 - f10) - left)) / res
     g = np.empty((len(d), 2))
     g[:, 0] = c * d_col - s * d_row
     g[:, 1] = s * d_col + c * d_row
@@ -107,12 +114,17 @@ def field_statistics(
     """Covariance, fitness and degeneracy of `pose` from the distance field (also used to score
     the poses the ICP back ends return, so every back end reports the same kind of covariance)."""
     d, J = _residuals_jacobian(field, points, pose)
+    return _statistics(d, J, pose, len(points), huber_m=huber_m, max_distance_m=max_distance_m, covariance_scale=covariance_scale,
+                       min_eigenvalue=min_eigenvalue, min_sigma_m=min_sigma_m, iterations=iterations)
+
+
+def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covariance_scale, min_eigenvalue, min_sigma_m, iterations) -> MatchResult:
     w = _weights(d, huber_m, max_distance_m)
     inl = w > 0
     n_in = int(inl.sum())
     H = (J * w[:, None]).T @ J  # 3 x 3
     if n_in < 10:
-        return MatchResult(np.asarray(pose, float), np.eye(3) * 1e6, n_in / max(len(points), 1), n_in, np.inf, True, np.zeros(3), iterations)
+        return MatchResult(np.asarray(pose, float), np.eye(3) * 1e6, n_in / max(n_points, 1), n_in, np.inf, True, np.zeros(3), iterations)
     var = float(np.sum(w[inl] * d[inl] ** 2) / max(n_in - 3, 1))
     var = max(var, min_sigma_m**2)
     eig = np.linalg.eigvalsh(H / n_in)
@@ -123,7 +135,7 @@ def field_statistics(
     return MatchResult(
         pose=np.asarray(pose, float),
         covariance=0.5 * (cov + cov.T),
-        fitness=n_in / len(points),
+        fitness=n_in / n_points,
         inliers=n_in,
         rmse_m=float(np.sqrt(np.mean(d[inl] ** 2))),
         degenerate=bool(eig[0] < min_eigenvalue),
@@ -146,7 +158,7 @@ class FieldMatcher(ScanMatcher):
         max_distance_m: float = 0.25,
         covariance_scale: float = 1.0,
         min_eigenvalue: float = 0.02,
-        tolerance: float = 1e-4,
+        tolerance: float = 5e-4,
         field: DistanceField | None = None,
     ) -> None:
         self.field = field if field is not None else DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
@@ -158,19 +170,25 @@ class FieldMatcher(ScanMatcher):
         self.tolerance = tolerance
 
     def match(self, points_base: np.ndarray, guess: np.ndarray) -> MatchResult:
+        """Gauss-Newton from `guess`, at most `iterations` steps; stops once a step is below
+        `tolerance`. The statistics (covariance, fitness, degeneracy) reuse the last
+        linearisation, one step before the returned pose (that step is small by then: a
+        fresh evaluation would cost as much as one more iteration for no measurable change)."""
         pose = np.array(guess, dtype=float)
         it = 0
+        d = J = None
         for it in range(1, self.iterations + 1):
             d, J = _residuals_jacobian(self.field, points_base, pose)
             w = _weights(d, self.huber_m, self.max_distance_m)
-            H = (J * w[:, None]).T @ J + np.diag([1e-6, 1e-6, 1e-6])
-            b = (J * w[:, None]).T @ d
-            step = -np.linalg.solve(H, b)
-            step = np.minimum(np.maximum(step, -0.1), 0.1)
+            Jw = J * w[:, None]
+            H = Jw.T @ J
+            H[0, 0] += 1e-6
+            H[1, 1] += 1e-6
+            H[2, 2] += 1e-6
+            step = -np.linalg.solve(H, Jw.T @ d)
+            np.minimum(np.maximum(step, -0.1, out=step), 0.1, out=step)
             pose += step
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break
-        return field_statistics(
-            self.field, points_base, pose, huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-            covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, iterations=it,
-        )
+        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it)

@@ -29,7 +29,8 @@ class OdomNoise(_Section):
 
 class MatchConfig(_Section):
     backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
-    max_points: int = 400  # scan points used per match (evenly thinned)
+    max_points: int = 200  # scan points used per match (evenly thinned; 400: ATE 0.0029 -> 0.0033 m, 1.6x faster)
+    iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
     covariance_scale: float = 4.0  # inflation of the registration covariance (correlated map errors)

@@ -55,7 +55,8 @@ class MapGraph(Estimator):
         self.grid = grid
         m = cfg.match
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
-                                    covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue)
+                                    covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue,
+                                    **({"iterations": m.iterations} if m.backend == "field" else {}))
         self.extrinsics = extrinsics
         self.initial_pose = None if initial_pose is None else np.asarray(initial_pose, dtype=float)
         self._odom = OdometryBuffer()
