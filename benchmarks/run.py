@@ -100,6 +100,9 @@ def tables(rows: list[dict], methods: list[str]) -> str:
                 f"| {a['median_ms']:.3f} | {a['p99_ms']:.3f} | {filt} | {a['rtf']:.1f} |")
 
     out += ["### All scenarios", "", header, rule] + [line(m, overall[m]) for m in methods] + [""]
+    if any(m.endswith("-batch") for m in methods):
+        out += ["Batch methods solve once at the end of the run: their time per update covers only building the "
+                "graph (and the scan matching); the solve is in the whole-run time, hence in the real-time factor.", ""]
     fg = [m for m in methods if m.startswith("fg")]
     baselines = [m for m in ("mcl", "ekf") if m in methods]
     if fg and baselines:
