@@ -189,3 +189,12 @@ def test_config_errors_are_config_errors(tmp_path):
     (tmp_path / "d").mkdir()
     with pytest.raises(ConfigError, match="is a folder"):
         load_config(tmp_path / "d")
+
+
+@pytest.mark.parametrize("negate", [".inf", ".nan", "[1]"])
+def test_map_negate_not_a_number(tmp_path, negate):
+    """Found by the fuzzer: `negate: .inf` raised OverflowError (an internal error)."""
+    path = map_dir(tmp_path)
+    path.write_text(path.read_text().replace("negate: 0", f"negate: {negate}"))
+    with pytest.raises(MapError, match="negate"):
+        read_map(path)

@@ -119,7 +119,7 @@ def _field(doc: dict, key: str, kind: type, path: Path):
         if kind is int:
             return int(bool(value)) if isinstance(value, bool) else int(value)
         return kind(value)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:  # OverflowError: int(.inf)
         raise MapError(f"map YAML field '{key}' must be a {kind.__name__}, got {value!r}", path) from err
 
 
