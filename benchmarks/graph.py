@@ -3,6 +3,7 @@ map-based online / batch (ATE, success, per-scan latency, real-time factor), map
 
     .venv/bin/python benchmarks/graph.py [--seeds 1000-1009] [--routes loop,straight,curve] [--corrected-map]
     .venv/bin/python benchmarks/graph.py --global-start --seeds 1000-1019 --routes loop
+    .venv/bin/python benchmarks/graph.py --memory 60 --seeds 1000
 
 `--corrected-map` shifts the bundled map's origin by half a cell (-0.025, -0.025): the simulator
 puts walls lying on cell edges into the upper cell, a constant half-cell bias of every map-based
@@ -85,6 +86,68 @@ def global_start(world: str, route: str, seeds: list[int], tmp: Path) -> None:
     print(f"global {world}/{route}: converged within 10 s in {np.mean(s <= 10.0):.0%} of {len(s)} runs, median {np.median(s):.1f} s, max {s.max():.1f} s")
 
 
+def long_run_records(sim, copies: int):
+    """The run fed `copies` times back to back (a loop ends near its start): stamps shifted by
+    the run's duration each time, each copy's odometry continued from where the previous one
+    ended (odom_T = end_of_previous @ odom_T_copy), scans as they are."""
+    import dataclasses
+
+    from fgloc.types import matrix_from_planar, quat_from_matrix
+
+    span = sim.odom[-1].stamp_ns - sim.odom[0].stamp_ns + 50_000_000
+    log = SensorLog("sim", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
+    first = sim.odom[0]
+    T0_inv = np.linalg.inv(_odom_matrix(first))
+    T_last = _odom_matrix(sim.odom[-1])
+    carry = np.eye(4)
+    for i in range(copies):
+        shift = i * span
+        for rec in log.records():
+            if hasattr(rec, "position"):
+                T = carry @ T0_inv @ _odom_matrix(rec) if i else _odom_matrix(rec)
+                rec = dataclasses.replace(rec, stamp_ns=rec.stamp_ns + shift, position=T[:3, 3].copy(), orientation=quat_from_matrix(T))
+            else:
+                rec = dataclasses.replace(rec, stamp_ns=rec.stamp_ns + shift)
+            yield rec
+        carry = (carry @ T0_inv @ T_last) if i else T_last
+
+
+def _odom_matrix(rec) -> np.ndarray:
+    from fgloc.types import rotation_from_quat
+
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_quat(rec.orientation)
+    T[:3, 3] = rec.position
+    return T
+
+
+def memory(world: str, seed: int, minutes: float, tmp: Path) -> None:
+    """Online map-based fg over a ~`minutes` run (the loop fed back to back): peak RSS at 1/6
+    of the way and at the end (target: end <= 1.1x)."""
+    import resource
+
+    sim = simulate(tmp / f"memory-{seed}", world=world, route="loop", seed=seed)
+    grid = read_map(sim.map_yaml)
+    copies = max(1, int(round(minutes * 60 / sim.truth["duration_s"])))
+    est = MapGraph(grid, sim.extrinsics, load_config(None).graph, initial_pose=tuple(sim.truth["start_pose_map"]), mode="online")
+    n_scans = copies * len(sim.scans)
+    seen, marks, t0 = 0, {}, time.perf_counter()
+    for rec in long_run_records(sim, copies):
+        out = est.feed(rec)
+        if isinstance(rec, ScanRecord):
+            seen += 1
+            for frac in (1 / 6, 0.5, 1.0):
+                if frac not in marks and seen >= frac * n_scans:
+                    marks[frac] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        del out
+    est.finish()
+    d = est.diagnostics()
+    sim_min = copies * sim.truth["duration_s"] / 60
+    print(f"memory {world}/loop x{copies} ({sim_min:.0f} simulated min, {time.perf_counter() - t0:.0f} s wall): peak RSS "
+          f"{marks[1 / 6]:.1f} MB at 1/6, {marks[0.5]:.1f} MB at 1/2, {marks[1.0]:.1f} MB at the end: ratio {marks[1.0] / marks[1 / 6]:.3f}; "
+          f"accepted matches {d['accepted'].mean():.1%}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", default="1000-1009")
@@ -93,8 +156,13 @@ def main() -> None:
     ap.add_argument("--corrected-map", action="store_true")
     ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
     ap.add_argument("--global-start", action="store_true", help="only the --global convergence test (20 runs: --seeds 1000-1019)")
+    ap.add_argument("--memory", type=float, default=0.0, help="only the memory check: minutes of simulated online run")
     args = ap.parse_args()
     rows = []
+    if args.memory:
+        with tempfile.TemporaryDirectory() as tmp:
+            memory(args.world, seeds_of(args.seeds)[0], args.memory, Path(tmp))
+        return
     if args.global_start:
         with tempfile.TemporaryDirectory() as tmp:
             for route in args.routes.split(","):

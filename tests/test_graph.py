@@ -89,8 +89,10 @@ def test_mapless_beats_dead_reckoning(office):
     sim, _ = office
     dr = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "odom").trajectory, align_start=True)
     fg = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "fg").trajectory, align_start=True)
-    # measured on seed 0: odometry 4.40 m, fg (odometry + IMU) 3.65 m
-    assert fg.ate.rmse < 0.9 * dr.ate.rmse
+    # measured on seed 0: odometry 4.40 m, EKF 1.71 m, fg (odometry + IMU) 0.41 m, final drift
+    # 1.5 % of the 57 m
+    assert fg.ate.rmse < 0.15 * dr.ate.rmse
+    assert fg.position_error_m[-1] < 0.03 * sim.truth["path_length_m"]
 
 
 def test_cli_localize_writes_tum_and_covariance(office, tmp_path):

@@ -87,7 +87,13 @@ class GraphConfig(_Section):
     init: InitConfig = Field(default_factory=InitConfig)
     use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
     imu: ImuNoise = Field(default_factory=ImuNoise)
-    odom_yaw_sigma_with_imu: float = 0.3  # mapless with IMU: yaw noise per rad turned (the gyro leads)
+    # mapless with IMU: the gyro leads the heading; odometry yaw is nearly ignored while turning
+    # (it over-reports rotation by ~15 % on a skid-steer car) but holds "no rotation" tightly on
+    # straights and at standstill, which makes the gyro bias observable (office loop seed 0:
+    # drift 14.4 % with 0.3 / 0.002 / 0.01, 1.5 % with these)
+    odom_yaw_sigma_with_imu: float = 10.0  # rad of yaw noise per rad turned
+    odom_yaw_floor_with_imu: float = 5e-5  # rad, floor of the yaw sigma per keyframe
+    odom_yaw_per_m_with_imu: float = 0.002  # rad of yaw noise per m driven
     planar_sigma: tuple[float, float] = (0.01, 0.01)  # m of z, rad of roll / pitch (planar prior)
     keyframe_rate_hz: float = 10.0  # mapless without scans: keyframes from odometry at this rate
 

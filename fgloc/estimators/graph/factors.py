@@ -48,6 +48,7 @@ def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise) -
 
 
 def odom_between_pose3(k0: int, k1: int, delta: gtsam.Pose3, noise: OdomNoise, *, yaw_per_rad: float | None = None,
+                       yaw_per_m: float | None = None, yaw_floor: float | None = None,
                        tilt_sigma: float = 0.01) -> gtsam.BetweenFactorPose3:
     """Wheel-odometry between-factor on two Pose3 keys (tangent: roll pitch yaw, x y z); z, roll
     and pitch of the increment are held loosely (the planar prior keeps them near zero)."""
@@ -55,7 +56,9 @@ def odom_between_pose3(k0: int, k1: int, delta: gtsam.Pose3, noise: OdomNoise, *
     yaw = delta.rotation().yaw()
     sig = odom_sigmas(np.array([t[0], t[1], yaw]), noise)
     if yaw_per_rad is not None:
-        sig[2] = yaw_per_rad * abs(yaw) + noise.alpha2 * math.hypot(t[0], t[1]) + noise.min_sigma_rad
+        per_m = noise.alpha2 if yaw_per_m is None else yaw_per_m
+        floor = noise.min_sigma_rad if yaw_floor is None else yaw_floor
+        sig[2] = yaw_per_rad * abs(yaw) + per_m * math.hypot(t[0], t[1]) + floor
     sigmas = np.array([tilt_sigma, tilt_sigma, sig[2], sig[0], sig[1], tilt_sigma])
     return gtsam.BetweenFactorPose3(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 

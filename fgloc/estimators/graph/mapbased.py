@@ -180,7 +180,8 @@ class MapGraph(Estimator):
         matched = self._scan_factor(scan, k, guess, graph)
         values.insert(X(k), matched if matched is not None else guess)
         self._k, self._last_odom = k, odom_T
-        self._stamps.append(scan.stamp_ns)
+        if self.mode == "batch":
+            self._stamps.append(scan.stamp_ns)
         if self._lost >= self.cfg.init.rearm_after:
             self.stats["rearms"] += 1
             log.info("fg: %d consecutive scan matches failed; re-arming the particle filter", self._lost)

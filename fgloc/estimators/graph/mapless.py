@@ -122,8 +122,11 @@ class MaplessGraph(Estimator):
         else:
             delta = pose3_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
             pose = self._state.pose().compose(delta)
-            yaw_per_rad = cfg.odom_yaw_sigma_with_imu if self.use_imu else None
-            graph.add(odom_between_pose3(X(k - 1), X(k), delta, cfg.odom, yaw_per_rad=yaw_per_rad, tilt_sigma=0.05))
+            if self.use_imu:
+                graph.add(odom_between_pose3(X(k - 1), X(k), delta, cfg.odom, yaw_per_rad=cfg.odom_yaw_sigma_with_imu,
+                                             yaw_per_m=cfg.odom_yaw_per_m_with_imu, yaw_floor=cfg.odom_yaw_floor_with_imu, tilt_sigma=0.05))
+            else:
+                graph.add(odom_between_pose3(X(k - 1), X(k), delta, cfg.odom, tilt_sigma=0.05))
             vel = self._state.velocity()
             if self.use_imu:
                 self._integrate_imu(stamp)
