@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO := demo-out
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test bench clean sysdeps
+.PHONY: setup demo test bench fuzz clean sysdeps
 
 setup: $(STAMP)
 
@@ -37,6 +37,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py
+
+# Long fuzzing of the readers (bags, CARMEN, TUM, relations, maps): minutes, not part of `make test`.
+fuzz: $(STAMP)
+	FGLOC_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q -p no:cacheprovider tests/test_badinput_fuzz.py
 
 clean:
 	rm -rf $(DEMO) report .pytest_cache

@@ -172,15 +172,14 @@ def test_bad_method_config(tmp_path, method, text, message):
     assert not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason="rl_params / amcl_params load YAML without a nesting limit (RecursionError, exit 3): "
-                   "they should use fgloc.io.safeyaml.load_yaml")
 @pytest.mark.parametrize("method", ["ekf", "mcl"])
 def test_deep_yaml_in_method_config(tmp_path, method):
     cfg = tmp_path / "c.yaml"
     cfg.write_text("amcl: " + "[" * 3000 + "]" * 3000 + "\n")
     bag = write_ros1(tmp_path / "g.bag", simple_log(n=5))
-    res = cli("localize", bag, "--method", method, "--config", cfg, "--out", tmp_path / "o.tum")
-    assert res.code == 1
+    extra = ["--map", REPO / "maps" / "office.yaml", "--initial-pose", "0", "0", "0"] if method == "mcl" else []
+    res = cli("localize", bag, "--method", method, "--config", cfg, "--out", tmp_path / "o.tum", *extra)
+    assert res.code == 1 and len(res.stderr.strip().splitlines()) == 1 and str(cfg) in res.stderr, res.stderr
 
 
 def test_config_errors_are_config_errors(tmp_path):

@@ -53,6 +53,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from fgloc.errors import ConfigError
+from fgloc.io.safeyaml import load_yaml
 from fgloc.io.atomic import atomic_path
 from fgloc.types import ImuRecord, OdomRecord, SensorLog, wrap_angle
 
@@ -240,18 +241,7 @@ def correct_imu(records: list[ImuRecord], cal: ImuCalibration) -> list[ImuRecord
 def read_calibration(path: str | Path) -> Calibration:
     """Read and validate a CALIB.yaml (ConfigError naming the file on any problem)."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CALIB_BYTES:
-            raise ConfigError(f"calibration file is over {MAX_CALIB_BYTES} bytes", path)
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise ConfigError("calibration file not found", path) from err
-    except IsADirectoryError as err:
-        raise ConfigError("calibration file is a directory", path) from err
-    except OSError as err:
-        raise ConfigError(f"cannot read calibration file: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("calibration file is not valid YAML", path) from err
+    doc = load_yaml(path, ConfigError, "calibration file", max_bytes=MAX_CALIB_BYTES)
     if not isinstance(doc, dict):
         raise ConfigError(f"calibration file must be a mapping with `schema: {CALIB_SCHEMA}`", path)
     if "schema" not in doc:

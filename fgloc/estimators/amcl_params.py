@@ -24,10 +24,10 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from fgloc.errors import ConfigError
+from fgloc.io.safeyaml import load_yaml
 
 __all__ = ["AmclInitialPose", "AmclParams", "ROS1_ALIASES", "load_amcl_params", "params_from_mapping"]
 
@@ -224,16 +224,7 @@ def load_amcl_params(path: str | Path | None) -> AmclParams:
     if path is None:
         return AmclParams()
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
-            raise ConfigError(f"config is over {MAX_CONFIG_BYTES} bytes", path)
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise ConfigError("config file not found", path) from err
-    except OSError as err:
-        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("config is not valid YAML", path) from err
+    doc = load_yaml(path, ConfigError, "AMCL parameter file", max_bytes=MAX_CONFIG_BYTES)
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

@@ -626,9 +626,12 @@ class EkfEstimator(Estimator):
         return []
 
     def _emit(self, stamps: list[int]) -> list[Estimate]:
+        """Estimates at `stamps`, after those still pending from before the filter started
+        (so the output stays in time order)."""
         if not self.node.filter.initialized:
             self._pending.extend(stamps)  # before the first measurement is processed
             return []
+        stamps, self._pending = self._pending + stamps, []
         return [self._estimate(t) for t in stamps]
 
     def _estimate(self, stamp_ns: int) -> Estimate:

@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from fgloc.errors import ConfigError
+from fgloc.io.safeyaml import load_yaml
 
 __all__ = [
     "IGNORED_KEYS",
@@ -186,18 +186,7 @@ def planar_defaults() -> RlParams:
 def load_rl_params(path: str | Path) -> RlParams:
     """Read a robot_localization parameter file (ROS 2 or ROS 1 layout)."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
-            raise ConfigError(f"config is over {MAX_CONFIG_BYTES} bytes", path)
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise ConfigError("config file not found", path) from err
-    except IsADirectoryError as err:
-        raise ConfigError("config is a folder, expected a YAML file", path) from err
-    except OSError as err:
-        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("config is not valid YAML", path) from err
+    doc = load_yaml(path, ConfigError, "robot_localization parameter file", max_bytes=MAX_CONFIG_BYTES)
     return parse_rl_params(doc, path)
 
 
