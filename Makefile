@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO := demo-out
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test bench fuzz clean sysdeps
+.PHONY: setup demo test bench fuzz browser-test clean sysdeps
 
 setup: $(STAMP)
 
@@ -37,6 +37,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py
+
+# Renders the comparison report in headless chromium (not part of `make test`: CI has no browser).
+browser-test: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || { echo "installing chromium"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+	$(PY) -m pytest -q -m browser tests/test_browser.py
 
 # Long fuzzing of the readers (bags, CARMEN, TUM, relations, maps): minutes, not part of `make test`.
 fuzz: $(STAMP)

@@ -136,6 +136,12 @@ class CompareResult:
     sensor_log: SensorLog
 
 
+def _recording_name(bag: str | Path) -> str:
+    """A readable name: a ROS2 bag folder called `bag` is named after its parent."""
+    path = Path(bag)
+    return f"{path.parent.name}/{path.name}" if path.name in ("bag", "") and path.parent.name else path.name
+
+
 def _align_to(groundtruth: Trajectory, estimate: Trajectory) -> Trajectory:
     """The estimate moved so that its first pose sits on the ground truth at that stamp
     (for drawing mapless runs over the map; the numbers come from align_start evaluation)."""
@@ -217,7 +223,7 @@ def compare(
     }
     index = write_report(
         out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
-        title=f"fgloc comparison: {Path(bag).name}", config=config_doc, timings=timings, relations=rel_evals or None,
+        title=f"fgloc comparison: {_recording_name(bag)}", config=config_doc, timings=timings, relations=rel_evals or None,
         diagnostics=diagnostics,
     )
     return CompareResult(index, sensor_log)
