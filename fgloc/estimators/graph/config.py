@@ -33,7 +33,7 @@ class MatchConfig(_Section):
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
-    covariance_scale: float = 4.0  # inflation of the registration covariance (correlated map errors)
+    covariance_scale: float = 1.4  # inflation of the registration covariance (NEES ~3 on office loop seeds 1-2; 4.0 gave NEES ~1, ATE 0.0035 vs 0.0047 m)
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped
     min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate (dropped)
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
