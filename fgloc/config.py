@@ -13,7 +13,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from fgloc.errors import ConfigError
+from fgloc.errors import ConfigError, config_error
 from fgloc.io.safeyaml import load_yaml
 from fgloc.sim.config import SimConfig
 
@@ -55,11 +55,7 @@ def load_config(path: str | Path) -> FglocConfig:
     try:
         return FglocConfig.model_validate(doc)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
-        raise ConfigError(f"{where}: {what}{more}", path) from err
+        raise config_error(err, path) from err
 
 
 def dump_config(section: str | None = None) -> str:

@@ -15,6 +15,7 @@ __all__ = [
     "FglocError",
     "MapError",
     "TrajectoryError",
+    "config_error",
 ]
 
 
@@ -44,3 +45,13 @@ class TrajectoryError(FglocError):
 
 class DataError(FglocError):
     """Data that parsed but cannot be used (no overlap in time, a missing extrinsic, ...)."""
+
+
+def config_error(err, path: str | Path | None) -> ConfigError:
+    """A pydantic ValidationError as one ConfigError line: the first problem's dotted key and
+    what is wrong with it ("unknown key" for extra keys), and how many more there are."""
+    first = err.errors()[0]
+    where = ".".join(str(p) for p in first["loc"])
+    what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+    more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return ConfigError(f"{where}: {what}{more}", path)

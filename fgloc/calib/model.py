@@ -52,7 +52,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from fgloc.errors import ConfigError
+from fgloc.errors import ConfigError, config_error
 from fgloc.io.safeyaml import load_yaml
 from fgloc.io.atomic import atomic_path
 from fgloc.types import ImuRecord, OdomRecord, SensorLog, wrap_angle
@@ -249,11 +249,7 @@ def read_calibration(path: str | Path) -> Calibration:
     try:
         return Calibration.model_validate(doc)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
-        raise ConfigError(f"{where}: {what}{more}", path) from err
+        raise config_error(err, path) from err
 
 
 class _CalibDumper(yaml.SafeDumper):

@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from fgloc.errors import ConfigError
+from fgloc.errors import ConfigError, config_error
 from fgloc.io.safeyaml import load_yaml
 
 __all__ = ["AmclInitialPose", "AmclParams", "ROS1_ALIASES", "load_amcl_params", "params_from_mapping"]
@@ -207,11 +207,7 @@ def params_from_mapping(params: dict[str, Any], path: str | Path = "<config>") -
     try:
         cfg = AmclParams.model_validate(doc)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
-        raise ConfigError(f"{where}: {what}{more}", path) from err
+        raise config_error(err, path) from err
     if cfg.min_particles > cfg.max_particles:
         raise ConfigError(
             f"min_particles: {cfg.min_particles} is more than max_particles {cfg.max_particles}", path

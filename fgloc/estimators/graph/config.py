@@ -7,7 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from fgloc.errors import ConfigError
+from fgloc.errors import ConfigError, config_error
+from fgloc.io.safeyaml import load_yaml
 
 __all__ = ["FgConfig", "GraphConfig", "InitConfig", "load_fg_config"]
 
@@ -106,21 +107,12 @@ class FgConfig(_Section):
 
 def load_fg_config(path: Path | None):
     """(FglocConfig of the other sections, GraphConfig) from one YAML file."""
-    import yaml
-
     from fgloc.config import FglocConfig
 
     if path is None:
         return FglocConfig(), GraphConfig()
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError as err:
-        raise ConfigError("config file not found", path) from err
-    except OSError as err:
-        raise ConfigError(f"cannot read config: {err.strerror}", path) from err
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ConfigError("config is not valid YAML", path) from err
+    doc = load_yaml(path, ConfigError, "config")
     doc = doc or {}
     if not isinstance(doc, dict):
         raise ConfigError("config must be a mapping of sections", path)
@@ -128,7 +120,4 @@ def load_fg_config(path: Path | None):
     try:
         return FglocConfig.model_validate(doc), GraphConfig.model_validate(graph_doc)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        what = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        raise ConfigError(f"{where}: {what}", path) from err
+        raise config_error(err, path) from err
