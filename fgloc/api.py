@@ -16,7 +16,7 @@ from fgloc.estimators import MethodOptions, RunResult, available_methods, method
 from fgloc.io import read_log
 from fgloc.io.atomic import atomic_path
 from fgloc.io.frames import StaticTransform
-from fgloc.io.tum import write_tum
+from fgloc.io.tum import format_stamp, write_tum
 from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
 __all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
@@ -110,9 +110,29 @@ def write_timing(run: RunResult, path: str | Path) -> Path:
     return Path(path)
 
 
+def status_path(tum: str | Path) -> Path:
+    """EST.tum -> EST.status.csv (beside it)."""
+    tum = Path(tum)
+    return tum.with_name((tum.stem if tum.suffix == ".tum" else tum.name) + ".status.csv")
+
+
+def write_status(run: RunResult, path: str | Path) -> Path:
+    """The per-pose health status: `stamp,status,reason` (stamp in seconds, as the TUM)."""
+    lines = ["stamp,status,reason"]
+    for stamp_ns, status, reason in run.status:
+        clean = reason.replace('"', "'").replace("\n", " ")
+        lines.append(f'{format_stamp(stamp_ns)},{status},"{clean}"')
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
 def write_localization(result: LocalizeResult, out: str | Path, timing: str | Path | None = None) -> None:
-    """EST.tum (+ EST.cov.csv when the method has a covariance) and TIMING.json."""
+    """EST.tum (+ EST.cov.csv when the method has a covariance, EST.status.csv with the health
+    status per pose) and TIMING.json."""
     write_tum(result.trajectory, out)
+    if result.run.status:
+        write_status(result.run, status_path(out))
     if timing is not None:
         write_timing(result.run, timing)
 

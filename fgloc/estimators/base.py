@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from fgloc.types import Record, Trajectory, rotation_from_quat
 
-__all__ = ["Estimate", "Estimator", "OdometryBuffer", "RunResult", "Timing", "run_estimator"]
+__all__ = ["STATUS_LEVELS", "Estimate", "Estimator", "HealthMonitor", "OdometryBuffer", "RunResult", "Timing", "run_estimator"]
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,8 @@ class Estimate:
     stamp_ns: int
     pose: np.ndarray  # 4 x 4 in the output frame (map, or odom for mapless methods)
     covariance: np.ndarray | None = None  # 6 x 6, x y z roll pitch yaw
+    status: str = "ok"  # health: "ok", "degraded" or "lost" (the method's own say; see HealthMonitor)
+    reason: str = ""  # why, when not ok (free text, one line)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
@@ -175,6 +177,91 @@ class RunResult:
     timing: Timing
     config: dict
     diagnostics: dict = field(default_factory=dict)
+    # per trajectory pose, same order: (stamp_ns, status, reason) after the runner's HealthMonitor
+    status: list[tuple[int, str, str]] = field(default_factory=list)
+
+
+STATUS_LEVELS = ("ok", "degraded", "lost")
+
+
+class HealthMonitor:
+    """A status for any method, from its covariance: the worse of what the method itself says
+    (`Estimate.status`) and what its xy covariance says.
+
+    Position std = sqrt of the largest eigenvalue of the 2 x 2 xy covariance block:
+    > `degraded_std_m` (0.10 m, the paper-style success bound) -> degraded,
+    > `lost_std_m` (1.0 m, about a room's half width) -> lost. Non-finite covariance -> lost.
+    Without a covariance only the method's own status counts.
+
+    Input gaps: the runner reports every record the method uses (`note_record`); a gap longer
+    than `max_gap_s` for that kind (scan 1.0 s, IMU 0.5 s, odometry 0.5 s) makes the estimates
+    from the end of the gap for `gap_hold_s` (1.0 s) at least degraded ("no scan for 5.1 s").
+    Methods emit no estimate while scans are missing, so this is how a lidar blackout shows.
+
+    State changes are logged at INFO ("status ok -> degraded at t=12.30 s (...)"), t relative
+    to the first record."""
+
+    MAX_GAP_S = {"ScanRecord": 1.0, "ImuRecord": 0.5, "OdomRecord": 0.5}
+    LABEL = {"ScanRecord": "scan", "ImuRecord": "IMU", "OdomRecord": "odometry"}
+
+    def __init__(self, degraded_std_m: float = 0.10, lost_std_m: float = 1.0, name: str = "",
+                 max_gap_s: dict[str, float] | None = None, gap_hold_s: float = 1.0) -> None:
+        self.degraded_std_m = degraded_std_m
+        self.lost_std_m = lost_std_m
+        self.name = name
+        self.max_gap_s = {**self.MAX_GAP_S, **(max_gap_s or {})}
+        self.gap_hold_ns = int(gap_hold_s * 1e9)
+        self.state = "ok"
+        self._t0: int | None = None
+        self._last: dict[str, int] = {}
+        self._gap_until = -(2**62)
+        self._gap_reason = ""
+
+    def note_record(self, record: Record) -> None:
+        kind = type(record).__name__
+        stamp = int(record.stamp_ns)
+        if self._t0 is None:
+            self._t0 = stamp
+        prev = self._last.get(kind)
+        if prev is not None and kind in self.max_gap_s and stamp - prev > self.max_gap_s[kind] * 1e9:
+            self._gap_until = stamp + self.gap_hold_ns
+            self._gap_reason = f"no {self.LABEL.get(kind, kind)} for {(stamp - prev) / 1e9:.1f} s"
+        if prev is None or stamp > prev:
+            self._last[kind] = stamp
+
+    def classify(self, estimate: Estimate) -> tuple[str, str]:
+        status = estimate.status if estimate.status in STATUS_LEVELS else "degraded"
+        reason = estimate.reason if status != "ok" else ""
+        if estimate.status not in STATUS_LEVELS:
+            reason = f"unknown status {estimate.status!r}" + (f": {estimate.reason}" if estimate.reason else "")
+        cov = estimate.covariance
+        if cov is not None:
+            block = np.asarray(cov, dtype=float)[:2, :2]
+            if not np.all(np.isfinite(block)):
+                level, why = "lost", "covariance not finite"
+            else:
+                std = math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (block + block.T))[-1]), 0.0))
+                level, why = "ok", ""
+                if std > self.lost_std_m:
+                    level, why = "lost", f"position std {std:.2f} m > {self.lost_std_m:g} m"
+                elif std > self.degraded_std_m:
+                    level, why = "degraded", f"position std {std:.2f} m > {self.degraded_std_m:g} m"
+            if STATUS_LEVELS.index(level) > STATUS_LEVELS.index(status):
+                status, reason = level, why
+        if status == "ok" and estimate.stamp_ns < self._gap_until:
+            status, reason = "degraded", self._gap_reason
+        return status, reason
+
+    def update(self, estimate: Estimate) -> tuple[int, str, str]:
+        if self._t0 is None:
+            self._t0 = estimate.stamp_ns
+        status, reason = self.classify(estimate)
+        if status != self.state:
+            t = (estimate.stamp_ns - self._t0) / 1e9
+            log.info("%sstatus %s -> %s at t=%.2f s%s", f"{self.name}: " if self.name else "", self.state, status, t,
+                     f" ({reason})" if reason else "")
+            self.state = status
+        return estimate.stamp_ns, status, reason
 
 
 def run_estimator(
@@ -184,15 +271,21 @@ def run_estimator(
     data_duration_s: float = 0.0,
     on_record: Callable[[Record], None] | None = None,
     cycle_kind: type | None = None,
+    health: HealthMonitor | None = None,
 ) -> RunResult:
     """Feed `records` (time order) through `estimator`, timing it in-process.
 
     An update is one cycle of the output-defining record kind (`cycle_kind`: ScanRecord when the
     log has scans, OdomRecord otherwise): the time spent on that record plus on every record
     fed since the previous one, so methods that work per odometry or IMU message and methods
-    that work per scan are timed alike. Without `cycle_kind` every fed record is an update."""
+    that work per scan are timed alike. Without `cycle_kind` every fed record is an update.
+
+    Every estimate also gets a health status (`RunResult.status`) from `health` (default: a
+    HealthMonitor with its default thresholds)."""
     timing = Timing(data_s=data_duration_s)
     estimates: list[Estimate] = []
+    status: list[tuple[int, str, str]] = []
+    monitor = health if health is not None else HealthMonitor(name=getattr(estimator, "name", ""))
     clock = time.perf_counter
     pending = 0.0
     start = clock()
@@ -201,17 +294,21 @@ def run_estimator(
             on_record(record)
         if not estimator.uses(record):
             continue
+        monitor.note_record(record)
         t0 = clock()
         out = estimator.feed(record)
         pending += clock() - t0
         estimates.extend(out)
+        status.extend(monitor.update(e) for e in out)
         if cycle_kind is None or isinstance(record, cycle_kind):
             timing.update_ms.append(pending * 1e3)
             pending = 0.0
-    estimates.extend(estimator.finish())
+    tail = estimator.finish()
+    estimates.extend(tail)
+    status.extend(monitor.update(e) for e in tail)
     timing.wall_s = clock() - start
     timing.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return RunResult(_trajectory(estimates), timing, estimator.config_in_effect(), estimator.diagnostics())
+    return RunResult(_trajectory(estimates), timing, estimator.config_in_effect(), estimator.diagnostics(), status)
 
 
 def _trajectory(estimates: list[Estimate]) -> Trajectory:

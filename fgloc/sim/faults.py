@@ -1,0 +1,264 @@
+"""Sensor faults and kidnapping as edits of a simulated run (issue 7, fault suite).
+
+Every function takes a `SimResult` (records + ground truth, from `simulate_records` or
+`simulate`) and returns a modified copy; the simulator core is not touched. The copy's output
+paths are cleared and its truth document gets a `faults` list describing what was done
+(kind, window in seconds from the run's start, parameters), so a scorer knows the window.
+
+- `lidar_blackout(r, start_s, duration_s=5)`: scans in [start, start + duration) are dropped.
+- `imu_dropout(r, start_s, duration_s=5)`: IMU messages in the window are dropped.
+- `slip_burst(r, start_s, duration_s, factor)`: the odometry increments (translation and yaw,
+  in the robot frame) inside the window are multiplied by `factor` and the odometry poses are
+  re-integrated from there on, so the error persists after the burst, as with real slip. The
+  twist in the messages is scaled the same way. Truth is unchanged.
+- `blocked_beams(r, share=0.3)`: in every scan (or only those in a window) `share` of the beams
+  hit "people": three contiguous sectors (each share/3 of the beams) that drift slowly around
+  the robot, ranges 0.4-1.5 m (shorter than what was there; never longer).
+- `time_offset(r, kind, offset_s)`: one sensor's stamps ("scan", "imu" or "odom") shifted by
+  offset_s (the sensor's clock is late by offset_s for a positive value). Truth unchanged.
+- `kidnap(r, at_s, other=...)`: the robot is lifted at `at_s` and set down elsewhere. Built by
+  splicing two runs in the same world without touching the simulator: the records of run A up
+  to at_s, then run B's records from `other_from_s` on (B: by default the same world and route
+  with another seed, from a moment where B is at least `min_jump_m` away from where A was
+  lifted), B's stamps shifted to follow A's after `carry_s`. The odometry continues from A's
+  last odometry pose with B's increments (wheels do not turn while carried, so odometry does
+  not see the jump); IMU and scans are B's. The truth is spliced the same way (A's, then B's
+  shifted). The IMU shows no carrying motion (B's IMU starts at rest or moving as B was).
+
+Not done here (they need world changes): furniture moved since the map was made, a long
+featureless corridor.
+
+`write_fault(out_dir, r)` writes OUT/bag (ROS2) and OUT/groundtruth.tum; `sensor_log(r)` makes
+the SensorLog an estimator takes directly, skipping the bag round trip.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from fgloc.sim.scenario import NS_PER_S, SimResult, simulate_records, write_bag
+from fgloc.types import OdomRecord, ScanRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
+
+__all__ = [
+    "blocked_beams",
+    "fault_windows",
+    "imu_dropout",
+    "kidnap",
+    "lidar_blackout",
+    "sensor_log",
+    "slip_burst",
+    "time_offset",
+    "write_fault",
+]
+
+
+def _t0(r: SimResult) -> int:
+    return int(r.truth.get("start_stamp_ns", r.groundtruth.stamps_ns[0]))
+
+
+def _window(r: SimResult, start_s: float, duration_s: float) -> tuple[int, int]:
+    a = _t0(r) + int(round(start_s * NS_PER_S))
+    return a, a + int(round(duration_s * NS_PER_S))
+
+
+def _derive(r: SimResult, fault: dict, **changes) -> SimResult:
+    truth = copy.deepcopy(r.truth)
+    truth["faults"] = list(truth.get("faults", [])) + [fault]
+    return dataclasses.replace(
+        r, truth=truth, out_dir=None, bag=None, map_yaml=None, map_pgm=None, groundtruth_tum=None, truth_json=None,
+        **changes,
+    )
+
+
+def fault_windows(r: SimResult) -> list[dict]:
+    """The faults applied to `r` (kind, start_s, end_s, parameters)."""
+    return list(r.truth.get("faults", []))
+
+
+# ---------------------------------------------------------------- dropping and shifting
+def lidar_blackout(r: SimResult, start_s: float, duration_s: float = 5.0) -> SimResult:
+    a, b = _window(r, start_s, duration_s)
+    scans = [s for s in r.scans if not a <= s.stamp_ns < b]
+    return _derive(r, {"kind": "lidar_blackout", "start_s": start_s, "end_s": start_s + duration_s,
+                       "dropped": len(r.scans) - len(scans)}, scans=scans)
+
+
+def imu_dropout(r: SimResult, start_s: float, duration_s: float = 5.0) -> SimResult:
+    a, b = _window(r, start_s, duration_s)
+    imu = [m for m in r.imu if not a <= m.stamp_ns < b]
+    return _derive(r, {"kind": "imu_dropout", "start_s": start_s, "end_s": start_s + duration_s,
+                       "dropped": len(r.imu) - len(imu)}, imu=imu)
+
+
+def time_offset(r: SimResult, kind: str, offset_s: float) -> SimResult:
+    attr = {"scan": "scans", "scans": "scans", "imu": "imu", "odom": "odom"}.get(kind)
+    if attr is None:
+        raise ValueError(f"kind must be scan, imu or odom, got {kind!r}")
+    d = int(round(offset_s * NS_PER_S))
+    shifted = [dataclasses.replace(m, stamp_ns=m.stamp_ns + d) for m in getattr(r, attr)]
+    return _derive(r, {"kind": "time_offset", "sensor": attr, "offset_s": offset_s, "start_s": 0.0,
+                       "end_s": r.groundtruth.duration_s}, **{attr: shifted})
+
+
+# ---------------------------------------------------------------- odometry
+def _odom_planar(odom: list[OdomRecord]) -> np.ndarray:
+    return np.array([m.planar() for m in odom])
+
+
+def _compose(p: np.ndarray, d: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p[2]), np.sin(p[2])
+    return np.array([p[0] + c * d[0] - s * d[1], p[1] + s * d[0] + c * d[1], p[2] + d[2]])
+
+
+def _between(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p[2]), np.sin(p[2])
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(q[2] - p[2]), np.cos(q[2] - p[2]))])
+
+
+def _with_pose(m: OdomRecord, p: np.ndarray, stamp_ns: int | None = None, twist_scale: float = 1.0) -> OdomRecord:
+    return dataclasses.replace(
+        m,
+        stamp_ns=m.stamp_ns if stamp_ns is None else stamp_ns,
+        position=np.array([p[0], p[1], 0.0]),
+        orientation=np.array([0.0, 0.0, np.sin(p[2] / 2), np.cos(p[2] / 2)]),
+        linear_velocity=np.asarray(m.linear_velocity, float) * twist_scale,
+        angular_velocity=np.asarray(m.angular_velocity, float) * twist_scale,
+    )
+
+
+def slip_burst(r: SimResult, start_s: float, duration_s: float, factor: float) -> SimResult:
+    a, b = _window(r, start_s, duration_s)
+    P = _odom_planar(r.odom)
+    out = [r.odom[0]]
+    cur = P[0]
+    for i in range(1, len(P)):
+        d = _between(P[i - 1], P[i])
+        inside = a <= r.odom[i].stamp_ns < b
+        if inside:
+            d = d * factor
+        cur = _compose(cur, d)
+        out.append(_with_pose(r.odom[i], cur, twist_scale=factor if inside else 1.0))
+    return _derive(r, {"kind": "slip_burst", "start_s": start_s, "end_s": start_s + duration_s, "factor": factor},
+                   odom=out)
+
+
+# ---------------------------------------------------------------- people in front of the lidar
+def blocked_beams(r: SimResult, share: float = 0.3, start_s: float | None = None, duration_s: float | None = None,
+                  seed: int = 0) -> SimResult:
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"share must be in [0, 1], got {share}")
+    rng = np.random.default_rng(seed)
+    if start_s is None:
+        a, b = -(2**62), 2**62
+        w0, w1 = 0.0, r.groundtruth.duration_s
+    else:
+        a, b = _window(r, start_s, duration_s if duration_s is not None else r.groundtruth.duration_s)
+        w0, w1 = start_s, start_s + (duration_s if duration_s is not None else r.groundtruth.duration_s)
+    centers = rng.uniform(0, 2 * np.pi, 3)
+    drift = rng.uniform(-0.3, 0.3, 3)  # rad/s
+    scans = []
+    for s in r.scans:
+        if not a <= s.stamp_ns < b:
+            scans.append(s)
+            continue
+        ranges = np.array(s.ranges, dtype=np.float32, copy=True)
+        n = len(ranges)
+        width = int(round(share * n / 3))
+        t = (s.stamp_ns - _t0(r)) / NS_PER_S
+        angles = s.angle_min + s.angle_increment * np.arange(n)
+        for c, dr in zip(centers, drift):
+            centre = (c + dr * t) % (2 * np.pi)
+            j = int(np.argmin(np.abs(np.angle(np.exp(1j * (angles - centre))))))
+            idx = (j - width // 2 + np.arange(width)) % n
+            body = rng.uniform(0.4, 1.5) + rng.normal(0, 0.02, width)
+            body = np.maximum(body, s.range_min + 0.01)
+            old = ranges[idx]
+            ranges[idx] = np.where(np.isfinite(old), np.minimum(old, body), body).astype(np.float32)
+        scans.append(dataclasses.replace(s, ranges=ranges))
+    return _derive(r, {"kind": "blocked_beams", "start_s": w0, "end_s": w1, "share": share}, scans=scans)
+
+
+# ---------------------------------------------------------------- kidnapping
+def _gt_xy(r: SimResult, stamps_ns) -> np.ndarray:
+    P = interpolate_poses(r.groundtruth.stamps_ns, r.groundtruth.poses, np.asarray(stamps_ns, np.int64))
+    return P[:, :2, 3]
+
+
+def kidnap(
+    r: SimResult,
+    at_s: float,
+    *,
+    other: SimResult | None = None,
+    other_from_s: float | None = None,
+    carry_s: float = 1.0,
+    min_jump_m: float = 3.0,
+    keep_s: float | None = None,
+    seed_offset: int = 1000,
+) -> SimResult:
+    """Run A (`r`) up to at_s, then run B (`other`; default: same world and route, seed + seed_offset)
+    from other_from_s (default: the first moment after 10 s of B's run, at which B is at least
+    min_jump_m from A's position at at_s), for keep_s seconds (default: to B's end)."""
+    if other is None:
+        other = simulate_records(world=r.truth["world"], route=r.truth["route"], seed=int(r.truth["seed"]) + seed_offset)
+    tA = _t0(r) + int(round(at_s * NS_PER_S))
+    t0B = _t0(other)
+    posA = _gt_xy(r, [tA])[0]
+    if other_from_s is None:
+        cand = other.groundtruth.stamps_ns[other.groundtruth.stamps_ns >= t0B + 10 * NS_PER_S]
+        far = cand[np.linalg.norm(_gt_xy(other, cand) - posA, axis=1) >= min_jump_m] if len(cand) else cand
+        if not len(far):
+            raise ValueError(f"run B never gets {min_jump_m} m away from A's position at {at_s} s")
+        tB = int(far[0])
+    else:
+        tB = t0B + int(round(other_from_s * NS_PER_S))
+    tB_end = tB + int(round(keep_s * NS_PER_S)) if keep_s is not None else 2**62
+    shift = tA + int(round(carry_s * NS_PER_S)) - tB  # B stamp + shift = spliced stamp
+
+    def splice(a_list, b_list):
+        return [m for m in a_list if m.stamp_ns <= tA] + [
+            dataclasses.replace(m, stamp_ns=m.stamp_ns + shift) for m in b_list if tB <= m.stamp_ns <= tB_end]
+
+    # odometry: A's up to tA, then B's increments from tB on, composed onto A's last pose
+    odomA = [m for m in r.odom if m.stamp_ns <= tA]
+    odomB = [m for m in other.odom if tB <= m.stamp_ns <= tB_end]
+    PA = _odom_planar(odomA)[-1]
+    PB = _odom_planar(odomB)
+    odom = odomA + [_with_pose(m, _compose(PA, _between(PB[0], p)), stamp_ns=m.stamp_ns + shift) for m, p in zip(odomB, PB)]
+
+    gA, gB = r.groundtruth, other.groundtruth
+    ka, kb = gA.stamps_ns <= tA, (gB.stamps_ns >= tB) & (gB.stamps_ns <= tB_end)
+    gt = Trajectory(np.concatenate([gA.stamps_ns[ka], gB.stamps_ns[kb] + shift]), np.concatenate([gA.poses[ka], gB.poses[kb]]))
+    posB = planar_from_matrix(gB.poses[kb][0])
+    truth = copy.deepcopy(r.truth)
+    truth["end_stamp_ns"] = int(gt.stamps_ns[-1])
+    truth["duration_s"] = float((gt.stamps_ns[-1] - _t0(r)) / NS_PER_S)
+    out = dataclasses.replace(r, truth=truth)
+    return _derive(out, {
+        "kind": "kidnap", "start_s": at_s, "end_s": at_s + carry_s, "carry_s": carry_s,
+        "from_xy": [float(v) for v in posA], "to_pose": [float(v) for v in posB],
+        "jump_m": float(np.linalg.norm(posB[:2] - posA)), "other_seed": int(other.truth["seed"]),
+        "other_from_s": (tB - t0B) / NS_PER_S,
+    }, odom=odom, imu=splice(r.imu, other.imu), scans=splice(r.scans, other.scans), groundtruth=gt)
+
+
+# ---------------------------------------------------------------- outputs
+def sensor_log(r: SimResult, source: str = "sim-fault") -> SensorLog:
+    """The records as a SensorLog (what read_log would give for the written bag)."""
+    return SensorLog(source, odom=list(r.odom), imu=list(r.imu), scans=list(r.scans), extrinsics=dict(r.extrinsics),
+                     topics={"odom": "/odom", "imu": "/imu", "scan": "/scan"})
+
+
+def write_fault(out_dir: str | Path, r: SimResult, storage: str = "sqlite3") -> Path:
+    """OUT/bag (ROS2) and OUT/groundtruth.tum of a faulted run; returns OUT."""
+    from fgloc.io.tum import write_tum
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_bag(out / "bag", r, storage=storage)
+    write_tum(r.groundtruth, out / "groundtruth.tum")
+    return out
