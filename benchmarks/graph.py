@@ -45,6 +45,15 @@ def nees(gt, traj) -> float:
     return float(np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)))
 
 
+def nees_bounds(duration_s: float, dof: int = 3) -> tuple[float, float]:
+    """95 % bounds of the mean of chi-square(dof) NEES samples over a run: one independent
+    sample per second of the run (consecutive smoother estimates share their information)."""
+    from scipy.stats import chi2
+
+    n = max(1, int(round(duration_s)))
+    return float(chi2.ppf(0.025, dof * n) / n), float(chi2.ppf(0.975, dof * n) / n)
+
+
 def backends(sim, grid, n_scans: int = 150) -> None:
     rng = np.random.default_rng(0)
     scans = sim.scans[:: max(1, len(sim.scans) // n_scans)]
@@ -156,6 +165,8 @@ def main() -> None:
     ap.add_argument("--corrected-map", action="store_true")
     ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
     ap.add_argument("--global-start", action="store_true", help="only the --global convergence test (20 runs: --seeds 1000-1019)")
+    ap.add_argument("--online-only", action="store_true", help="map-based online only (no batch, no mapless): NEES / ATE tuning")
+    ap.add_argument("--mapless-only", action="store_true", help="mapless only: drift, ATE, the odometry self-calibration")
     ap.add_argument("--memory", type=float, default=0.0, help="only the memory check: minutes of simulated online run")
     args = ap.parse_args()
     rows = []
@@ -180,6 +191,19 @@ def main() -> None:
                 log = SensorLog("sim", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
                 maplog = SensorLog("sim", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
                 start = tuple(sim.truth["start_pose_map"])
+                if args.mapless_only:
+                    t0 = time.perf_counter()
+                    ml = localize(log, "fg")
+                    wall = time.perf_counter() - t0
+                    evm = evaluate_trajectory(sim.groundtruth, ml.trajectory, align_start=True)
+                    cal = ml.run.config.get("odom_calibration", {})
+                    row = dict(route=route, seed=seed, drift=float(evm.position_error_m[-1] / max(sim.truth["path_length_m"], 1e-9)),
+                               ate=evm.ate.rmse, rtf=sim.truth["duration_s"] / wall, ang=cal.get("angular_scale", 1.0),
+                               ang_true=sim.truth["odometry"]["angular_factor"], yaw_per_m=cal.get("yaw_per_m", 0.0),
+                               bg=cal.get("gyro_bias_z", 0.0), bg_true=sim.truth["gyro"]["bias_init_rad_s"][2])
+                    rows.append(row)
+                    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+                    continue
                 # online, timed per scan update (the odometry feeds are ~20 us each)
                 est = MapGraph(grid, sim.extrinsics, load_config(None).graph, initial_pose=start, mode="online")
                 scan_ms, estimates = [], []
@@ -196,6 +220,14 @@ def main() -> None:
 
                 traj = _trajectory(estimates)
                 ev = evaluate_trajectory(sim.groundtruth, traj)
+                if args.online_only:
+                    lo, hi = nees_bounds(sim.truth["duration_s"])
+                    row = dict(route=route, seed=seed, ate=ev.ate.rmse, strict=ev.success["strict"].both, paper=ev.success["paper"].both,
+                               med_ms=float(np.median(scan_ms)), p99_ms=float(np.percentile(scan_ms, 99)), rtf=sim.truth["duration_s"] / wall,
+                               nees=nees(sim.groundtruth, traj), nees_lo=lo, nees_hi=hi)
+                    rows.append(row)
+                    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+                    continue
                 t0 = time.perf_counter()
                 batch = localize(maplog, "fg", options=MethodOptions(initial_pose=start, grid=grid, mode="batch"))
                 batch_s = time.perf_counter() - t0

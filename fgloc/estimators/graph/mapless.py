@@ -47,6 +47,13 @@ class MaplessGraph(Estimator):
         self._state: gtsam.NavState | None = None
         self._bias = gtsam.imuBias.ConstantBias()
         self._stamps: list[int] = []
+        # odometry self-calibration: theta = (angular scale, yaw per m, gyro z bias), RLS
+        self._calib = self.use_imu and cfg.odom_calibration
+        self._theta = np.array([1.0, 0.0, 0.0])
+        self._P = np.diag(np.square(cfg.calib_prior_sigma))
+        self._gyro_yaw = 0.0  # raw gyro yaw (base_link z) integrated since the last keyframe
+        self._Rz = np.asarray(imu_T, dtype=float)[2, :3] if self.use_imu else np.array([0.0, 0.0, 1.0])
+        self._n_calib = 0
         if mode == "online":
             self.smoother = make_smoother(cfg.smoother, cfg.lag_s)
         else:
@@ -93,11 +100,15 @@ class MaplessGraph(Estimator):
         while self._imu and self._imu[0].stamp_ns <= stamp:
             m = self._imu.popleft()
             if self._imu_t is not None and m.stamp_ns > self._imu_t:
-                self.pim.integrateMeasurement(m.linear_acceleration, m.angular_velocity, (m.stamp_ns - self._imu_t) * 1e-9)
+                dt = (m.stamp_ns - self._imu_t) * 1e-9
+                self.pim.integrateMeasurement(m.linear_acceleration, m.angular_velocity, dt)
+                self._gyro_yaw += float(self._Rz @ m.angular_velocity) * dt
             self._imu_t = m.stamp_ns if self._imu_t is None else max(self._imu_t, m.stamp_ns)
         if self._imu_t is not None and stamp > self._imu_t:
             m = self._imu[0] if self._imu else self._last_imu  # the next sample, or the last one held
-            self.pim.integrateMeasurement(m.linear_acceleration, m.angular_velocity, (stamp - self._imu_t) * 1e-9)
+            dt = (stamp - self._imu_t) * 1e-9
+            self.pim.integrateMeasurement(m.linear_acceleration, m.angular_velocity, dt)
+            self._gyro_yaw += float(self._Rz @ m.angular_velocity) * dt
             self._imu_t = stamp
 
     def _process(self, stamp: int) -> Estimate | None:
@@ -118,9 +129,13 @@ class MaplessGraph(Estimator):
                 values.insert(B(0), self._bias)
                 self._integrate_imu(stamp)
                 self.pim.resetIntegrationAndSetBias(self._bias)
+                self._gyro_yaw = 0.0
             self._state = gtsam.NavState(pose, np.zeros(3))
         else:
             delta = pose3_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
+            if self._calib:
+                self._integrate_imu(stamp)
+                delta = self._calibrate(delta, (stamp - self._stamps[-1]) * 1e-9)
             pose = self._state.pose().compose(delta)
             if self.use_imu:
                 graph.add(odom_between_pose3(X(k - 1), X(k), delta, cfg.odom, yaw_per_rad=cfg.odom_yaw_sigma_with_imu,
@@ -161,6 +176,35 @@ class MaplessGraph(Estimator):
         self._state = gtsam.NavState(est, np.asarray(vel))
         return Estimate(stamp, est.matrix(), cov6_from_pose3(est, cov))
 
+    def _calibrate(self, delta: gtsam.Pose3, dt: float) -> gtsam.Pose3:
+        """One RLS update of (angular scale, yaw per m, gyro bias) from this keyframe's raw gyro
+        yaw vs the odometry increment, then the increment corrected by the fit: yaw
+        s * yaw + k * d, the translation turned by half the yaw correction (midpoint model)."""
+        t = delta.translation()
+        yaw = delta.rotation().yaw()
+        dist = float(np.hypot(t[0], t[1]))
+        phi = np.array([yaw, dist, dt])
+        y, self._gyro_yaw = self._gyro_yaw, 0.0
+        r2 = self.cfg.calib_meas_sigma**2
+        Pphi = self._P @ phi
+        gain = Pphi / (r2 + phi @ Pphi)
+        self._theta = self._theta + gain * (y - phi @ self._theta)
+        self._P = self._P - np.outer(gain, Pphi)
+        self._n_calib += 1
+        s, kpm, _ = self._theta
+        new_yaw = s * yaw + kpm * dist
+        corr = new_yaw - yaw
+        rot_half = gtsam.Rot3.Yaw(0.5 * corr)
+        return gtsam.Pose3(delta.rotation().compose(gtsam.Rot3.Yaw(corr)), rot_half.rotate(t))
+
+    def calibration(self) -> dict:
+        """The odometry self-calibration in effect (mapless with IMU): angular scale (true angle
+        / odometry angle), yaw per metre driven (wheel-radius asymmetry), gyro z bias, with sigmas."""
+        sd = np.sqrt(np.diag(self._P))
+        return {"enabled": bool(self._calib), "updates": self._n_calib, "angular_scale": float(self._theta[0]),
+                "yaw_per_m": float(self._theta[1]), "gyro_bias_z": float(self._theta[2]), "linear_scale": 1.0,
+                "sigma": [float(v) for v in sd]}
+
     def _solve_batch(self) -> list[Estimate]:
         if self._k < 0:
             return []
@@ -173,4 +217,5 @@ class MaplessGraph(Estimator):
         return out
 
     def config_in_effect(self) -> dict:
-        return {"method": "fg", "mode": self.mode, "map": False, "imu": self.use_imu, "graph": self.cfg.model_dump(mode="json")}
+        return {"method": "fg", "mode": self.mode, "map": False, "imu": self.use_imu, "graph": self.cfg.model_dump(mode="json"),
+                "odom_calibration": self.calibration()}
