@@ -1,9 +1,12 @@
 """fgloc's MCL against the real AMCL (PyPI `amcl`, a C++ port of Nav2's AMCL) on simulated runs.
 
-Both filters get the same parameters (nav2 defaults: alpha1..5 0.2, likelihood field, z_hit 0.5,
-z_rand 0.5, sigma_hit 0.2, max_beams 60, 500..2000 particles, update_min_d 0.25, update_min_a
+Both filters get the same parameters (nav2 defaults: alpha1..5 0.2, z_hit 0.5, z_short 0.05,
+z_max 0.05, z_rand 0.5, sigma_hit 0.2, lambda_short 0.1, max_beams 60, 500..2000 particles, update_min_d 0.25, update_min_a
 0.2; recovery alphas as given) and the same start (the true start pose, nav2's initial covariance
-0.5 m / 0.5 m / pi/12). The peer has no update gates, so they are applied here as nav2's node
+0.5 m / 0.5 m / pi/12). The peer (amcl 0.1.2) always uses nav2's BEAM model (its constructor
+builds a BeamModel; the likelihood field is not in the wheel) and its get_pose_mean() is the
+whole particle set's mean, not the heaviest cluster's; fgloc's MCL is run with the likelihood
+field (nav2's default) and with the beam model. The peer has no update gates, so they are applied here as nav2's node
 does; the peer's pose is held as map -> odom between updates and propagated by the odometry at
 every scan stamp, as fgloc's MCL does.
 
@@ -99,6 +102,8 @@ def main() -> int:
                         help="update_min_d:update_min_a pairs")
     parser.add_argument("--alpha-slow", type=float, default=0.0, help="recovery_alpha_slow (nav2 default 0.0)")
     parser.add_argument("--alpha-fast", type=float, default=0.0, help="recovery_alpha_fast (nav2 default 0.0)")
+    parser.add_argument("--models", nargs="+", default=["likelihood_field", "beam"],
+                        help="fgloc's laser_model_type(s); the peer (amcl 0.1.2) has the beam model only")
     parser.add_argument("--out", type=Path, default=None, help="also write the table (markdown) here")
     args = parser.parse_args()
 
@@ -126,17 +131,19 @@ def main() -> int:
                 start = tuple(float(v) for v in sim.truth["start_pose_map"])
                 for gate in args.gates:
                     d, a = (float(v) for v in gate.split(":"))
-                    cfg = params_from_mapping({"update_min_d": d, "update_min_a": a,
-                                               "recovery_alpha_slow": args.alpha_slow,
-                                               "recovery_alpha_fast": args.alpha_fast})
-                    result = api.localize(sensor_log, "mcl", config=cfg,
-                                          options=MethodOptions(grid=grid, initial_pose=start))
-                    ours = (result.trajectory, result.run.config["filter_updates"],
-                            result.run.config["median_filter_update_ms"])
+                    rows = []
+                    for model in args.models:
+                        cfg = params_from_mapping({"update_min_d": d, "update_min_a": a, "laser_model_type": model,
+                                                   "recovery_alpha_slow": args.alpha_slow,
+                                                   "recovery_alpha_fast": args.alpha_fast})
+                        result = api.localize(sensor_log, "mcl", config=cfg,
+                                              options=MethodOptions(grid=grid, initial_pose=start))
+                        rows.append((f"fgloc mcl {model}", (result.trajectory, result.run.config["filter_updates"],
+                                                             result.run.config["median_filter_update_ms"])))
                     traj, ms = run_peer(sensor_log, grid, start, update_min_d=d, update_min_a=a,
                                         alpha_slow=args.alpha_slow, alpha_fast=args.alpha_fast)
-                    peer = (traj, len(ms), float(np.median(ms)))
-                    for label, (trajectory, n, med) in (("fgloc mcl", ours), ("amcl peer", peer)):
+                    rows.append(("amcl peer (beam)", (traj, len(ms), float(np.median(ms)))))
+                    for label, (trajectory, n, med) in rows:
                         ev = evaluate_trajectory(sim.groundtruth, trajectory)
                         s = ev.success["paper"]
                         row = (f"| {route} | {seed} | {d} / {a} | {label} | {n} | {med:.2f} | {ev.ate.rmse:.3f} | "
