@@ -18,9 +18,10 @@ paths are cleared and its truth document gets a `faults` list describing what wa
   offset_s (the sensor's clock is late by offset_s for a positive value). Truth unchanged.
 - `kidnap(r, at_s, other=...)`: the robot is lifted at `at_s` and set down elsewhere. Built by
   splicing two runs in the same world without touching the simulator: the records of run A up
-  to at_s, then run B's records from `other_from_s` on (B: by default the same world and route
-  with another seed, from a moment where B is at least `min_jump_m` away from where A was
-  lifted), B's stamps shifted to follow A's after `carry_s`. The odometry continues from A's
+  to at_s, then run B's records from `other_from_s` on (B: by default A itself later in the run,
+  or another SimResult, or "seed" for the same route with another seed; from a moment where B
+  is at least `min_jump_m` away from where A was lifted), B's stamps shifted to follow A's
+  after `carry_s`. The odometry continues from A's
   last odometry pose with B's increments (wheels do not turn while carried, so odometry does
   not see the jump); IMU and scans are B's. The truth is spliced the same way (A's, then B's
   shifted). The IMU shows no carrying motion (B's IMU starts at rest or moving as B was).
@@ -106,7 +107,7 @@ def time_offset(r: SimResult, kind: str, offset_s: float) -> SimResult:
 
 # ---------------------------------------------------------------- odometry
 def _odom_planar(odom: list[OdomRecord]) -> np.ndarray:
-    return np.array([m.planar() for m in odom])
+    return np.array([m.planar for m in odom])
 
 
 def _compose(p: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -193,23 +194,32 @@ def kidnap(
     r: SimResult,
     at_s: float,
     *,
-    other: SimResult | None = None,
+    other: SimResult | str | None = None,
     other_from_s: float | None = None,
     carry_s: float = 1.0,
     min_jump_m: float = 3.0,
     keep_s: float | None = None,
     seed_offset: int = 1000,
 ) -> SimResult:
-    """Run A (`r`) up to at_s, then run B (`other`; default: same world and route, seed + seed_offset)
-    from other_from_s (default: the first moment after 10 s of B's run, at which B is at least
-    min_jump_m from A's position at at_s), for keep_s seconds (default: to B's end)."""
-    if other is None:
+    """Run A (`r`) up to at_s, then run B from other_from_s, for keep_s seconds (default: to B's end).
+
+    B is `other` when given, "self" (default) for A itself later on (one simulation: the robot
+    is carried to where it would have been later in the run; the records after the splice point
+    are A's own, later ones), or "seed" for the same world and route simulated with seed +
+    seed_offset. Default other_from_s: the first moment (after 10 s of B, and for "self" at
+    least 20 s after at_s) at which B is at least min_jump_m from A's position at at_s."""
+    if other is None or (isinstance(other, str) and other == "self"):
+        other, earliest_s = r, at_s + 20.0
+    elif isinstance(other, str) and other == "seed":
         other = simulate_records(world=r.truth["world"], route=r.truth["route"], seed=int(r.truth["seed"]) + seed_offset)
+        earliest_s = 10.0
+    else:
+        earliest_s = 10.0
     tA = _t0(r) + int(round(at_s * NS_PER_S))
     t0B = _t0(other)
     posA = _gt_xy(r, [tA])[0]
     if other_from_s is None:
-        cand = other.groundtruth.stamps_ns[other.groundtruth.stamps_ns >= t0B + 10 * NS_PER_S]
+        cand = other.groundtruth.stamps_ns[other.groundtruth.stamps_ns >= t0B + int(earliest_s * NS_PER_S)]
         far = cand[np.linalg.norm(_gt_xy(other, cand) - posA, axis=1) >= min_jump_m] if len(cand) else cand
         if not len(far):
             raise ValueError(f"run B never gets {min_jump_m} m away from A's position at {at_s} s")

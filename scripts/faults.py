@@ -1,0 +1,238 @@
+"""Fault suite scoring (issue 7, item 2): every fault of fgloc.sim.faults on a simulated run,
+every method through fgloc.api.localize, scored for detection, recovery and confident errors.
+Prints a markdown table and writes benchmarks/faults.md.
+
+    .venv/bin/python scripts/faults.py [--world office --route loop --seed 1]
+        [--methods odom,ekf,mcl,fg] [--kidnap-seeds 0-19] [--out benchmarks/faults.md] [--bags DIR]
+
+Measures per (fault, method), the fault window [start, end] taken from the faulted truth:
+- noticed: in [start, end + 2 s] the trace of the xy covariance reaches >= 2x its median over
+  the 5 s before the fault, or the health status (RunResult.status, fgloc.estimators.base.
+  HealthMonitor) is worse than it was just before the fault;
+- recovered / recovery s: first estimate at or after `end` from which the position error stays
+  below 0.10 m for 1 s; the time from `end` to it;
+- max err: the largest position error from `start` to the recovery (or the end of the run);
+- confident wrong: estimates anywhere in the run with status ok, error > 0.5 m and the truth
+  outside the 3-sigma ellipse (xy Mahalanobis^2 > 11.83, chi2 2 dof at 99.73 %).
+Every method gets the true start pose (map frame), map-based ones the world's map; "fg-global"
+starts fg without a pose (global localization) and is run on the kidnapping only.
+
+Kidnapping trials (--kidnap-seeds): fg with the known start, kidnapped at 40 s, the robot set
+down >= 3 m away (A's own later records, fgloc.sim.faults.kidnap), 30 s kept after: the share
+of trials recovered within 15 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+CHI2_2DOF_3SIGMA = 11.829
+RECOVER_M = 0.10
+WRONG_M = 0.5
+LEVEL = {"ok": 0, "degraded": 1, "lost": 2}
+
+
+def faulted_runs(base, world: str):
+    from fgloc.sim import faults as F
+
+    return {
+        "none": base,
+        "lidar blackout 5 s @40 s": F.lidar_blackout(base, 40.0, 5.0),
+        "IMU dropout 5 s @40 s": F.imu_dropout(base, 40.0, 5.0),
+        "slip burst x1.5 3 s @40 s": F.slip_burst(base, 40.0, 3.0, 1.5),
+        "30 % beams blocked (whole run)": F.blocked_beams(base, 0.3),
+        "scan stamps +0.1 s (whole run)": F.time_offset(base, "scan", 0.1),
+        "kidnap @40 s": F.kidnap(base, 40.0),
+    }
+
+
+def score(result, sim) -> dict:
+    """The measures for one run of one method on one faulted simulation."""
+    from fgloc.types import interpolate_poses
+
+    traj = result.trajectory
+    gt = sim.groundtruth
+    t0 = int(sim.truth["start_stamp_ns"])
+    stamps = traj.stamps_ns
+    inside = (stamps >= gt.stamps_ns[0]) & (stamps <= gt.stamps_ns[-1])
+    stamps = stamps[inside]
+    est = traj.poses[inside][:, :2, 3]
+    truth = interpolate_poses(gt.stamps_ns, gt.poses, stamps)[:, :2, 3]
+    err = np.linalg.norm(est - truth, axis=1)
+    t = (stamps - t0) / 1e9
+    status = [s for s, keep in zip(result.run.status, inside) if keep]
+    level = np.array([LEVEL.get(s[1], 1) for s in status]) if status else np.zeros(len(t), int)
+    cov = traj.covariance[inside][:, :2, :2] if traj.covariance is not None else None
+    faults = sim.truth.get("faults", [])
+    if faults:
+        start, end = faults[-1]["start_s"], faults[-1]["end_s"]
+    else:
+        start, end = 40.0, 45.0  # the clean run: the same window, for comparison
+    whole = end - start > 60
+    out: dict = {}
+    # noticed
+    before = (t >= start - 5) & (t < start)
+    win = (t >= start) & (t <= end + 2)
+    noticed = False
+    if whole:
+        noticed = bool(level.max() > 0) if len(level) else False
+    elif win.any():
+        if cov is not None and before.any():
+            tr = cov[:, 0, 0] + cov[:, 1, 1]
+            noticed |= bool(tr[win].max() >= 2 * np.median(tr[before]))
+        prior = int(np.median(level[before])) if before.any() else 0
+        noticed |= bool(level[win].max() > prior)
+    out["noticed"] = noticed
+    # recovery
+    after = np.flatnonzero(t >= end)
+    rec_t = None
+    good = err < RECOVER_M
+    for i in after:
+        j = np.flatnonzero((t >= t[i]) & (t <= t[i] + 1.0))
+        if good[j].all():
+            rec_t = t[i]
+            break
+    out["recovered"] = rec_t is not None
+    out["recovery_s"] = None if rec_t is None or whole else float(rec_t - end)
+    stop = rec_t if rec_t is not None and not whole else t[-1]
+    during = (t >= start) & (t <= stop)
+    out["max_err_m"] = float(err[during].max()) if during.any() else float("nan")
+    out["mean_err_m"] = float(err[during].mean()) if during.any() else float("nan")
+    out["ate_m"] = float(np.sqrt(np.mean(err**2)))
+    # confident and wrong
+    wrong = 0
+    if cov is not None:
+        d = (truth - est)[:, :, None]
+        try:
+            m2 = (np.transpose(d, (0, 2, 1)) @ np.linalg.solve(cov + 1e-12 * np.eye(2), d))[:, 0, 0]
+        except np.linalg.LinAlgError:
+            m2 = np.full(len(t), np.inf)
+        wrong = int(np.sum((level == 0) & (err > WRONG_M) & (m2 > CHI2_2DOF_3SIGMA)))
+    else:
+        wrong = int(np.sum((level == 0) & (err > WRONG_M)))  # no covariance: every pose claims certainty
+    out["confident_wrong"] = wrong
+    return out
+
+
+def run_method(sim, label: str, grid):
+    from fgloc import api
+    from fgloc.estimators import MethodOptions, method_module
+    from fgloc.sim.faults import sensor_log
+
+    name = "fg" if label.startswith("fg") else label
+    glob = label.endswith("-global")
+    uses_map = method_module(name).MAP != "none"
+    start = tuple(float(v) for v in sim.truth["start_pose_map"])
+    options = MethodOptions(initial_pose=None if glob else start, global_start=glob, grid=grid if uses_map else None)
+    return api.localize(sensor_log(sim), name, options=options)
+
+
+def _f(v, fmt=".3f"):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float) and not np.isfinite(v):
+        return "n/a"
+    return format(v, fmt) if isinstance(v, float) else str(v)
+
+
+def kidnap_trial(args: tuple) -> dict:
+    world, route, seed, label = args
+    logging.disable(logging.WARNING)
+    from fgloc.sim import simulate_records
+    from fgloc.sim.faults import kidnap
+    from fgloc.sim.world import get_world, world_map
+
+    base = simulate_records(world=world, route=route, seed=seed)
+    sim = kidnap(base, 40.0, keep_s=30.0)
+    s = score(run_method(sim, label, world_map(get_world(world))), sim)
+    s.update(seed=seed, method=label, jump_m=sim.truth["faults"][-1]["jump_m"])
+    return s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--world", default="office")
+    ap.add_argument("--route", default="loop")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--methods", default="odom,ekf,mcl,fg")
+    ap.add_argument("--kidnap-seeds", default="0-9")
+    ap.add_argument("--kidnap-methods", default="fg")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--skip-table", action="store_true")
+    ap.add_argument("--bags", type=Path, help="also write each faulted run as DIR/<fault>/bag + groundtruth.tum")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "faults.md")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    from fgloc.sim import simulate_records
+    from fgloc.sim.faults import write_fault
+    from fgloc.sim.world import get_world, world_map
+
+    methods = a.methods.split(",")
+    grid = world_map(get_world(a.world))
+    lines = [f"# Fault suite ({a.world}/{a.route}, seed {a.seed})", "",
+             "Generated by `scripts/faults.py`; the measures are defined in its docstring. "
+             "Windows are seconds from the run's start; every method starts from the true pose.", ""]
+    if not a.skip_table:
+        t_start = time.time()
+        base = simulate_records(world=a.world, route=a.route, seed=a.seed)
+        runs = faulted_runs(base, a.world)
+        header = ("| fault | method | noticed | recovered | recovery s | max err m (fault to recovery) | "
+                  "mean err m | confident wrong poses | ATE m |")
+        lines += [header, "|---|---|---|---|---:|---:|---:|---:|---:|"]
+        print("\n".join(lines), flush=True)
+        for fault, sim in runs.items():
+            if a.bags:
+                write_fault(a.bags / fault.split()[0], sim)
+            labels = methods + (["fg-global"] if fault.startswith("kidnap") and "fg" in methods else [])
+            for label in labels:
+                s = score(run_method(sim, label, grid), sim)
+                row = (f"| {fault} | {label} | {_f(s['noticed'])} | {_f(s['recovered'])} | {_f(s['recovery_s'], '.1f')} "
+                       f"| {_f(s['max_err_m'])} | {_f(s['mean_err_m'])} | {s['confident_wrong']} | {_f(s['ate_m'])} |")
+                lines.append(row)
+                print(row, flush=True)
+        lines += ["", f"({time.time() - t_start:.0f} s wall.) odom and ekf are mapless: their covariance only grows, "
+                  "so they are 'lost' by the health monitor after a few seconds and cannot recover from anything that "
+                  "moves the pose; 'recovered' for them means the error happened to stay under 0.10 m.", ""]
+    if a.kidnap_seeds:
+        lo, _, hi = a.kidnap_seeds.partition("-")
+        seeds = list(range(int(lo), int(hi or lo) + 1))
+        jobs = [(a.world, a.route, s, m) for m in a.kidnap_methods.split(",") for s in seeds]
+        t_start = time.time()
+        with ProcessPoolExecutor(max_workers=a.workers) as pool:
+            trials = list(pool.map(kidnap_trial, jobs))
+        lines += [f"## Kidnapping trials ({a.world}/{a.route}, kidnapped at 40 s, >= 3 m, 30 s kept; seeds {a.kidnap_seeds})", "",
+                  "| method | trials | recovered within 15 s % | median recovery s | max recovery s | noticed % | "
+                  "confident wrong poses (sum) | trials with any |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for m in a.kidnap_methods.split(","):
+            tr = [x for x in trials if x["method"] == m]
+            rec = [x["recovery_s"] for x in tr if x["recovery_s"] is not None]
+            ok15 = np.mean([x["recovery_s"] is not None and x["recovery_s"] <= 15 for x in tr])
+            lines.append(f"| {m} | {len(tr)} | {100 * ok15:.1f} | {_f(float(np.median(rec)) if rec else None, '.1f')} "
+                         f"| {_f(float(max(rec)) if rec else None, '.1f')} | {100 * np.mean([x['noticed'] for x in tr]):.0f} "
+                         f"| {sum(x['confident_wrong'] for x in tr)} | {sum(x['confident_wrong'] > 0 for x in tr)} |")
+        failed = [x for x in trials if x["recovery_s"] is None or x["recovery_s"] > 15]
+        if failed:
+            lines += ["", "Not recovered within 15 s: " + ", ".join(
+                f"{x['method']} seed {x['seed']} (jump {x['jump_m']:.1f} m, max err {x['max_err_m']:.2f} m)" for x in failed)]
+        lines += ["", f"({time.time() - t_start:.0f} s wall, {a.workers} workers.)", ""]
+        print("\n".join(lines[-(len(a.kidnap_methods.split(",")) + 8):]), flush=True)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
