@@ -36,6 +36,7 @@ class ReplayReport:
     cycles: int = 0  # cycle records (deadlines)
     deadline_misses: int = 0
     estimates: list[Estimate] = field(default_factory=list)
+    status: list[tuple[int, str, str]] = field(default_factory=list)  # per estimate, HealthMonitor's (logged on change)
     latency_ms: list[float] = field(default_factory=list)  # per cycle record, arrival -> update done
     update_ms: list[float] = field(default_factory=list)  # per cycle, time inside feed() since the previous one
     max_behind_ms: float = 0.0  # the most the feed ran behind the recorded schedule
@@ -89,9 +90,13 @@ def replay(
     # the deadline of each cycle record: the next cycle record's arrival
     cycle_idx = [i for i, r in enumerate(records) if isinstance(r, cycle_kind)]
     deadline = {i: arrival[j] for i, j in zip(cycle_idx, cycle_idx[1:])}
+    from fgloc.estimators.base import HealthMonitor
+
+    monitor = HealthMonitor(name=getattr(estimator, "name", ""))
     start = clock()
     pending = 0.0
     for i, record in enumerate(records):
+        monitor.note_record(record)
         now = clock() - start
         if now < arrival[i]:
             sleep(arrival[i] - now)
@@ -111,10 +116,12 @@ def replay(
                 report.deadline_misses += 1
         for estimate in out:
             report.estimates.append(estimate)
+            report.status.append(monitor.update(estimate))
             if on_estimate is not None:
                 on_estimate(estimate, latency)
     for estimate in estimator.finish():
         report.estimates.append(estimate)
+        report.status.append(monitor.update(estimate))
         if on_estimate is not None:
             on_estimate(estimate, float("nan"))
     report.wall_s = clock() - start
@@ -194,6 +201,7 @@ def localize_realtime(
 
     timing = Timing(update_ms=list(report.update_ms), wall_s=report.wall_s, data_s=report.data_s,
                     peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
-    run = RunResult(_trajectory(report.estimates), timing, estimator.config_in_effect(), estimator.diagnostics())
+    run = RunResult(_trajectory(report.estimates), timing, estimator.config_in_effect(), estimator.diagnostics(),
+                    list(report.status))
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log), report
