@@ -165,6 +165,7 @@ def main() -> None:
     ap.add_argument("--corrected-map", action="store_true")
     ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
     ap.add_argument("--global-start", action="store_true", help="only the --global convergence test (20 runs: --seeds 1000-1019)")
+    ap.add_argument("--config", type=Path, default=None, help="fg config YAML (the graph section) for the map-based online run")
     ap.add_argument("--online-only", action="store_true", help="map-based online only (no batch, no mapless): NEES / ATE tuning")
     ap.add_argument("--mapless-only", action="store_true", help="mapless only: drift, ATE, the odometry self-calibration")
     ap.add_argument("--memory", type=float, default=0.0, help="only the memory check: minutes of simulated online run")
@@ -205,7 +206,7 @@ def main() -> None:
                     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
                     continue
                 # online, timed per scan update (the odometry feeds are ~20 us each)
-                est = MapGraph(grid, sim.extrinsics, load_config(None).graph, initial_pose=start, mode="online")
+                est = MapGraph(grid, sim.extrinsics, load_config(args.config).graph, initial_pose=start, mode="online")
                 scan_ms, estimates = [], []
                 t0 = time.perf_counter()
                 for rec in maplog.records():

@@ -88,11 +88,22 @@ def test_map_based_on_the_office_loop(office, mode):
 def test_mapless_beats_dead_reckoning(office):
     sim, _ = office
     dr = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "odom").trajectory, align_start=True)
-    fg = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "fg").trajectory, align_start=True)
-    # measured on seed 0: odometry 4.40 m, EKF 1.71 m, fg (odometry + IMU) 0.41 m, final drift
-    # 1.5 % of the 57 m
-    assert fg.ate.rmse < 0.15 * dr.ate.rmse
-    assert fg.position_error_m[-1] < 0.03 * sim.truth["path_length_m"]
+    r = localize(_log(sim), "fg")
+    fg = evaluate_trajectory(sim.groundtruth, r.trajectory, align_start=True)
+    # measured on seed 0: odometry 4.40 m, EKF 1.71 m, fg (odometry + IMU + self-calibration)
+    # 0.185 m, final drift 0.31 % of the 57 m (1.5 % / 0.41 m without the calibration)
+    assert fg.ate.rmse < 0.06 * dr.ate.rmse
+    assert fg.position_error_m[-1] < 0.01 * sim.truth["path_length_m"]
+    # the odometry self-calibration converges near the truth: measured angular scale 0.8702
+    # (truth 0.8704), yaw per metre -0.0298 rad/m (wheel radii +0.4 % / -0.2 %: predicted
+    # (eR - eL) / (2 b) = -0.0307), gyro z bias 0.00463 rad/s (initial truth 0.00524, walks)
+    cal = r.run.config["odom_calibration"]
+    wheels, track = sim.truth["wheels"], sim.truth["track"]
+    yaw_per_m = (wheels["right_error"] - wheels["left_error"]) / (2 * track["effective_half_track_m"])
+    assert cal["updates"] > 1000
+    assert cal["angular_scale"] == pytest.approx(sim.truth["odometry"]["angular_factor"], abs=0.005)
+    assert cal["yaw_per_m"] == pytest.approx(yaw_per_m, abs=0.004)
+    assert cal["gyro_bias_z"] == pytest.approx(sim.truth["gyro"]["bias_init_rad_s"][2], abs=0.0015)
 
 
 def test_cli_localize_writes_tum_and_covariance(office, tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from fgloc.maps.field import DistanceField
 from fgloc.maps.grid import FREE, OCCUPIED, OccupancyGrid
 from fgloc.match import BACKENDS, make_matcher, scan_points_in_base
-from fgloc.match.field import _residuals_jacobian
+from fgloc.match.field import _residuals_jacobian, beam_inflation, field_statistics
 from fgloc.types import ScanRecord, matrix_from_xyz_rpy
 
 RES = 0.05
@@ -98,3 +98,29 @@ def test_long_corridor_is_degenerate():
     res = make_matcher("field", grid).match(scan_points_in_base(scan, LASER), truth + [0.05, 0.02, 0.01])
     assert res.degenerate
     assert res.eigenvalues[0] < 0.02 < res.eigenvalues[-1]
+
+
+def test_beam_inflation_is_one_for_white_residuals_and_grows_with_correlation():
+    rng = np.random.default_rng(0)
+    white = rng.normal(0, 0.01, 4000)
+    assert beam_inflation(white) == pytest.approx(1.0, abs=0.1)
+    ar = np.zeros(4000)  # AR(1), rho 0.5: n / n_eff = (1 + 0.5) / (1 - 0.5) = 3
+    for i in range(1, len(ar)):
+        ar[i] = 0.5 * ar[i - 1] + white[i]
+    assert beam_inflation(ar) == pytest.approx(3.0, rel=0.15)
+    assert beam_inflation(np.zeros(10)) == 1.0
+
+
+def test_sandwich_covariance_agrees_with_the_pooled_one_for_white_noise():
+    """Homoscedastic, uncorrelated residuals: H^-1 (sum r^2 J J^T) H^-1 ~ H^-1 var."""
+    grid, _ = _room()
+    field = DistanceField(grid)
+    truth = np.array([3.0, 2.0, 0.4])
+    pts = scan_points_in_base(_scan_of(grid, truth, LASER), LASER)
+    rng = np.random.default_rng(1)
+    pts = pts + rng.normal(0, 0.01, pts.shape)
+    kw = dict(huber_m=0.05, max_distance_m=0.25, covariance_scale=1.0, min_eigenvalue=0.02, beam_correlation=False)
+    a = field_statistics(field, pts, truth, sandwich=True, **kw).covariance
+    b = field_statistics(field, pts, truth, sandwich=False, **kw).covariance
+    ratio = np.sqrt(np.diag(a) / np.diag(b))
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio

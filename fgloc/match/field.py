@@ -110,15 +110,34 @@ def field_statistics(
     min_eigenvalue: float,
     min_sigma_m: float = 0.005,
     iterations: int = 0,
+    beam_correlation: bool = True,
+    floor_sigma: tuple[float, float] = (0.0, 0.0),
+    sandwich: bool = True,
 ) -> MatchResult:
     """Covariance, fitness and degeneracy of `pose` from the distance field (also used to score
     the poses the ICP back ends return, so every back end reports the same kind of covariance)."""
     d, J = _residuals_jacobian(field, points, pose)
     return _statistics(d, J, pose, len(points), huber_m=huber_m, max_distance_m=max_distance_m, covariance_scale=covariance_scale,
-                       min_eigenvalue=min_eigenvalue, min_sigma_m=min_sigma_m, iterations=iterations)
+                       min_eigenvalue=min_eigenvalue, min_sigma_m=min_sigma_m, iterations=iterations,
+                       beam_correlation=beam_correlation, floor_sigma=floor_sigma, sandwich=sandwich)
 
 
-def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covariance_scale, min_eigenvalue, min_sigma_m, iterations) -> MatchResult:
+def beam_inflation(r: np.ndarray, max_rho: float = 0.95) -> float:
+    """n / n_eff of residuals `r` ordered by beam: (1 + rho) / (1 - rho) for their lag-1
+    autocorrelation rho (AR(1)); neighbouring beams on one wall share map-discretisation and
+    wall-placement errors, so n beams carry the information of fewer independent ones."""
+    if len(r) < 4:
+        return 1.0
+    rc = r - r.mean()
+    den = float(rc @ rc)
+    if den <= 0.0:
+        return 1.0
+    rho = min(max(float(rc[1:] @ rc[:-1]) / den, 0.0), max_rho)
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covariance_scale, min_eigenvalue, min_sigma_m, iterations,
+                beam_correlation: bool = True, floor_sigma: tuple[float, float] = (0.0, 0.0), sandwich: bool = True) -> MatchResult:
     w = _weights(d, huber_m, max_distance_m)
     inl = w > 0
     n_in = int(inl.sum())
@@ -129,7 +148,20 @@ def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covarianc
     var = max(var, min_sigma_m**2)
     eig = np.linalg.eigvalsh(H / n_in)
     try:
-        cov = np.linalg.inv(H) * var * covariance_scale
+        Hi = np.linalg.inv(H)
+        if sandwich:
+            # heteroscedastic-consistent: range noise grows with range, and the far walls that
+            # fix the along-corridor direction are the noisiest, so one pooled variance is wrong
+            # in shape; H^-1 (sum w^2 r^2 J J^T) H^-1, each r^2 floored at min_sigma_m^2
+            g = J[inl] * (w[inl] * np.sqrt(np.maximum(d[inl] ** 2, min_sigma_m**2)))[:, None]
+            cov = Hi @ (g.T @ g) @ Hi * (n_in / max(n_in - 3, 1)) * covariance_scale
+        else:
+            cov = Hi * var * covariance_scale
+        if beam_correlation:
+            cov *= beam_inflation(d[inl])
+        cov[0, 0] += floor_sigma[0] ** 2
+        cov[1, 1] += floor_sigma[0] ** 2
+        cov[2, 2] += floor_sigma[1] ** 2
     except np.linalg.LinAlgError:
         cov = np.eye(3) * 1e6
     return MatchResult(
@@ -160,7 +192,13 @@ class FieldMatcher(ScanMatcher):
         min_eigenvalue: float = 0.02,
         tolerance: float = 5e-4,
         field: DistanceField | None = None,
+        beam_correlation: bool = True,
+        floor_sigma: tuple[float, float] = (0.0, 0.0),
+        sandwich: bool = True,
     ) -> None:
+        self.sandwich = sandwich
+        self.beam_correlation = beam_correlation
+        self.floor_sigma = tuple(floor_sigma)
         self.field = field if field is not None else DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
         self.iterations = iterations
         self.huber_m = huber_m
@@ -191,4 +229,6 @@ class FieldMatcher(ScanMatcher):
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break
         return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it)
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it,
+                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
+                           sandwich=self.sandwich)

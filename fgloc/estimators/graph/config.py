@@ -34,7 +34,11 @@ class MatchConfig(_Section):
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
-    covariance_scale: float = 1.4  # inflation of the registration covariance (NEES ~3 on office loop seeds 1-2; 4.0 gave NEES ~1, ATE 0.0035 vs 0.0047 m)
+    covariance_scale: float = 0.9  # inflation of the sandwich covariance x beam-correlation factor (office seeds 0-3: mean NEES straight 2.5 / curve 2.8 / loop 2.7 at 1.0)
+    sandwich: bool = True  # covariance H^-1 (sum w^2 r^2 J J^T) H^-1 (per-point residuals) instead of H^-1 times one pooled variance
+    beam_correlation: bool = True  # inflate by n / n_eff from the lag-1 autocorrelation of the residuals along the scan
+    floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
+    floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped
     min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate (dropped)
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)

@@ -56,7 +56,8 @@ class MapGraph(Estimator):
         m = cfg.match
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
                                     covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue,
-                                    **({"iterations": m.iterations} if m.backend == "field" else {}))
+                                    **({"iterations": m.iterations, "beam_correlation": m.beam_correlation, "sandwich": m.sandwich,
+                                       "floor_sigma": (m.floor_sigma_m, m.floor_sigma_rad)} if m.backend == "field" else {}))
         self.extrinsics = extrinsics
         self.initial_pose = None if initial_pose is None else np.asarray(initial_pose, dtype=float)
         self._odom = OdometryBuffer()
