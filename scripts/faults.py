@@ -9,7 +9,9 @@ Measures per (fault, method), the fault window [start, end] taken from the fault
 - noticed: in [start, end + 2 s] the trace of the xy covariance reaches >= 2x its median over
   the 5 s before the fault, or the health status (RunResult.status, fgloc.estimators.base.
   HealthMonitor) is worse than it was just before the fault;
-- recovered / recovery s: first estimate at or after `end` from which the position error stays
+  For faults lasting the whole run (blocked beams, time offset): against the clean run, >= 10
+  points more poses not ok, or the median xy covariance trace doubled;
+- recovered / recovery s (not for whole-run faults): first estimate at or after `end` from which the position error stays
   below 0.10 m for 1 s; the time from `end` to it;
 - max err: the largest position error from `start` to the recovery (or the end of the run);
 - confident wrong: estimates anywhere in the run with status ok, error > 0.5 m and the truth
@@ -56,8 +58,9 @@ def faulted_runs(base, world: str):
     }
 
 
-def score(result, sim) -> dict:
-    """The measures for one run of one method on one faulted simulation."""
+def score(result, sim, clean: dict | None = None) -> dict:
+    """The measures for one run of one method on one faulted simulation (`clean`: the same
+    method's score on the clean run, for faults that last the whole run)."""
     from fgloc.types import interpolate_poses
 
     traj = result.trajectory
@@ -84,8 +87,14 @@ def score(result, sim) -> dict:
     before = (t >= start - 5) & (t < start)
     win = (t >= start) & (t <= end + 2)
     noticed = False
+    out["nonok_share"] = float(np.mean(level > 0)) if len(level) else 0.0
+    out["cov_trace_median"] = float(np.median(cov[:, 0, 0] + cov[:, 1, 1])) if cov is not None and len(cov) else None
     if whole:
-        noticed = bool(level.max() > 0) if len(level) else False
+        # against the clean run: 10 points more non-ok poses, or the median xy covariance trace doubled
+        if clean is not None:
+            noticed = out["nonok_share"] >= clean["nonok_share"] + 0.10
+            if out["cov_trace_median"] is not None and clean.get("cov_trace_median"):
+                noticed |= out["cov_trace_median"] >= 2 * clean["cov_trace_median"]
     elif win.any():
         if cov is not None and before.any():
             tr = cov[:, 0, 0] + cov[:, 1, 1]
@@ -102,7 +111,7 @@ def score(result, sim) -> dict:
         if good[j].all():
             rec_t = t[i]
             break
-    out["recovered"] = rec_t is not None
+    out["recovered"] = None if whole else rec_t is not None
     out["recovery_s"] = None if rec_t is None or whole else float(rec_t - end)
     stop = rec_t if rec_t is not None and not whole else t[-1]
     during = (t >= start) & (t <= stop)
@@ -124,6 +133,23 @@ def score(result, sim) -> dict:
     return out
 
 
+FG_SET: dict[str, str] = {}  # "section.key" -> value, from --fg-set (tuning without editing the graph's code)
+
+
+def fg_config():
+    from fgloc.estimators import method_module
+
+    cfg = method_module("fg").load_config(None)
+    for key, value in FG_SET.items():
+        *path, last = key.split(".")
+        obj = cfg.graph
+        for part in path:
+            obj = getattr(obj, part)
+        old = getattr(obj, last)
+        object.__setattr__(obj, last, type(old)(float(value)) if isinstance(old, (int, float)) else value)
+    return cfg
+
+
 def run_method(sim, label: str, grid):
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
@@ -134,13 +160,13 @@ def run_method(sim, label: str, grid):
     uses_map = method_module(name).MAP != "none"
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
     options = MethodOptions(initial_pose=None if glob else start, global_start=glob, grid=grid if uses_map else None)
-    return api.localize(sensor_log(sim), name, options=options)
+    return api.localize(sensor_log(sim), name, config=fg_config() if name == "fg" and FG_SET else None, options=options)
 
 
 def _f(v, fmt=".3f"):
     if v is None:
         return "-"
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
     if isinstance(v, float) and not np.isfinite(v):
         return "n/a"
@@ -148,7 +174,8 @@ def _f(v, fmt=".3f"):
 
 
 def kidnap_trial(args: tuple) -> dict:
-    world, route, seed, label = args
+    world, route, seed, label, fg_set = args
+    FG_SET.update(fg_set)
     logging.disable(logging.WARNING)
     from fgloc.sim import simulate_records
     from fgloc.sim.faults import kidnap
@@ -172,8 +199,11 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-table", action="store_true")
     ap.add_argument("--bags", type=Path, help="also write each faulted run as DIR/<fault>/bag + groundtruth.tum")
+    ap.add_argument("--fg-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override an fg config value, e.g. init.rearm_after=10")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "faults.md")
     a = ap.parse_args(argv)
+    FG_SET.update(dict(kv.split("=", 1) for kv in a.fg_set))
     logging.basicConfig(level=logging.WARNING)
     from fgloc.sim import simulate_records
     from fgloc.sim.faults import write_fault
@@ -182,12 +212,14 @@ def main(argv=None) -> int:
     methods = a.methods.split(",")
     grid = world_map(get_world(a.world))
     lines = [f"# Fault suite ({a.world}/{a.route}, seed {a.seed})", "",
+             *([f"fg config overrides: {', '.join(f'{k}={v}' for k, v in FG_SET.items())}", ""] if FG_SET else []),
              "Generated by `scripts/faults.py`; the measures are defined in its docstring. "
              "Windows are seconds from the run's start; every method starts from the true pose.", ""]
     if not a.skip_table:
         t_start = time.time()
         base = simulate_records(world=a.world, route=a.route, seed=a.seed)
         runs = faulted_runs(base, a.world)
+        clean: dict[str, dict] = {}
         header = ("| fault | method | noticed | recovered | recovery s | max err m (fault to recovery) | "
                   "mean err m | confident wrong poses | ATE m |")
         lines += [header, "|---|---|---|---|---:|---:|---:|---:|---:|"]
@@ -197,18 +229,23 @@ def main(argv=None) -> int:
                 write_fault(a.bags / fault.split()[0], sim)
             labels = methods + (["fg-global"] if fault.startswith("kidnap") and "fg" in methods else [])
             for label in labels:
-                s = score(run_method(sim, label, grid), sim)
+                s = score(run_method(sim, label, grid), sim, clean.get(label))
+                if fault == "none":
+                    clean[label] = s
                 row = (f"| {fault} | {label} | {_f(s['noticed'])} | {_f(s['recovered'])} | {_f(s['recovery_s'], '.1f')} "
                        f"| {_f(s['max_err_m'])} | {_f(s['mean_err_m'])} | {s['confident_wrong']} | {_f(s['ate_m'])} |")
                 lines.append(row)
                 print(row, flush=True)
         lines += ["", f"({time.time() - t_start:.0f} s wall.) odom and ekf are mapless: their covariance only grows, "
                   "so they are 'lost' by the health monitor after a few seconds and cannot recover from anything that "
-                  "moves the pose; 'recovered' for them means the error happened to stay under 0.10 m.", ""]
+                  "moves the pose; 'recovered' for them means the error happened to stay under 0.10 m. odom has no covariance, "
+                  "so all its poses claim certainty and every pose off by > 0.5 m counts as confident and wrong. "
+                  "Methods emit no pose while scans are missing; the health monitor marks the first second after a "
+                  "scan gap > 1 s degraded ('no scan for 5.1 s'), which is how a blackout is noticed.", ""]
     if a.kidnap_seeds:
         lo, _, hi = a.kidnap_seeds.partition("-")
         seeds = list(range(int(lo), int(hi or lo) + 1))
-        jobs = [(a.world, a.route, s, m) for m in a.kidnap_methods.split(",") for s in seeds]
+        jobs = [(a.world, a.route, s, m, dict(FG_SET)) for m in a.kidnap_methods.split(",") for s in seeds]
         t_start = time.time()
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
             trials = list(pool.map(kidnap_trial, jobs))
