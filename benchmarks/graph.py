@@ -165,7 +165,7 @@ def main() -> None:
     ap.add_argument("--corrected-map", action="store_true")
     ap.add_argument("--backends", action="store_true", help="also compare the registration back ends")
     ap.add_argument("--global-start", action="store_true", help="only the --global convergence test (20 runs: --seeds 1000-1019)")
-    ap.add_argument("--config", type=Path, default=None, help="fg config YAML (the graph section) for the map-based online run")
+    ap.add_argument("--config", type=Path, default=None, help="fg config YAML (the graph section) for the map-based online and the mapless runs")
     ap.add_argument("--online-only", action="store_true", help="map-based online only (no batch, no mapless): NEES / ATE tuning")
     ap.add_argument("--mapless-only", action="store_true", help="mapless only: drift, ATE, the odometry self-calibration")
     ap.add_argument("--memory", type=float, default=0.0, help="only the memory check: minutes of simulated online run")
@@ -194,12 +194,13 @@ def main() -> None:
                 start = tuple(sim.truth["start_pose_map"])
                 if args.mapless_only:
                     t0 = time.perf_counter()
-                    ml = localize(log, "fg")
+                    ml = localize(log, "fg", config=load_config(args.config))
                     wall = time.perf_counter() - t0
                     evm = evaluate_trajectory(sim.groundtruth, ml.trajectory, align_start=True)
+                    yaw_err = float(abs(evm.heading_error_deg[-1]))
                     cal = ml.run.config.get("odom_calibration", {})
                     row = dict(route=route, seed=seed, drift=float(evm.position_error_m[-1] / max(sim.truth["path_length_m"], 1e-9)),
-                               ate=evm.ate.rmse, rtf=sim.truth["duration_s"] / wall, ang=cal.get("angular_scale", 1.0),
+                               ate=evm.ate.rmse, final_yaw_deg=yaw_err, rtf=sim.truth["duration_s"] / wall, ang=cal.get("angular_scale", 1.0),
                                ang_true=sim.truth["odometry"]["angular_factor"], yaw_per_m=cal.get("yaw_per_m", 0.0),
                                bg=cal.get("gyro_bias_z", 0.0), bg_true=sim.truth["gyro"]["bias_init_rad_s"][2])
                     rows.append(row)
@@ -246,7 +247,10 @@ def main() -> None:
     for route in args.routes.split(","):
         rs = [r for r in rows if r["route"] == route]
         agg = {k: float(np.mean([r[k] for r in rs])) for k in rs[0] if k not in ("route", "seed")}
-        agg["p99_ms"] = float(np.max([r["p99_ms"] for r in rs]))
+        if "p99_ms" in agg:
+            agg["p99_ms"] = float(np.max([r["p99_ms"] for r in rs]))
+        if "drift" in agg:
+            agg["max_drift"] = float(np.max([r["drift"] for r in rs]))
         print(f"{route}: " + " ".join(f"{k}={v:.4g}" for k, v in agg.items()))
 
 
