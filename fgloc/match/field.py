@@ -3,9 +3,13 @@
 Each scan point p_i (base_link) is moved by the pose (x, y, yaw): q_i = R(yaw) p_i + t; its
 residual is the map's distance field D(q_i) (distance to the nearest occupied cell), its
 Jacobian grad D(q_i)^T [I_2, dR/dyaw p_i]. Huber weights, points farther than
-`max_distance_m` from the map (unmapped clutter) are left out. The covariance is the inverse
-weighted Hessian scaled by the inliers' residual variance (times `covariance_scale`, which
-accounts for correlated map-discretisation errors); fitness is the share of inliers; the match
+`max_distance_m` from the map (unmapped clutter) are left out. The covariance is the sandwich
+H^-1 (sum w_i^2 r_i^2 J_i J_i^T) H^-1 of the inliers (the range noise grows with range, so the
+far walls that fix the along-corridor direction are the noisiest: one pooled residual variance
+gets the shape wrong; made the straight route overconfident along track and underconfident
+across), times n / n_eff from the lag-1 autocorrelation of the residuals along the scan
+(neighbouring beams share map-discretisation errors), times `covariance_scale`, plus an optional
+floor; fitness is the share of inliers; the match
 is degenerate when the smallest eigenvalue of the per-point information is below
 `min_eigenvalue` (a long featureless corridor leaves the along-corridor direction weak).
 """
