@@ -42,8 +42,7 @@ def test_faults_edit_copies(straight):
     d_slip = np.linalg.norm(s.odom[-1].position - s.odom[0].position)
     assert d_slip > d_orig + 0.3  # 2 s at 0.4 m/s, 50 % more
     bb = F.blocked_beams(r, 0.3)
-    short = np.mean([np.mean(np.asarray(x.ranges) < np.asarray(y.ranges) - 0.05) for x, y in zip(bb.scans, r.scans)
-                     if True])
+    short = np.mean([np.mean(np.asarray(x.ranges) < np.asarray(y.ranges) - 0.05) for x, y in zip(bb.scans, r.scans)])
     assert 0.15 < short <= 0.31
     o = F.time_offset(r, "scan", 0.1)
     assert o.scans[0].stamp_ns == r.scans[0].stamp_ns + NS // 10 and o.odom[0].stamp_ns == r.odom[0].stamp_ns

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from fgloc.sim.scenario import NS_PER_S, SimResult, simulate_records, write_bag
-from fgloc.types import OdomRecord, ScanRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
+from fgloc.types import OdomRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
 __all__ = [
     "blocked_beams",
