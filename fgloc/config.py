@@ -15,9 +15,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fgloc.errors import ConfigError, config_error
 from fgloc.io.safeyaml import load_yaml
+from fgloc.maps.config import MappingConfig
 from fgloc.sim.config import SimConfig
 
-__all__ = ["FglocConfig", "InputConfig", "OdomConfig", "load_config"]
+__all__ = ["FglocConfig", "InputConfig", "MappingConfig", "OdomConfig", "load_config"]
 
 MAX_CONFIG_BYTES = 1_000_000
 
@@ -42,6 +43,7 @@ class FglocConfig(_Section):
     input: InputConfig = Field(default_factory=InputConfig)
     odom: OdomConfig = Field(default_factory=OdomConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
+    map: MappingConfig = Field(default_factory=MappingConfig)  # `fgloc map`: the SLAM mapper
 
 
 def load_config(path: str | Path) -> FglocConfig:

@@ -133,3 +133,29 @@ def test_no_loop_closures_still_maps():
     result = build_map(short)
     assert result.n_loop_closures == 0
     assert result.grid.occupied.sum() > 100
+
+
+def test_map_section_of_the_config_file_sets_the_mapper(tmp_path):
+    from fgloc.config import load_config
+
+    path = tmp_path / "fgloc.yaml"
+    path.write_text("map:\n  keyframe_distance_m: 0.5\n  loop_sigma: [0.1, 0.1, 0.02]\n")
+    cfg = load_config(path).map
+    assert isinstance(cfg, MappingConfig)
+    assert cfg.keyframe_distance_m == 0.5 and cfg.loop_sigma == (0.1, 0.1, 0.02)
+    assert cfg.submap_keyframes == MappingConfig().submap_keyframes  # the rest keep their defaults
+
+
+@pytest.mark.parametrize("text, key", [
+    ("map:\n  keyframe_distanse_m: 0.5\n", "map.keyframe_distanse_m: unknown key"),
+    ("map:\n  loop_every: two\n", "map.loop_every"),
+    ("map:\n  loop_sigma: [0.1, 0.1]\n", "map.loop_sigma"),
+])
+def test_cli_map_config_errors_are_one_line(tmp_path, text, key):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    out = tmp_path / "m.yaml"
+    result = run_cli("map", data_file(*MIT), "--out", out, "--config", path)
+    assert_one_line_error(result, path)
+    assert key in result.stderr
+    assert not out.exists()

@@ -21,16 +21,19 @@ def map_command(
     static_tf: Optional[List[str]] = typer.Option(None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (8 words, repeatable)."),
     scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="fgloc config YAML; its `map:` section sets the mapper (see `fgloc dump-config`)."),
 ) -> None:
     """Build a map with pose-graph SLAM (scan-to-submap odometry, ISAM2, loop closures).
 
     Example: fgloc map mit-csail.sort.bag --out maps/mit-csail.yaml --trajectory slam.tum
     """
+    from fgloc.config import load_config
     from fgloc.maps.build import map_bag
 
+    map_config = load_config(config).map if config is not None else None
     result = map_bag(
         bag, out, trajectory_path=trajectory, static_tf_words=[w.split() for w in static_tf or ()],
-        scan_topic=scan_topic, odom_topic=odom_topic,
+        scan_topic=scan_topic, odom_topic=odom_topic, config=map_config,
     )
     loops = result.n_loop_closures
     note = f"{loops} loop closures" if loops else "no loop closures found (map from scan matching alone)"

@@ -1,0 +1,44 @@
+"""The mapper's parameters (the `map:` section of an fgloc config file). Kept free of heavy
+imports so that `fgloc.config` can load it without GTSAM."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict
+
+__all__ = ["MappingConfig"]
+
+
+class MappingConfig(BaseModel):
+    """One parameter set for every log (no per-log tuning)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    resolution: float = 0.05  # m per cell of the written grid
+    max_range_m: float = 30.0  # beams beyond this are not matched nor marked occupied
+    min_range_m: float = 0.2  # returns closer than this (the robot itself) are dropped
+    voxel_m: float = 0.05  # scan and submap down-sampling cell
+    keyframe_distance_m: float = 0.3  # a new keyframe after this much travel ...
+    keyframe_angle_deg: float = 10.0  # ... or this much turning
+    submap_keyframes: int = 30  # the front end matches against the last N keyframes
+    odom_prior_xy: tuple[float, float] = (0.02, 0.2)  # ICP prior sigma on the odometry prediction: a + b * distance (m)
+    odom_prior_yaw: tuple[float, float] = (0.01, 0.2)  # a + b * |turn| (rad)
+    min_inlier_ratio: float = 0.3  # front-end matches below this fall back to odometry
+    recover_below_inliers: float = 0.6  # below this the front end also tries a correlative search ...
+    recover_window_m: float = 0.4  # ... over this translation window around the prediction ...
+    recover_window_deg: float = 40.0  # ... and this yaw window
+    scan_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # keyframe-to-keyframe scan-match factor (m, m, rad)
+    odom_sigma: tuple[float, float] = (0.1, 0.1)  # odometry factor: sigma per metre travelled (xy) and per rad turned (yaw)
+    loop_every: int = 2  # search for a loop closure at every n-th keyframe
+    loop_min_path_m: float = 8.0  # candidates lie at least this far back along the path
+    loop_radius_m: tuple[float, float, float] = (2.0, 0.05, 10.0)  # search radius: a + b * path between, at most c
+    loop_window_m: tuple[float, float, float] = (0.5, 0.02, 3.0)  # correlative window: a + b * path, at most c
+    loop_window_deg: tuple[float, float, float] = (8.0, 0.2, 30.0)  # the same for the yaw window
+    loop_submap_keyframes: int = 10  # a candidate's submap spans its +- n keyframes
+    loop_candidates: int = 2  # at most this many candidates per search
+    loop_recent_keyframes: int = 10  # within this many keyframes of the last loop closure the windows stay at their minimum
+    loop_min_score: float = 0.45  # correlative score (mean likelihood) to refine a candidate
+    loop_min_inliers: float = 0.65  # verified: share of scan points on the submap after ICP
+    loop_max_rms_m: float = 0.035  # verified: RMS point-to-line distance of the inliers
+    loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)  # loop factor sigmas (Cauchy kernel)
+    loop_kernel_k: float = 1.0  # Cauchy kernel width (in sigmas)
+    map_max_range_m: float = 30.0  # ray casting: beams are used up to this range
