@@ -44,17 +44,21 @@ WRONG_M = 0.5
 LEVEL = {"ok": 0, "degraded": 1, "lost": 2}
 
 
-def faulted_runs(base, world: str):
+def faulted_runs(base, world: str, route: str = "loop", seed: int = 1) -> dict:
+    """fault label -> (faulted run, the map to hand the methods; None: the world's own map)."""
     from fgloc.sim import faults as F
 
+    moved, stale_map = F.furniture_moved(world, route, seed)
     return {
-        "none": base,
-        "lidar blackout 5 s @40 s": F.lidar_blackout(base, 40.0, 5.0),
-        "IMU dropout 5 s @40 s": F.imu_dropout(base, 40.0, 5.0),
-        "slip burst x1.5 3 s @40 s": F.slip_burst(base, 40.0, 3.0, 1.5),
-        "30 % beams blocked (whole run)": F.blocked_beams(base, 0.3),
-        "scan stamps +0.1 s (whole run)": F.time_offset(base, "scan", 0.1),
-        "kidnap @40 s": F.kidnap(base, 40.0),
+        "none": (base, None),
+        "lidar blackout 5 s @40 s": (F.lidar_blackout(base, 40.0, 5.0), None),
+        "IMU dropout 5 s @40 s": (F.imu_dropout(base, 40.0, 5.0), None),
+        "slip burst x1.5 3 s @40 s": (F.slip_burst(base, 40.0, 3.0, 1.5), None),
+        "30 % beams blocked (whole run)": (F.blocked_beams(base, 0.3), None),
+        "scan stamps +0.1 s (whole run)": (F.time_offset(base, "scan", 0.1), None),
+        "furniture moved 0.8 m + 3 new boxes (whole run)": (moved, stale_map),
+        "featureless corridor (corridor/straight)": (F.corridor_run("straight", seed), None),
+        "kidnap @40 s": (F.kidnap(base, 40.0), None),
     }
 
 
@@ -218,18 +222,20 @@ def main(argv=None) -> int:
     if not a.skip_table:
         t_start = time.time()
         base = simulate_records(world=a.world, route=a.route, seed=a.seed)
-        runs = faulted_runs(base, a.world)
+        runs = faulted_runs(base, a.world, a.route, a.seed)
         clean: dict[str, dict] = {}
         header = ("| fault | method | noticed | recovered | recovery s | max err m (fault to recovery) | "
                   "mean err m | confident wrong poses | ATE m |")
         lines += [header, "|---|---|---|---|---:|---:|---:|---:|---:|"]
         print("\n".join(lines), flush=True)
-        for fault, sim in runs.items():
+        for fault, (sim, fault_map) in runs.items():
             if a.bags:
                 write_fault(a.bags / fault.split()[0], sim)
             labels = methods + (["fg-global"] if fault.startswith("kidnap") and "fg" in methods else [])
+            fault_grid = fault_map if fault_map is not None else (
+                grid if sim.truth["world"] == a.world else world_map(get_world(sim.truth["world"])))
             for label in labels:
-                s = score(run_method(sim, label, grid), sim, clean.get(label))
+                s = score(run_method(sim, label, fault_grid), sim, clean.get(label))
                 if fault == "none":
                     clean[label] = s
                 row = (f"| {fault} | {label} | {_f(s['noticed'])} | {_f(s['recovered'])} | {_f(s['recovery_s'], '.1f')} "

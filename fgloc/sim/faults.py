@@ -26,8 +26,15 @@ paths are cleared and its truth document gets a `faults` list describing what wa
   not see the jump); IMU and scans are B's. The truth is spliced the same way (A's, then B's
   shifted). The IMU shows no carrying motion (B's IMU starts at rest or moving as B was).
 
-Not done here (they need world changes): furniture moved since the map was made, a long
-featureless corridor.
+Two faults change the world rather than the records:
+- `furniture_moved(world, route, seed)`: the map was made when the world's furniture (its
+  clutter boxes) stood where the world file puts it, so the map handed to the localizer has
+  those boxes drawn in; the run is simulated after every box was moved by `shift_m` (a random
+  direction, kept clear of the route, the walls and the building's outline) and `added` new
+  boxes appeared near the route. Returns the run and that (stale) map.
+- `corridor_run(route, seed)`: a run in the `corridor` world (fgloc.sim.world: two rooms joined
+  by a 44 m bare corridor); the fault window is the time the robot is more than the lidar's
+  range from both corridor mouths, where the scan shows two parallel walls only.
 
 `write_fault(out_dir, r)` writes OUT/bag (ROS2) and OUT/groundtruth.tum; `sensor_log(r)` makes
 the SensorLog an estimator takes directly, skipping the bag round trip.
@@ -41,12 +48,18 @@ from pathlib import Path
 
 import numpy as np
 
-from fgloc.sim.scenario import NS_PER_S, SimResult, simulate_records, write_bag
+from fgloc.maps.grid import OccupancyGrid
+from fgloc.sim.config import SimConfig
+from fgloc.sim.scenario import NS_PER_S, SimResult, make_controller, simulate_records, write_bag
+from fgloc.sim.world import CORRIDOR_LENGTH_M, World, get_world, world_map
+from fgloc.sim.world import _box, _inside_polygon, _outline, _point_segment_distance
 from fgloc.types import OdomRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
 __all__ = [
     "blocked_beams",
+    "corridor_run",
     "fault_windows",
+    "furniture_moved",
     "imu_dropout",
     "kidnap",
     "lidar_blackout",
@@ -254,6 +267,96 @@ def kidnap(
         "jump_m": float(np.linalg.norm(posB[:2] - posA)), "other_seed": int(other.truth["seed"]),
         "other_from_s": (tB - t0B) / NS_PER_S,
     }, odom=odom, imu=splice(r.imu, other.imu), scans=splice(r.scans, other.scans), groundtruth=gt)
+
+
+# ---------------------------------------------------------------- a changed world
+def _box_fits(world: World, box: np.ndarray, path_xy: np.ndarray, clear_m: float) -> bool:
+    """`box` (4 x 2) lies inside the building, crosses no mapped wall or polygon and keeps
+    `clear_m` from the route's path (n x 2)."""
+    xmin, xmax, ymin, ymax = world.building
+    if box[:, 0].min() < xmin + 0.05 or box[:, 0].max() > xmax - 0.05 or box[:, 1].min() < ymin + 0.05 \
+            or box[:, 1].max() > ymax - 0.05:
+        return False
+    edges = _outline(box)  # 4 x 4
+    # points along the box's outline every 2.5 cm: none may touch a wall or sit in a mapped polygon
+    pts = np.concatenate([np.linspace(e[:2], e[2:], max(int(np.hypot(*(e[2:] - e[:2])) / 0.025), 2)) for e in edges])
+    if _point_segment_distance(pts, world.mapped_segments).min() < 0.05:
+        return False
+    if any(_inside_polygon(pts, p).any() for p in world.mapped_polygons):
+        return False
+    if _inside_polygon(path_xy, box).any():
+        return False
+    return bool(_point_segment_distance(path_xy, edges).min() >= clear_m)
+
+
+def furniture_moved(
+    world: str | World = "office",
+    route: str = "loop",
+    seed: int = 0,
+    *,
+    shift_m: float = 0.8,
+    added: int = 3,
+    furniture_seed: int = 0,
+    clear_m: float = 0.45,
+    config: SimConfig | None = None,
+) -> tuple[SimResult, OccupancyGrid]:
+    """A run in `world` after its furniture moved, and the map made before (see the module
+    docstring). Boxes that cannot move `shift_m` in any of 64 tried directions without hitting
+    a wall or the path stay where they were (counted in the fault's `moved`)."""
+    w = get_world(world) if isinstance(world, str) else world
+    cfg = config if config is not None else SimConfig()
+    rng = np.random.default_rng(furniture_seed)
+    motion = make_controller(cfg).run(w.route(route))  # the path does not depend on the world's contents
+    path = motion.poses[::5, :2]  # n x 2
+    moved, n_moved = [], 0
+    for box in w.clutter_polygons:
+        box = np.asarray(box, float)
+        for angle in rng.uniform(0, 2 * np.pi, 64):
+            cand = box + shift_m * np.array([np.cos(angle), np.sin(angle)])
+            if _box_fits(w, cand, path, clear_m):
+                moved.append(cand)
+                n_moved += 1
+                break
+        else:
+            moved.append(box)
+    new = []
+    for _ in range(200 * max(added, 1)):
+        if len(new) >= added:
+            break
+        i = int(rng.integers(len(path)))
+        angle, dist = rng.uniform(0, 2 * np.pi), rng.uniform(clear_m + 0.4, 2.0)
+        cx, cy = path[i] + dist * np.array([np.cos(angle), np.sin(angle)])
+        hx, hy = rng.uniform(0.2, 0.5, 2)
+        cand = _box(cx - hx, cx + hx, cy - hy, cy + hy)
+        if _box_fits(w, cand, path, clear_m):
+            new.append(cand)
+    then = dataclasses.replace(w, mapped_polygons=list(w.mapped_polygons) + [np.asarray(b, float) for b in w.clutter_polygons],
+                               clutter_polygons=[])
+    now = dataclasses.replace(w, clutter_polygons=moved + new)
+    sim = simulate_records(world=now, route=route, seed=seed, config=cfg)
+    fault = {"kind": "furniture_moved", "start_s": 0.0, "end_s": sim.groundtruth.duration_s, "shift_m": shift_m,
+             "boxes": len(w.clutter_polygons), "moved": n_moved, "added": len(new),
+             "new_boxes": [[float(v) for v in (b[:, 0].min(), b[:, 0].max(), b[:, 1].min(), b[:, 1].max())] for b in new]}
+    return _derive(sim, fault), world_map(then)
+
+
+def corridor_run(route: str = "straight", seed: int = 0, *, config: SimConfig | None = None) -> SimResult:
+    """A run in the `corridor` world; its fault window: the (first) stretch where the robot is
+    more than the lidar's range from both corridor mouths (only two parallel walls in view)."""
+    cfg = config if config is not None else SimConfig()
+    sim = simulate_records(world="corridor", route=route, seed=seed, config=cfg)
+    reach = cfg.lidar.range_max_m
+    lo, hi = 6.0 + reach, 6.0 + CORRIDOR_LENGTH_M - reach  # the corridor runs from x = 6 to 6 + L
+    gt = sim.groundtruth
+    t = (gt.stamps_ns - _t0(sim)) / NS_PER_S
+    inside = (gt.poses[:, 0, 3] > lo) & (gt.poses[:, 0, 3] < hi)
+    if not inside.any():
+        raise ValueError(f"route {route!r} never enters the featureless stretch x in ({lo:g}, {hi:g}) m")
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+    windows = [(float(t[a]), float(t[b - 1])) for a, b in zip(edges[0::2], edges[1::2])]
+    fault = {"kind": "featureless_corridor", "start_s": windows[0][0], "end_s": windows[0][1],
+             "windows_s": [list(w) for w in windows], "x_range_m": [lo, hi]}
+    return _derive(sim, fault)
 
 
 # ---------------------------------------------------------------- outputs

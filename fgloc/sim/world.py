@@ -18,6 +18,7 @@ from fgloc.errors import FglocError
 from fgloc.maps.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [
+    "EXTRA_WORLD_NAMES",
     "ROUTE_NAMES",
     "WORLD_NAMES",
     "Follow",
@@ -299,15 +300,53 @@ def _apartment() -> World:
     return World("apartment", (0, 10, 0, 8), np.array(walls, float), [], clutter, circles, routes)
 
 
+CORRIDOR_LENGTH_M = 44.0
+CORRIDOR_WIDTH_M = 1.8
+
+
+def _corridor() -> World:
+    """Two 6 x 6 m rooms joined by a 44 m long, 1.8 m wide corridor with bare walls (a fault-suite
+    world, issue 7): in its middle 20 m the lidar (12 m range) sees two parallel walls only, so
+    scan matching cannot tell where along the corridor the robot is."""
+    L, half = CORRIDOR_LENGTH_M, CORRIDOR_WIDTH_M / 2
+    y0, y1 = 3.0 - half, 3.0 + half
+    xb = 6.0 + L  # room B's west wall
+    walls = [(0, 0, 6, 0), (0, 6, 6, 6), (0, 0, 0, 6)]  # room A: south, north, west
+    walls += _wall(6, 0, 6, 6, doors=((3.0, CORRIDOR_WIDTH_M),))  # room A's east wall, the corridor's mouth
+    walls += [(6, y0, xb, y0), (6, y1, xb, y1)]  # the corridor
+    walls += _wall(xb, 0, xb, 6, doors=((3.0, CORRIDOR_WIDTH_M),))  # room B's west wall
+    walls += [(xb, 0, xb + 6, 0), (xb, 6, xb + 6, 6), (xb + 6, 0, xb + 6, 6)]  # room B: south, north, east
+    clutter = [
+        _box(0.3, 1.5, 0.3, 1.0),  # desk in room A
+        _box(4.2, 5.7, 4.9, 5.7),  # shelf in room A
+        _box(xb + 0.4, xb + 1.8, 0.3, 1.1),  # crates in room B
+        _box(xb + 4.9, xb + 5.7, 3.8, 5.5),  # cabinet in room B
+    ]
+    circles = np.array([[1.0, 5.0, 0.2], [4.8, 0.6, 0.15], [xb + 3.0, 5.4, 0.2], [xb + 5.4, 0.6, 0.15]])
+    through = Follow(((2.5, 3.0), (xb + 3.0, 3.0), (xb + 3.8, 2.2)))
+    back = Follow(((xb + 3.0, 1.8), (xb + 2.2, 2.6), (xb - 0.5, 3.0), (2.0, 3.0), (1.5, 3.6)))
+    routes = {
+        "straight": Route("straight", (1.5, 3.0, 0.0), (through,)),
+        "curve": Route("curve", (1.5, 3.0, 0.0), (Follow(((3.0, 3.0), (4.0, 3.8), (4.5, 2.5), (3.5, 1.8))),)),
+        "loop": Route("loop", (1.5, 3.0, 0.0), (through, back)),
+        **_calib_routes((3.0, 3.0, 0.0)),
+    }
+    solid = [_box(6, xb, 0, y0), _box(6, xb, y1, 6)]  # the building either side of the corridor
+    return World("corridor", (0, xb + 6.0, 0, 6), np.array(walls, float), solid, clutter, circles, routes)
+
+
 _WORLDS = {"office": _office, "warehouse": _warehouse, "apartment": _apartment}
-WORLD_NAMES = tuple(_WORLDS)
+WORLD_NAMES = tuple(_WORLDS)  # the demo and benchmark worlds
+_EXTRA_WORLDS = {"corridor": _corridor}
+EXTRA_WORLD_NAMES = tuple(_EXTRA_WORLDS)  # fault-suite worlds: bundled and simulated, not benchmarked
 
 
 def get_world(name: str) -> World:
-    """The bundled world `name` (office, warehouse, apartment)."""
-    if name not in _WORLDS:
-        raise FglocError(f"unknown world {name!r}; worlds: {', '.join(WORLD_NAMES)}")
-    return _WORLDS[name]()
+    """The bundled world `name` (office, warehouse, apartment; corridor for the fault suite)."""
+    make = _WORLDS.get(name) or _EXTRA_WORLDS.get(name)
+    if make is None:
+        raise FglocError(f"unknown world {name!r}; worlds: {', '.join(WORLD_NAMES + EXTRA_WORLD_NAMES)}")
+    return make()
 
 
 def world_map(world: World, resolution: float = MAP_RESOLUTION_M, margin: float = MAP_MARGIN_M) -> OccupancyGrid:
@@ -340,10 +379,11 @@ def world_map(world: World, resolution: float = MAP_RESOLUTION_M, margin: float 
 
 
 def write_bundled_maps(out_dir: str | Path) -> list[Path]:
-    """Write maps/<world>.yaml + .pgm for every bundled world; returns the YAML paths."""
+    """Write maps/<world>.yaml + .pgm for every bundled world (the fault-suite ones too); returns
+    the YAML paths."""
     from fgloc.io.mapfile import write_map
 
     out = []
-    for name in WORLD_NAMES:
+    for name in WORLD_NAMES + EXTRA_WORLD_NAMES:
         out.append(write_map(world_map(get_world(name)), Path(out_dir) / f"{name}.yaml"))
     return out
