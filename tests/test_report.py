@@ -208,3 +208,111 @@ def test_scan_matches_in_the_graphs_own_layout():
     assert matches is not None and "converged_stamp_ns" not in matches
     assert list(matches["reason"][~matches["accepted"]]) == ["fitness", "init"]
     assert scan_matches_of({"particle_snapshots": []}) is None
+
+
+# ---------------------------------------------------------------- health status along the path
+def _status_case():
+    """ekf: ok 0-9.9 s, degraded 10-14.9 s ('position std ...'), a 3 s gap without poses,
+    lost from 18 s to the end ('no scan for ...' then 'position std ...'); fg-batch all ok."""
+    gt, estimates, grid = _case()
+    t = estimates["ekf"].stamps_ns  # 400 poses 0.1 s apart
+    keep = np.r_[0:150, 180:400]  # no pose in [15.0, 18.0) s
+    estimates["ekf"] = Trajectory(t[keep], estimates["ekf"].poses[keep])
+    status = []
+    for i in keep:
+        if i < 100:
+            status.append((int(t[i]), "ok", ""))
+        elif i < 150:
+            status.append((int(t[i]), "degraded", f"position std {0.1 + i / 1000:.2f} m > 0.1 m"))
+        elif i < 190:
+            status.append((int(t[i]), "lost", "no scan for 3.1 s"))
+        else:
+            status.append((int(t[i]), "lost", f"position std {1 + i / 100:.2f} m > 1 m"))
+    return gt, estimates, grid, {"ekf": status, "fg-batch": [(int(s), "ok", "") for s in t]}
+
+
+def test_report_health_status_summary_and_figures(tmp_path):
+    gt, estimates, grid, statuses = _status_case()
+    evaluations = {name: evaluate_trajectory(gt, est) for name, est in estimates.items()}
+    index = write_report(tmp_path / "h", groundtruth=gt, estimates=estimates, evaluations=evaluations, grid=grid,
+                         title="health", config={}, timings=None, statuses=statuses)
+    results = json.loads((tmp_path / "h" / "results.json").read_text())
+    h = results["health"]["methods"]["ekf"]
+    assert h["poses"] == 370
+    assert h["states"]["ok"]["poses"] == 100 and h["states"]["degraded"]["poses"] == 50 and h["states"]["lost"]["poses"] == 220
+    assert h["states"]["ok"]["time_s"] == pytest.approx(10.0)
+    assert h["states"]["degraded"]["time_s"] == pytest.approx(4.9)  # the interval over the gap is not held
+    assert h["states"]["lost"]["time_s"] == pytest.approx(21.9)
+    assert h["no_pose_s"] == pytest.approx(3.1)
+    assert h["changes"] == 2
+    assert [(r["status"], r["reason"], r["poses"]) for r in h["reasons"]] == [
+        ("lost", "position std", 210), ("degraded", "position std", 50), ("lost", "no scan for", 10)]
+    assert [(st["status"], st["start_s"], st["end_s"], st["poses"], st["reason"]) for st in h["stretches"]] == [
+        ("degraded", pytest.approx(10.0), pytest.approx(18.0), 50, "position std"),
+        ("lost", pytest.approx(18.0), pytest.approx(39.9), 220, "position std")]
+    ok = results["health"]["methods"]["fg-batch"]
+    assert ok["states"]["ok"]["share"] == 1.0 and ok["stretches"] == [] and ok["changes"] == 0
+    parser = _MetricsTable()
+    parser.feed(index.read_text())
+    assert {"status-table", "status-stretches", "fig-health-path", "fig-health-time"} <= parser.ids
+    assert parser.images == 6  # the four of test_report_html_table_equals_json, the status along the path and over time
+    assert_numbers_equal_json(parser, results)
+    status_paths = {path for path, *_ in parser.numbers if path.startswith("health.")}
+    assert "health.methods.ekf.states.lost.time_s" in status_paths and "health.methods.ekf.stretches.1.duration_s" in status_paths
+    assert "no scan for" in index.read_text()
+    md = (tmp_path / "h" / "summary.md").read_text()
+    assert "| ekf | 27.0 % (10.0 s) | 13.5 % (4.9 s) | 59.5 % (21.9 s) | 2 |" in md
+
+
+def test_report_takes_status_csv_beside_the_tum(tmp_path):
+    from fgloc.estimators.base import RunResult
+    from fgloc.api import write_status
+
+    gt, estimates, grid, statuses = _status_case()
+    out = tmp_path / "c"
+    out.mkdir()
+    run = RunResult(estimates["ekf"], None, {}, status=statuses["ekf"])
+    write_status(run, out / "ekf.status.csv")
+    (out / "fg-batch.status.csv").write_text("time,what\n1,ok\n")  # malformed: skipped with a warning
+    write_report(out, groundtruth=gt, estimates=estimates, evaluations=None, grid=grid, title="csv", config={}, timings=None)
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["health"]["methods"]) == ["ekf"]
+    assert results["health"]["methods"]["ekf"]["states"]["lost"]["poses"] == 220
+    assert results["health"]["methods"]["ekf"]["reasons"][2]["reason"] == "no scan for"
+
+
+def test_reason_kind_groups_without_numbers():
+    from fgloc.eval.report import reason_kind
+
+    assert reason_kind("position std 0.13 m > 0.1 m") == "position std"
+    assert reason_kind("no scan for 5.1 s") == "no scan for"
+    assert reason_kind("covariance not finite") == "covariance not finite"
+    assert reason_kind("") == "unspecified"
+    assert reason_kind("-3 dB") == "-3 dB"
+
+
+def test_compare_report_shows_a_lidar_blackout_along_the_path(tmp_path):
+    """End to end: `compare` on a bag with a 4 s lidar blackout; the fg status written beside the
+    TUM reaches the report as a degraded stretch right after the blackout."""
+    from fgloc import api
+    from fgloc.io.mapfile import write_map
+    from fgloc.sim import faults as F
+    from fgloc.sim import simulate_records
+    from fgloc.sim.world import get_world, world_map
+
+    sim = F.lidar_blackout(simulate_records(world="office", route="straight", seed=2), 4.0, 4.0)
+    F.write_fault(tmp_path / "run", sim)
+    write_map(world_map(get_world("office")), tmp_path / "run" / "map.yaml")
+    res = api.compare(tmp_path / "run" / "bag", tmp_path / "rep", methods=["odom", "fg-online"],
+                      map_yaml=tmp_path / "run" / "map.yaml", groundtruth=tmp_path / "run" / "groundtruth.tum",
+                      initial_pose=tuple(sim.truth["start_pose_map"]))
+    results = json.loads((tmp_path / "rep" / "results.json").read_text())
+    fg = results["health"]["methods"]["fg-online"]
+    assert fg["no_pose_s"] == pytest.approx(4.1, abs=0.15)
+    gap = [st for st in fg["stretches"] if st["reason"] == "no scan for"]
+    assert len(gap) == 1 and gap[0]["status"] == "degraded" and gap[0]["start_s"] == pytest.approx(8.0, abs=0.2)
+    assert fg["states"]["ok"]["share"] > 0.85
+    parser = _MetricsTable()
+    parser.feed(res.index.read_text())
+    assert {"fig-health-path", "status-table"} <= parser.ids
+    assert_numbers_equal_json(parser, results)

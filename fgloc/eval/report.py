@@ -1,20 +1,26 @@
 """The comparison report: OUT_DIR/index.html (self-contained, figures embedded as base64 PNG),
 OUT_DIR/summary.md (the same table as markdown) and OUT_DIR/results.json (the evaluations'
 to_dict()). The HTML table and summary.md print the JSON numbers through the same
-`table.display_number`, so they agree to the printed precision."""
+`table.display_number`, so they agree to the printed precision.
+
+Health status (ok / degraded / lost + reason per pose, RunResult.status or EST.status.csv) is
+summarised per method under `health` in results.json (poses and time in each state, reasons,
+the stretches not ok) and drawn along each path and over time."""
 
 from __future__ import annotations
 
 import base64
 import html
 import importlib
+import csv
 import json
 import logging
 import math
 import platform
+import re
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -31,7 +37,8 @@ from fgloc.io.atomic import atomic_path
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import Trajectory
 
-__all__ = ["headline", "scan_matches_of", "versions", "write_report"]
+__all__ = ["STATUS_COLOURS", "headline", "health_summary", "read_status", "reason_kind", "scan_matches_of", "versions",
+           "write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +195,161 @@ def _diagnostics_summary(diagnostics: Mapping[str, Mapping[str, Any]]) -> dict[s
     return out
 
 
+# ---------------------------------------------------------------- health status
+STATUS_COLOURS = {"ok": "#2ca02c", "degraded": "#ff7f0e", "lost": "#d62728"}
+MAX_POSE_INTERVAL_S = 1.0  # a longer interval between two poses counts as "no pose", not as the earlier pose's state
+
+Status = Sequence[tuple[int, str, str]]  # (stamp_ns, status, reason) per pose
+
+
+def read_status(path: str | Path) -> list[tuple[int, str, str]]:
+    """EST.status.csv (`stamp,status,reason`, as fgloc.api.write_status writes it) -> rows;
+    ValueError naming the line for a malformed file."""
+    from fgloc.io.tum import parse_stamp
+
+    path = Path(path)
+    rows = []
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header != ["stamp", "status", "reason"]:
+            raise ValueError(f"{path}: expected the header stamp,status,reason, got {header!r}")
+        for line, fields in enumerate(reader, start=2):
+            if not fields:
+                continue
+            if len(fields) != 3:
+                raise ValueError(f"{path}:{line}: expected 3 fields, got {len(fields)}")
+            rows.append((parse_stamp(fields[0]), fields[1], fields[2]))
+    return rows
+
+
+def reason_kind(reason: str) -> str:
+    """A reason without its numbers, to group poses: 'position std 0.13 m > 0.1 m' -> 'position
+    std', 'no scan for 5.1 s' -> 'no scan for'; '' -> 'unspecified'."""
+    head = re.split(r"[-+]?\d", reason, maxsplit=1)[0]
+    head = head.strip().rstrip(":=<>(,").strip()
+    return head or (reason.strip() or "unspecified")
+
+
+def health_summary(stamps_ns: np.ndarray, status: Status, origin_ns: int) -> dict[str, Any]:
+    """Per-method summary of the health status: poses, share and time in each state, the
+    reasons of the poses not ok (grouped by `reason_kind`), state changes and the stretches
+    not ok. Each pose holds its state until the next pose; an interval longer than
+    MAX_POSE_INTERVAL_S counts as `no_pose_s` instead. Times in seconds from `origin_ns`."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    levels = [s for _, s, _ in status]
+    reasons = [r for _, _, r in status]
+    n = len(levels)
+    interval = np.diff(stamps).astype(float) / 1e9 if n > 1 else np.zeros(0)
+    interval = np.append(interval, 0.0)[:n]  # the last pose holds nothing
+    held = np.where(interval <= MAX_POSE_INTERVAL_S, interval, 0.0)
+    states = {}
+    for state in ("ok", "degraded", "lost"):
+        mine = np.array([lv == state for lv in levels], bool)
+        states[state] = {"poses": int(mine.sum()), "share": float(mine.mean()) if n else None,
+                         "time_s": float(held[mine].sum())}
+    by_reason: dict[tuple[str, str], dict[str, Any]] = {}
+    for lv, why, dt in zip(levels, reasons, held):
+        if lv == "ok":
+            continue
+        entry = by_reason.setdefault((lv, reason_kind(why)), {"status": lv, "reason": reason_kind(why), "poses": 0, "time_s": 0.0})
+        entry["poses"] += 1
+        entry["time_s"] += float(dt)
+    stretches = []
+    i = 0
+    while i < n:
+        if levels[i] == "ok":
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and levels[j + 1] == levels[i]:
+            j += 1
+        end_ns = stamps[j + 1] if j + 1 < n else stamps[j]
+        kinds: dict[str, int] = {}
+        for why in reasons[i:j + 1]:
+            kinds[reason_kind(why)] = kinds.get(reason_kind(why), 0) + 1
+        stretches.append({"status": levels[i], "start_s": float((stamps[i] - origin_ns) / 1e9),
+                          "end_s": float((end_ns - origin_ns) / 1e9), "duration_s": float((end_ns - stamps[i]) / 1e9),
+                          "poses": j - i + 1, "reason": max(kinds, key=kinds.get)})
+        i = j + 1
+    return {
+        "poses": n,
+        "states": states,
+        "no_pose_s": float(interval[interval > MAX_POSE_INTERVAL_S].sum()),
+        "changes": int(sum(a != b for a, b in zip(levels, levels[1:]))),
+        "reasons": sorted(by_reason.values(), key=lambda e: (-e["poses"], e["status"], e["reason"])),
+        "stretches": stretches,
+    }
+
+
+def _status_levels(trajectory: Trajectory, status: Status) -> np.ndarray:
+    """The status of each pose of `trajectory` (by stamp; 'ok' where the status has none)."""
+    by_stamp = {int(t): s for t, s, _ in status}
+    return np.array([by_stamp.get(int(t), "ok") for t in trajectory.stamps_ns], dtype=object)
+
+
+def _aligned_status(trajectory: Trajectory, status: Status) -> list[tuple[int, str, str]]:
+    """The status rows of the trajectory's poses, in its order ('ok' for a pose without one)."""
+    by_stamp = {int(t): (s, r) for t, s, r in status}
+    return [(int(t), *by_stamp.get(int(t), ("ok", ""))) for t in trajectory.stamps_ns]
+
+
+def _plot_status_path(ax, trajectory: Trajectory, levels: np.ndarray, grid, groundtruth) -> None:
+    """The path coloured by status (segment i -> i+1 in the colour of pose i) over the map."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
+    from fgloc.eval.plot import draw_map
+
+    draw_map(ax, grid)
+    if groundtruth is not None and len(groundtruth):
+        ax.plot(groundtruth.xy[:, 0], groundtruth.xy[:, 1], "k--", lw=0.7, zorder=2)
+    xy = trajectory.xy
+    if len(xy) > 1:
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)  # n-1 x 2 x 2
+        gap = np.diff(trajectory.stamps_ns) > MAX_POSE_INTERVAL_S * 1e9  # no pose for a while: thin grey
+        colours = ["#bbbbbb" if g else STATUS_COLOURS.get(str(lv), "#7f7f7f") for lv, g in zip(levels[:-1], gap)]
+        widths = [0.6 if g else 1.0 if lv == "ok" else 2.2 for lv, g in zip(levels[:-1], gap)]
+        ax.add_collection(LineCollection(segments, colors=colours, linewidths=widths, zorder=3))
+    starts = [i for i in range(len(levels)) if levels[i] != "ok" and (i == 0 or levels[i - 1] != levels[i])]
+    for i in starts:  # a marker where each stretch not ok begins
+        ax.plot(xy[i, 0], xy[i, 1], "o", ms=4, mfc="none", mec=STATUS_COLOURS.get(str(levels[i]), "#7f7f7f"), zorder=4)
+    ax.set_aspect("equal")
+    if grid is not None:
+        x0, x1, y0, y1 = grid.extent
+    elif len(xy):
+        (x0, y0), (x1, y1) = xy.min(axis=0) - 1.0, xy.max(axis=0) + 1.0
+    else:
+        x0, x1, y0, y1 = -1.0, 1.0, -1.0, 1.0
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.legend([Line2D([], [], color=c, lw=2) for c in STATUS_COLOURS.values()] + [Line2D([], [], color="k", ls="--", lw=0.7)],
+              list(STATUS_COLOURS) + ["ground truth"], loc="best", fontsize="x-small")
+
+
+def _plot_status_time(ax, trajectories: Mapping[str, Trajectory], levels: Mapping[str, np.ndarray], origin_ns: int) -> None:
+    """One bar per method over time, coloured by status; white where the method gave no pose."""
+    from matplotlib.patches import Patch
+
+    names = list(levels)
+    for row, name in enumerate(names):
+        t = (trajectories[name].stamps_ns - origin_ns) / 1e9
+        lv = levels[name]
+        if len(t) < 2:
+            continue
+        dt = np.diff(t)
+        for state, colour in STATUS_COLOURS.items():
+            idx = np.flatnonzero((lv[:-1] == state) & (dt <= MAX_POSE_INTERVAL_S))
+            if len(idx):
+                ax.broken_barh(list(zip(t[idx], dt[idx])), (row - 0.35, 0.7), facecolors=colour, edgecolors="none")
+    ax.set_yticks(range(len(names)))
+    ax.set_yticklabels(names)
+    ax.invert_yaxis()
+    ax.set_xlabel("time [s]")
+    ax.legend([Patch(color=c) for c in STATUS_COLOURS.values()], list(STATUS_COLOURS), loc="lower right",
+              bbox_to_anchor=(1.0, 1.0), fontsize="x-small", ncol=3, frameon=False)
+
+
 def _pose_at(trajectory: Trajectory, stamp_ns: int) -> tuple[float, float, float] | None:
     """The trajectory's planar pose nearest to `stamp_ns` (for drawing)."""
     if not len(trajectory):
@@ -197,7 +359,7 @@ def _pose_at(trajectory: Trajectory, stamp_ns: int) -> tuple[float, float, float
     return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def _figures(groundtruth, estimates, evaluations, grid, diagnostics) -> list[tuple[str, str, bytes]]:
+def _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses=None, origin_ns=0) -> list[tuple[str, str, bytes]]:
     """(section id, caption, PNG) of every figure the data allows."""
     plt = _pyplot()
     colours = method_colours(estimates)
@@ -228,6 +390,23 @@ def _figures(groundtruth, estimates, evaluations, grid, diagnostics) -> list[tup
         for ax in axes.ravel()[len(with_cov):]:
             ax.axis("off")
         figures.append(("fig-covariance", "Covariance ellipses (x-y, 3-sigma) at intervals along each path", figure_png(fig)))
+    with_status = [name for name in estimates if (statuses or {}).get(name) and len(estimates[name])]
+    if with_status:
+        levels = {name: _status_levels(estimates[name], statuses[name]) for name in with_status}
+        cols = min(3, len(with_status))
+        rows = -(-len(with_status) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.2 * rows), squeeze=False)
+        for ax, name in zip(axes.ravel(), with_status):
+            _plot_status_path(ax, estimates[name], levels[name], grid, groundtruth)
+            ax.set_title(f"{name}: health status along the path", fontsize="medium")
+            ax.tick_params(labelsize="x-small")
+        for ax in axes.ravel()[len(with_status):]:
+            ax.axis("off")
+        figures.append(("fig-health-path", "Health status along each path (green ok, orange degraded, red lost, "
+                        "thin grey across a time without poses; a circle where a stretch not ok begins)", figure_png(fig)))
+        fig, ax = plt.subplots(figsize=(9, 0.6 + 0.45 * len(with_status)))
+        _plot_status_time(ax, estimates, levels, origin_ns)
+        figures.append(("fig-health-time", "Health status over time (white: no pose)", figure_png(fig)))
     for name, diag in diagnostics.items():
         snapshots = diag.get("particle_snapshots") or []
         if snapshots:
@@ -274,15 +453,31 @@ def write_report(
     timings: Mapping[str, Mapping[str, Any]] | None,
     relations: Mapping[str, RelationsEvaluation] | None = None,
     diagnostics: Mapping[str, Mapping[str, Any]] | None = None,
+    statuses: Mapping[str, Status] | None = None,
 ) -> Path:
     """Write index.html, summary.md and results.json into `out_dir`; returns the HTML path.
 
     `diagnostics` maps a method label to its RunResult.diagnostics (MCL particle snapshots,
     the factor graph's scan matches); the covariance ellipses come from the estimates'
-    covariance. Every number of the HTML is a results.json number (its `data-path`)."""
+    covariance. `statuses` maps a label to its RunResult.status ((stamp_ns, status, reason) per
+    pose); a label without one there takes OUT_DIR/<label>.status.csv when that file exists
+    (what `fgloc compare` wrote beside the label's TUM). Every number of the HTML is a
+    results.json number (its `data-path`)."""
     out_dir = Path(out_dir)
     evaluations = dict(evaluations or {})
     diagnostics = {k: dict(v) for k, v in (diagnostics or {}).items() if v}
+    statuses = {k: list(v) for k, v in (statuses or {}).items() if v}
+    for name in estimates:
+        csv_path = out_dir / f"{name}.status.csv"
+        if name not in statuses and csv_path.is_file():
+            try:
+                statuses[name] = read_status(csv_path)
+            except (OSError, ValueError) as err:
+                log.warning("health status not drawn: %s", err)
+    starts = [int(t.stamps_ns[0]) for t in estimates.values() if len(t)]
+    origin_ns = int(groundtruth.stamps_ns[0]) if groundtruth is not None and len(groundtruth) else (min(starts) if starts else 0)
+    health = {name: health_summary(estimates[name].stamps_ns, _aligned_status(estimates[name], statuses[name]), origin_ns)
+              for name in estimates if name in statuses}
     generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
     env = versions()
     eval_dicts = {name: ev.to_dict() for name, ev in evaluations.items()}
@@ -301,6 +496,7 @@ def write_report(
                              "covariance": t.covariance is not None}
                       for name, t in estimates.items()},
         "diagnostics": _diagnostics_summary(diagnostics),
+        "health": {"origin_stamp_ns": origin_ns, "methods": health},
     })
     names = list(estimates)
     timings = results["timings"]
@@ -438,6 +634,42 @@ def write_report(
                     + f"<td>{html.escape('; '.join(notes))}</td></tr>")
     headers = ["method", "poses", "duration s", "path m", "covariance"] + (["scored"] if eval_dicts else []) + ["notes"]
     parts.append(_table(headers, rows, "health"))
+    if health:
+        parts.append("<h3>Health status (ok / degraded / lost)</h3>")
+        rows = []
+        for name, h in results["health"]["methods"].items():
+            base = f"health.methods.{name}"
+            reasons = "; ".join(
+                f"{html.escape(r['status'])}: {html.escape(r['reason'])} "
+                + _num(results, f"{base}.reasons.{i}.poses", 0, tag="span") + " poses, "
+                + _num(results, f"{base}.reasons.{i}.time_s", 1, tag="span") + " s"
+                for i, r in enumerate(h["reasons"]))
+            rows.append(f"<tr><td>{html.escape(name)}</td>" + _num(results, f"{base}.poses", 0)
+                        + "".join(_num(results, f"{base}.states.{st}.share", 1, 100.0) + _num(results, f"{base}.states.{st}.time_s", 1)
+                                  for st in ("ok", "degraded", "lost"))
+                        + _num(results, f"{base}.no_pose_s", 1) + _num(results, f"{base}.changes", 0)
+                        + f"<td>{reasons}</td></tr>")
+        parts.append(_table(["method", "poses", "ok %", "ok s", "degraded %", "degraded s", "lost %", "lost s", "no pose s",
+                             "changes", "reasons (poses not ok)"], rows, "status-table"))
+        rows = []
+        for name, h in results["health"]["methods"].items():
+            order = sorted(range(len(h["stretches"])), key=lambda i: -h["stretches"][i]["duration_s"])[:8]
+            for i in sorted(order):
+                st = h["stretches"][i]
+                base = f"health.methods.{name}.stretches.{i}"
+                rows.append(f"<tr><td>{html.escape(name)}</td>"
+                            f'<td style="color:{STATUS_COLOURS.get(st["status"], "#333")}">{html.escape(st["status"])}</td>'
+                            + _num(results, f"{base}.start_s", 1) + _num(results, f"{base}.end_s", 1)
+                            + _num(results, f"{base}.duration_s", 1) + _num(results, f"{base}.poses", 0)
+                            + f"<td>{html.escape(st['reason'])}</td></tr>")
+        if rows:
+            parts.append('<p class="meta">The longest stretches not ok of each method (up to 8, in time order; '
+                         "seconds from the first ground-truth pose, or the first estimate without ground truth):</p>")
+            parts.append(_table(["method", "status", "from s", "to s", "duration s", "poses", "reason"], rows, "status-stretches"))
+        parts.append('<p class="meta">Status per pose: the method\'s own, or the runner\'s health monitor (xy position std > '
+                     "0.10 m degraded, > 1 m lost; an input gap degrades the poses after it). Each pose holds its state "
+                     "until the next pose; intervals longer than 1 s count as no pose. Reasons are grouped without their "
+                     "numbers; the full reason of each pose is in the method's EST.status.csv.</p>")
     warnings = (config.get("input_warnings") if isinstance(config, Mapping) else None) or []
     if warnings:
         parts.append('<p class="warn">Input warnings: ' + html.escape("; ".join(map(str, warnings))) + "</p>")
@@ -458,7 +690,7 @@ def write_report(
 
     # ---------------------------------------------------------------- figures
     parts.append('<h2 id="figures">Figures</h2>')
-    for ident, caption, png in _figures(groundtruth, estimates, evaluations, grid, diagnostics):
+    for ident, caption, png in _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses, origin_ns):
         parts.append(f'<h3 id="{html.escape(ident)}">{html.escape(caption)}</h3>{_img(png, caption)}')
 
     # ---------------------------------------------------------------- reproducibility
@@ -484,6 +716,14 @@ def write_report(
     summary += ["| " + " | ".join(r) + " |" for r in md_rows]
     summary.append("")
     summary.append(format_comparison_table(evaluations, markdown=True) if evaluations else "No ground truth: trajectories only.\n")
+    if health:
+        summary += ["", "Health status, share of poses (time):", "",
+                    "| method | ok | degraded | lost | changes |", "|---|---:|---:|---:|---:|"]
+        for name, h in results["health"]["methods"].items():
+            cells = [f"{display_number(h['states'][st]['share'], 1, 100.0)} % ({display_number(h['states'][st]['time_s'], 1)} s)"
+                     for st in ("ok", "degraded", "lost")]
+            summary.append(f"| {name} | " + " | ".join(cells) + f" | {h['changes']} |")
+        summary.append("")
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_path(out_dir / "results.json") as tmp:
