@@ -190,12 +190,14 @@ def compare(
     scan_topic: str | None = None,
     odom_topic: str | None = None,
     imu_topic: str | None = None,
+    allow_map_outside: bool = False,
 ) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
     OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing).
 
     A method label is a method name, optionally with a mode: `fg-batch`, `fg-online`.
-    `method_configs` maps a method name to its parsed config (default: the method's defaults)."""
+    `method_configs` maps a method name to its parsed config (default: the method's defaults).
+    `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile)."""
     from fgloc.eval import evaluate_relations, evaluate_trajectory
     from fgloc.eval.report import write_report
     from fgloc.io.mapfile import read_map
@@ -204,7 +206,7 @@ def compare(
 
     labels = {label: parse_method_label(label) for label in methods}
     modules = {label: method_module(name) for label, (name, _) in labels.items()}
-    grid = read_map(map_yaml) if map_yaml is not None else None
+    grid = read_map(map_yaml, allow_outside=allow_map_outside) if map_yaml is not None else None
     gt = read_tum(groundtruth) if groundtruth is not None else None
     rel = read_relations(relations) if relations is not None else None
     require = sorted({k for module in modules.values() for k in module.REQUIRES})

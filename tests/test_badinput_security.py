@@ -76,6 +76,33 @@ def test_outside_images_load_when_allowed(tmp_path):
         read_map(map_dir(root, image="link.pgm"))
 
 
+@pytest.mark.parametrize("command", ["localize", "compare"])
+def test_allow_map_outside_flag(tmp_path, command):
+    """--allow-map-outside (localize and compare) loads an image outside the YAML's folder;
+    without it the same map is one line naming the YAML and the flag, and no output."""
+    write_pgm(tmp_path / "outside.pgm", np.full((40, 60), 254, np.uint8))
+    root = tmp_path / "maps"
+    root.mkdir()
+    yaml_path = map_dir(root, image="../outside.pgm")
+    bag = write_ros1(tmp_path / "g.bag", simple_log(n=5))
+    if command == "localize":
+        out = tmp_path / "est.tum"
+        args = ["localize", bag, "--method", "mcl", "--map", yaml_path, "--initial-pose", "0.5", "1", "0", "--out", out]
+    else:
+        out = tmp_path / "report"
+        args = ["compare", bag, "--methods", "odom", "--map", yaml_path, "--out", out]
+    refused = cli(*args)
+    assert_one_line_error(refused, yaml_path)
+    assert "outside the YAML's folder" in refused.stderr and "--allow-map-outside" in refused.stderr
+    assert not out.exists()
+    allowed = cli(*args, "--allow-map-outside")
+    assert allowed.code == 0, allowed.stderr
+    if command == "localize":
+        assert len(out.read_text().splitlines()) == 5
+    else:
+        assert "map: 60 x 40 cells" in (out / "index.html").read_text()
+
+
 @pytest.mark.parametrize("missing", ["image", "resolution", "origin", "occupied_thresh", "free_thresh", "negate"])
 def test_map_yaml_missing_fields(tmp_path, missing):
     path = map_dir(tmp_path)

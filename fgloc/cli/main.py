@@ -130,6 +130,9 @@ def localize(
     method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: odom (dead reckoning), and ekf, mcl, fg where installed."),
     out: Path = typer.Option(..., "--out", help="Output TUM trajectory (EST.tum; covariance to EST.cov.csv)."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (map-based methods)."),
+    allow_map_outside: bool = typer.Option(
+        False, "--allow-map-outside", help="Load a map image that lies outside the map YAML's folder (absolute path, '..', symlink)."
+    ),
     mode: Optional[Mode] = typer.Option(None, help="batch or online (fg only; default online)."),
     initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW of the start in the map."),
     global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
@@ -173,7 +176,7 @@ def localize(
         else:
             from fgloc.io.mapfile import read_map
 
-            grid = read_map(map_yaml)
+            grid = read_map(map_yaml, allow_outside=allow_map_outside)
     calibration = None
     if calib is not None:
         try:
@@ -260,6 +263,9 @@ def compare(
     out: Path = typer.Option(..., "--out", help="Report folder: index.html, summary.md, results.json, one TUM per method."),
     methods: str = typer.Option("odom", help="Comma-separated methods, e.g. odom,ekf,mcl,fg-online,fg-batch."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (drawn under the trajectories)."),
+    allow_map_outside: bool = typer.Option(
+        False, "--allow-map-outside", help="Load a map image that lies outside the map YAML's folder (absolute path, '..', symlink)."
+    ),
     groundtruth: Optional[Path] = typer.Option(None, help="Ground truth TUM."),
     relations: Optional[Path] = typer.Option(None, help="Freiburg .relations file."),
     initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW of the start in the map."),
@@ -298,7 +304,7 @@ def compare(
         bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
         initial_pose=initial_pose, global_start=global_, input_cfg=_config(config).input,
         static_tf_words=[words.split() for words in static_tf or ()],
-        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
+        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, allow_map_outside=allow_map_outside,
     )
     _print_warnings(result.sensor_log)
     index = result.index

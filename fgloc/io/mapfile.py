@@ -161,13 +161,13 @@ def read_map(yaml_path: str | Path, *, allow_outside: bool = False, max_cells: i
     image_path = Path(image)
     if image_path.is_absolute():
         if not allow_outside:
-            raise MapError(f"map image path {image} is absolute; allow it explicitly to load it", path)
+            raise MapError(f"map image path {image} is absolute; allow it explicitly (--allow-map-outside) to load it", path)
     else:
         image_path = path.parent / image_path
         if not allow_outside:
             root = os.path.realpath(path.parent)
             if os.path.commonpath([root, os.path.realpath(image_path)]) != root:
-                raise MapError(f"map image {image} lies outside the YAML's folder", path)
+                raise MapError(f"map image {image} lies outside the YAML's folder (--allow-map-outside loads it)", path)
     if not image_path.is_file():
         raise MapError(f"map image {image} not found", path)
 
