@@ -41,6 +41,24 @@ def test_icp_recovers_a_known_offset():
     assert res.inlier_ratio > 0.9
 
 
+def test_correlative_search_finds_a_known_pose_in_a_wide_window():
+    from fgloc.maps.slam.matcher import LikelihoodGrid, correlative_search
+
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 1, 400)[:, None]
+    walls = np.concatenate([np.hstack([t * 8 - 4, t * 0 + 3]), np.hstack([t * 0 + 4, t * 6 - 3]),
+                            np.hstack([t * 8 - 4, t * 0 - 3]), np.hstack([t * 2 - 1, t * 1.5])])
+    true = np.array([1.3, -0.9, np.radians(17.0)])
+    c, s = np.cos(true[2]), np.sin(true[2])
+    pts = (walls - true[:2]) @ np.array([[c, -s], [s, c]]) + rng.normal(0, 0.01, walls.shape)
+    pts = np.vstack([pts[rng.choice(len(pts), 150, replace=False)], [[40.0, 0.0], [0.0, -35.0]]])  # two far returns
+    grid = LikelihoodGrid(walls, margin_m=3.0)
+    res = correlative_search(grid, pts, np.zeros(3), window_m=2.0, window_rad=np.radians(25.0))
+    assert np.abs(res.pose[:2] - true[:2]).max() <= 0.05 + 1e-9  # one cell
+    assert abs(res.pose[2] - true[2]) <= np.radians(1.0)
+    assert res.score > 0.8
+
+
 def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
     angles = np.linspace(-0.5, 0.5, 50)
     rng_m = 2.0 / np.cos(angles)  # a wall at x = 2 seen from the origin

@@ -218,6 +218,7 @@ class LikelihoodGrid:
         self.coarse = ndimage.maximum_filter(self.fine, size=2 * coarse + 1, mode="constant")
         self.origin = lo
         self.resolution = resolution
+        self._padded: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
 
     def score(self, table: np.ndarray, world: np.ndarray) -> np.ndarray:
         """Mean likelihood over the last-but-one axis of world points (... x n x 2) -> ..."""
@@ -226,6 +227,17 @@ class LikelihoodGrid:
         inside = (c[..., 0] >= 0) & (c[..., 0] < w) & (c[..., 1] >= 0) & (c[..., 1] < h)
         v = table[np.clip(c[..., 1], 0, h - 1), np.clip(c[..., 0], 0, w - 1)]
         return np.where(inside, v, 0.0).mean(axis=-1)
+
+
+def _padded(grid: "LikelihoodGrid", pad: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The fine and coarse tables with `pad` zero cells on every side, flattened, and their row
+    length (cached per pad on the grid)."""
+    key = int(pad)
+    if key not in grid._padded:
+        fine = np.pad(grid.fine, key).ravel()
+        coarse = np.pad(grid.coarse, key).ravel()
+        grid._padded[key] = (fine, coarse, grid.fine.shape[1] + 2 * key)
+    return grid._padded[key]
 
 
 def correlative_search(
@@ -240,31 +252,47 @@ def correlative_search(
 ) -> CorrelativeResult:
     """Exhaustive search of (x, y, yaw) in a window around `center`: a coarse pass on the
     max-pooled grid at the coarse step keeps the `top` best cells (their coarse score bounds the
-    fine score from above), then a fine pass inside each at the grid resolution."""
+    fine score from above), then a fine pass inside each at the grid resolution.
+
+    Translations are whole cells, so a point's cell under a shift is its cell at `center` plus
+    the shift in cells: each rotation costs one integer add and one gather per (shift, point),
+    on tables padded with zeros so that no bounds test is needed inside the loop."""
     res = grid.resolution
-    step_c = res * grid.coarse_factor
+    cf = grid.coarse_factor
+    n_c = int(np.floor(window_m / (res * cf) + 1e-9))  # coarse steps each side
+    span = n_c * cf + cf  # largest shift in cells (coarse window plus the fine pass)
+    pad = 2 * span + 1
+    fine_flat, coarse_flat, row = _padded(grid, 3 * span + 1)
+    h, w = grid.fine.shape
     angles = center[2] + np.arange(-window_rad, window_rad + 1e-9, angle_step_rad)  # a
     ca, sa = np.cos(angles), np.sin(angles)
     rot = np.einsum("aij,nj->ani", np.stack([np.stack([ca, -sa], -1), np.stack([sa, ca], -1)], 1), scan_pts)  # a x n x 2
-    offs = np.arange(-window_m, window_m + 1e-9, step_c)
-    ox, oy = np.meshgrid(offs, offs, indexing="ij")
-    t = np.stack([ox.ravel(), oy.ravel()], 1) + center[:2]  # t x 2
-    scores = np.empty((len(angles), len(t)))
-    for a in range(len(angles)):  # a x t x n x 2 would not fit in memory for wide windows
-        scores[a] = grid.score(grid.coarse, rot[a][None, :, :] + t[:, None, :])
+    cells = np.floor((rot + (center[:2] - grid.origin)) / res).astype(np.int64)  # a x n x 2 (x, y) at the centre
+    # points far outside stay far outside under any shift (their likelihood is 0 either way)
+    cx = np.clip(cells[..., 0], -pad, w - 1 + pad) + 3 * span + 1
+    cy = np.clip(cells[..., 1], -pad, h - 1 + pad) + 3 * span + 1
+    base = cy * row + cx  # a x n flat indices in the padded tables
+    k = np.arange(-n_c, n_c + 1) * cf
+    kx, ky = np.meshgrid(k, k, indexing="ij")
+    shift_c = np.stack([kx.ravel(), ky.ravel()], 1)  # t x 2 cells
+    off_c = shift_c[:, 1] * row + shift_c[:, 0]  # t
+    inv_n = 1.0 / max(scan_pts.shape[0], 1)
+    scores = np.empty((len(angles), len(off_c)))
+    for a in range(len(angles)):  # a x t x n would not fit in memory for wide windows
+        scores[a] = coarse_flat[base[a][None, :] + off_c[:, None]].sum(axis=1) * inv_n
     flat = np.argsort(scores.ravel())[::-1][:top]
     best_pose, best_score = center.copy(), -1.0
-    fine_offs = np.arange(-step_c, step_c + 1e-9, res)
-    fx, fy = np.meshgrid(fine_offs, fine_offs, indexing="ij")
-    fine_t = np.stack([fx.ravel(), fy.ravel()], 1)
-    for k in flat:
-        if scores.ravel()[k] <= best_score:
+    m = np.arange(-cf, cf + 1)
+    mx, my = np.meshgrid(m, m, indexing="ij")
+    fine_c = np.stack([mx.ravel(), my.ravel()], 1)  # f x 2 cells
+    for kk in flat:
+        if scores.ravel()[kk] <= best_score:
             break  # the coarse score is an upper bound: nothing better can be inside
-        a, ti = divmod(int(k), len(t))
-        tt = t[ti] + fine_t  # f x 2
-        s = grid.score(grid.fine, rot[a][None] + tt[:, None, :])
+        a, ti = divmod(int(kk), len(off_c))
+        sh = shift_c[ti] + fine_c  # f x 2
+        s = fine_flat[base[a][None, :] + (sh[:, 1] * row + sh[:, 0])[:, None]].sum(axis=1) * inv_n
         j = int(np.argmax(s))
         if s[j] > best_score:
             best_score = float(s[j])
-            best_pose = np.array([tt[j, 0], tt[j, 1], _wrap(angles[a])])
+            best_pose = np.array([center[0] + sh[j, 0] * res, center[1] + sh[j, 1] * res, _wrap(angles[a])])
     return CorrelativeResult(best_pose, best_score)
