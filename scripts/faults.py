@@ -38,10 +38,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-CHI2_2DOF_3SIGMA = 11.829
-RECOVER_M = 0.10
-WRONG_M = 0.5
-LEVEL = {"ok": 0, "degraded": 1, "lost": 2}
+from fgloc.sim.faults import score_run as score  # noqa: E402 - the scoring the tests use too
 
 
 def faulted_runs(base, world: str, route: str = "loop", seed: int = 1) -> dict:
@@ -60,81 +57,6 @@ def faulted_runs(base, world: str, route: str = "loop", seed: int = 1) -> dict:
         "featureless corridor (corridor/straight)": (F.corridor_run("straight", seed), None),
         "kidnap @40 s": (F.kidnap(base, 40.0), None),
     }
-
-
-def score(result, sim, clean: dict | None = None) -> dict:
-    """The measures for one run of one method on one faulted simulation (`clean`: the same
-    method's score on the clean run, for faults that last the whole run)."""
-    from fgloc.types import interpolate_poses
-
-    traj = result.trajectory
-    gt = sim.groundtruth
-    t0 = int(sim.truth["start_stamp_ns"])
-    stamps = traj.stamps_ns
-    inside = (stamps >= gt.stamps_ns[0]) & (stamps <= gt.stamps_ns[-1])
-    stamps = stamps[inside]
-    est = traj.poses[inside][:, :2, 3]
-    truth = interpolate_poses(gt.stamps_ns, gt.poses, stamps)[:, :2, 3]
-    err = np.linalg.norm(est - truth, axis=1)
-    t = (stamps - t0) / 1e9
-    status = [s for s, keep in zip(result.run.status, inside) if keep]
-    level = np.array([LEVEL.get(s[1], 1) for s in status]) if status else np.zeros(len(t), int)
-    cov = traj.covariance[inside][:, :2, :2] if traj.covariance is not None else None
-    faults = sim.truth.get("faults", [])
-    if faults:
-        start, end = faults[-1]["start_s"], faults[-1]["end_s"]
-    else:
-        start, end = 40.0, 45.0  # the clean run: the same window, for comparison
-    whole = end - start > 60
-    out: dict = {}
-    # noticed
-    before = (t >= start - 5) & (t < start)
-    win = (t >= start) & (t <= end + 2)
-    noticed = False
-    out["nonok_share"] = float(np.mean(level > 0)) if len(level) else 0.0
-    out["cov_trace_median"] = float(np.median(cov[:, 0, 0] + cov[:, 1, 1])) if cov is not None and len(cov) else None
-    if whole:
-        # against the clean run: 10 points more non-ok poses, or the median xy covariance trace doubled
-        if clean is not None:
-            noticed = out["nonok_share"] >= clean["nonok_share"] + 0.10
-            if out["cov_trace_median"] is not None and clean.get("cov_trace_median"):
-                noticed |= out["cov_trace_median"] >= 2 * clean["cov_trace_median"]
-    elif win.any():
-        if cov is not None and before.any():
-            tr = cov[:, 0, 0] + cov[:, 1, 1]
-            noticed |= bool(tr[win].max() >= 2 * np.median(tr[before]))
-        prior = int(np.median(level[before])) if before.any() else 0
-        noticed |= bool(level[win].max() > prior)
-    out["noticed"] = noticed
-    # recovery
-    after = np.flatnonzero(t >= end)
-    rec_t = None
-    good = err < RECOVER_M
-    for i in after:
-        j = np.flatnonzero((t >= t[i]) & (t <= t[i] + 1.0))
-        if good[j].all():
-            rec_t = t[i]
-            break
-    out["recovered"] = None if whole else rec_t is not None
-    out["recovery_s"] = None if rec_t is None or whole else float(rec_t - end)
-    stop = rec_t if rec_t is not None and not whole else t[-1]
-    during = (t >= start) & (t <= stop)
-    out["max_err_m"] = float(err[during].max()) if during.any() else float("nan")
-    out["mean_err_m"] = float(err[during].mean()) if during.any() else float("nan")
-    out["ate_m"] = float(np.sqrt(np.mean(err**2)))
-    # confident and wrong
-    wrong = 0
-    if cov is not None:
-        d = (truth - est)[:, :, None]
-        try:
-            m2 = (np.transpose(d, (0, 2, 1)) @ np.linalg.solve(cov + 1e-12 * np.eye(2), d))[:, 0, 0]
-        except np.linalg.LinAlgError:
-            m2 = np.full(len(t), np.inf)
-        wrong = int(np.sum((level == 0) & (err > WRONG_M) & (m2 > CHI2_2DOF_3SIGMA)))
-    else:
-        wrong = int(np.sum((level == 0) & (err > WRONG_M)))  # no covariance: every pose claims certainty
-    out["confident_wrong"] = wrong
-    return out
 
 
 FG_SET: dict[str, str] = {}  # "section.key" -> value, from --fg-set (tuning without editing the graph's code)

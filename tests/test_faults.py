@@ -98,3 +98,175 @@ def test_lidar_blackout_degrades_and_recovers(tmp_path, caplog):
     lines = (tmp_path / "est.status.csv").read_text().splitlines()
     assert lines[0] == "stamp,status,reason" and len(lines) == len(status) + 1
     assert any(",degraded," in line for line in lines)
+
+
+# ---------------------------------------------------------------- the fault suite, reduced (CI)
+# scripts/faults.py scores every fault for every method on the whole office loop (minutes); here
+# the same faults and the same scoring (F.score_run) on the loop's first 50 s, faults at 20 s.
+SUITE_METHODS = ("odom", "ekf", "mcl", "fg")
+SUITE_START_S = 20.0
+
+
+def _localize(sim, method, grid):
+    from fgloc.estimators import method_module
+
+    uses_map = method_module(method).MAP != "none"
+    options = MethodOptions(initial_pose=tuple(float(v) for v in sim.truth["start_pose_map"]), grid=grid if uses_map else None)
+    return api.localize(F.sensor_log(sim), method, options=options)
+
+
+@pytest.fixture(scope="module")
+def suite():
+    """fault -> (run, {method: (LocalizeResult, score)})."""
+    logging.disable(logging.WARNING)
+    try:
+        base = simulate_records(world="office", route="loop", seed=1)
+        short = F.trim(base, 50.0)
+        office = world_map(get_world("office"))
+        moved, stale = F.furniture_moved("office", "loop", 1)
+        runs = {
+            "none": (short, office),
+            "blackout": (F.lidar_blackout(short, SUITE_START_S, 5.0), office),
+            "imu": (F.imu_dropout(short, SUITE_START_S, 5.0), office),
+            "slip": (F.slip_burst(short, SUITE_START_S, 3.0, 1.5), office),
+            "blocked": (F.blocked_beams(short, 0.3), office),
+            "offset": (F.time_offset(short, "scan", 0.1), office),
+            "kidnap": (F.kidnap(base, 30.0, keep_s=20.0), office),
+            "furniture": (F.trim(moved, 50.0), stale),
+            "corridor": (F.trim(F.corridor_run("straight", 1), 60.0), world_map(get_world("corridor"))),
+        }
+        out: dict = {}
+        clean: dict = {}
+        for fault, (sim, grid) in runs.items():
+            scores = {}
+            for method in SUITE_METHODS:
+                res = _localize(sim, method, grid)
+                scores[method] = (res, F.score_run(res, sim, clean.get(method)))
+            if fault == "none":
+                clean = {m: s for m, (_, s) in scores.items()}
+            out[fault] = (sim, scores)
+        return out
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def test_suite_every_method_runs_every_fault_with_a_status_per_pose(suite):
+    assert set(suite) == {"none", "blackout", "imu", "slip", "blocked", "offset", "kidnap", "furniture", "corridor"}
+    for fault, (sim, scores) in suite.items():
+        for method, (res, s) in scores.items():
+            n = len(res.trajectory)
+            assert n >= 0.9 * len(sim.scans), (fault, method, n)  # one pose per scan (blackout: none meanwhile)
+            assert len(res.run.status) == n and {st for _, st, _ in res.run.status} <= {"ok", "degraded", "lost"}
+            assert np.isfinite(s["ate_m"]), (fault, method)
+            assert np.all(np.isfinite(res.trajectory.poses)), (fault, method)
+
+
+def test_suite_fg_rides_through_sensor_faults(suite):
+    s = {fault: suite[fault][1]["fg"][1] for fault in suite}
+    # the 5 s blackout: noticed (input gap), no error meanwhile, ok again right after
+    assert s["blackout"]["noticed"] and s["blackout"]["recovered"] and s["blackout"]["recovery_s"] < 1.0
+    assert s["blackout"]["max_err_m"] < 0.05
+    assert s["imu"]["max_err_m"] < 0.05 and s["slip"]["max_err_m"] < 0.10 and s["slip"]["recovered"]
+    assert s["offset"]["ate_m"] < 0.10 and s["blocked"]["ate_m"] < 0.10
+    for fault in ("none", "blackout", "imu", "slip", "blocked", "offset", "furniture"):
+        assert s[fault]["confident_wrong"] == 0, fault
+
+
+def test_suite_mcl_notices_the_blackout_and_recovers(suite):
+    s = suite["blackout"][1]["mcl"][1]
+    assert s["noticed"] and s["recovered"] and s["max_err_m"] < 1.5
+    clean = suite["none"][1]["mcl"][1]
+    assert clean["ate_m"] < 0.15
+
+
+def test_suite_dead_reckoning_cannot_notice_a_kidnap_but_fg_does(suite):
+    sim, scores = suite["kidnap"]
+    f = sim.truth["faults"][-1]
+    res = scores["fg"][0]
+    t = np.array([(st - sim.truth["start_stamp_ns"]) / NS for st, _, _ in res.run.status])
+    level = np.array([st for _, st, _ in res.run.status])
+    assert np.all(level[t < f["start_s"] - 1.0] == "ok")
+    assert np.any(level[(t >= f["start_s"]) & (t <= f["end_s"] + 15.0)] != "ok")  # noticed within 15 s
+    for method in ("odom", "ekf"):
+        assert scores[method][1]["max_err_m"] > 0.8 * f["jump_m"], method  # carried off with the robot
+
+
+def test_suite_furniture_moved(suite):
+    sim, scores = suite["furniture"]
+    f = sim.truth["faults"][-1]
+    assert f["moved"] == f["boxes"] == 6 and f["added"] == 3
+    # the stale map (old boxes drawn in, new ones missing) costs the map-based methods little
+    assert scores["fg"][1]["ate_m"] < 0.05
+    assert scores["mcl"][1]["ate_m"] < 0.20
+
+
+def test_suite_featureless_corridor(suite):
+    sim, scores = suite["corridor"]
+    f = sim.truth["faults"][-1]
+    assert f["kind"] == "featureless_corridor" and 40.0 < f["start_s"] < 46.0
+    res, s = scores["fg"]
+    t, err = _errors(res, sim)
+    level = np.array([st for _, st, _ in res.run.status])
+    early = t < f["start_s"] - 15.0  # in room A and the corridor's first metres: fg tracks, status ok
+    assert err[early].max() < 0.10 and np.all(level[early] == "ok")
+    # two parallel walls only: fg says so within 10 s of entering the stretch
+    assert s["noticed"] and np.any(level[(t >= f["start_s"]) & (t <= f["start_s"] + 10.0)] != "ok")
+
+
+def _errors(res, sim):
+    """Seconds from the run's start and the position error of each pose."""
+    from fgloc.types import interpolate_poses
+
+    gt = sim.groundtruth
+    stamps = res.trajectory.stamps_ns
+    truth = interpolate_poses(gt.stamps_ns, gt.poses, np.clip(stamps, gt.stamps_ns[0], gt.stamps_ns[-1]))
+    err = np.linalg.norm(res.trajectory.poses[:, :2, 3] - truth[:, :2, 3], axis=1)
+    return (stamps - sim.truth["start_stamp_ns"]) / NS, err
+
+
+def test_corridor_world_routes_and_bundled_map():
+    from conftest import REPO
+
+    from fgloc.io.mapfile import read_map
+    from fgloc.sim.config import SimConfig
+    from fgloc.sim.scenario import make_controller, make_lidar
+    from fgloc.sim.world import CORRIDOR_LENGTH_M, EXTRA_WORLD_NAMES, ROUTE_NAMES
+
+    assert "corridor" in EXTRA_WORLD_NAMES
+    w = get_world("corridor")
+    grid = world_map(w)
+    assert read_map(REPO / "maps" / "corridor.yaml") == grid  # maps/corridor.* is scripts/make_worlds.py's output
+    assert set(w.routes) == set(ROUTE_NAMES)
+    controller = make_controller(SimConfig())
+    for name, route in w.routes.items():
+        xy = controller.run(route).poses[::2, :2]
+        assert w.clearance(xy).min() > 0.3 and np.all(grid.value_at(xy) == 0), name
+    # from the corridor's middle every return of a noise-free scan lies on one of its two walls
+    lidar = make_lidar(SimConfig(), np.random.default_rng(0))
+    pose = np.array([6.0 + CORRIDOR_LENGTH_M / 2, 3.0, 0.3])
+    r = lidar.true_ranges(pose, w.segments, w.circles)
+    hit = np.isfinite(r) & (r <= lidar.range_max)
+    angles = pose[2] + lidar.angle_min + lidar.angle_increment * np.arange(lidar.beams)
+    y = pose[1] + r[hit] * np.sin(angles[hit])
+    assert hit.mean() > 0.8 and np.all(np.minimum(np.abs(y - 2.1), np.abs(y - 3.9)) < 1e-6)
+
+
+def test_furniture_moved_map_holds_the_old_boxes():
+    moved, stale = F.furniture_moved("office", "straight", 0, added=2)
+    f = moved.truth["faults"][-1]
+    office = get_world("office")
+    old = np.array([p.mean(axis=0) for p in office.clutter_polygons])
+    assert np.all(stale.value_at(old) == 100)  # the map was made with the furniture where it stood
+    assert np.all(world_map(office).value_at(old) == 0)
+    assert f["moved"] >= 1 and f["added"] == 2
+    new = np.array([[(a + b) / 2, (c + d) / 2] for a, b, c, d in f["new_boxes"]])
+    assert np.all(stale.value_at(new) == 0)  # ... and without the boxes that came later
+    # the lidar sees the change: scans differ from the same run in the unchanged world
+    same = simulate_records(world="office", route="straight", seed=0)
+    changed = []
+    for a, b in zip(moved.scans, same.scans):
+        ra, rb = np.asarray(a.ranges, float), np.asarray(b.ranges, float)
+        both = np.isfinite(ra) & np.isfinite(rb)
+        moved_far = np.abs(np.where(both, ra, 0.0) - np.where(both, rb, 0.0)) > 0.1
+        changed.append(np.mean((np.isfinite(ra) != np.isfinite(rb)) | moved_far))
+    assert np.mean(changed) > 0.02

@@ -63,9 +63,11 @@ __all__ = [
     "imu_dropout",
     "kidnap",
     "lidar_blackout",
+    "score_run",
     "sensor_log",
     "slip_burst",
     "time_offset",
+    "trim",
     "write_fault",
 ]
 
@@ -86,6 +88,21 @@ def _derive(r: SimResult, fault: dict, **changes) -> SimResult:
         r, truth=truth, out_dir=None, bag=None, map_yaml=None, map_pgm=None, groundtruth_tum=None, truth_json=None,
         **changes,
     )
+
+
+def trim(r: SimResult, end_s: float) -> SimResult:
+    """The run cut at `end_s` seconds from its start (records and truth; shorter test runs).
+    Not a fault: the truth's fault list is kept as it is."""
+    end = _t0(r) + int(round(end_s * NS_PER_S))
+    gt = r.groundtruth
+    keep = gt.stamps_ns <= end
+    truth = copy.deepcopy(r.truth)
+    truth["end_stamp_ns"] = int(gt.stamps_ns[keep][-1])
+    truth["duration_s"] = float((truth["end_stamp_ns"] - _t0(r)) / NS_PER_S)
+    return dataclasses.replace(
+        r, odom=[m for m in r.odom if m.stamp_ns <= end], imu=[m for m in r.imu if m.stamp_ns <= end],
+        scans=[m for m in r.scans if m.stamp_ns <= end], groundtruth=Trajectory(gt.stamps_ns[keep], gt.poses[keep]),
+        truth=truth, out_dir=None, bag=None, map_yaml=None, map_pgm=None, groundtruth_tum=None, truth_json=None)
 
 
 def fault_windows(r: SimResult) -> list[dict]:
@@ -357,6 +374,97 @@ def corridor_run(route: str = "straight", seed: int = 0, *, config: SimConfig | 
     fault = {"kind": "featureless_corridor", "start_s": windows[0][0], "end_s": windows[0][1],
              "windows_s": [list(w) for w in windows], "x_range_m": [lo, hi]}
     return _derive(sim, fault)
+
+
+# ---------------------------------------------------------------- scoring
+CHI2_2DOF_3SIGMA = 11.829  # chi2, 2 dof, 99.73 %
+RECOVER_M = 0.10
+WRONG_M = 0.5
+LEVEL = {"ok": 0, "degraded": 1, "lost": 2}
+
+
+def score_run(result, sim: SimResult, clean: dict | None = None) -> dict:
+    """The measures for one run of one method on one faulted simulation (`clean`: the same
+    method's score on the clean run, for faults that last the whole run). `result` is what
+    fgloc.api.localize returned. The measures (scripts/faults.py prints them per fault and
+    method), over the window [start, end] of the run's last fault:
+    - noticed: in [start, end + 2 s] the xy covariance trace reaches >= 2x its median over the
+      5 s before, or the health status is worse than just before; whole-run faults (> 60 s):
+      against `clean`, >= 10 points more poses not ok or the median covariance trace doubled;
+    - recovered / recovery_s (windowed faults only): the first estimate at or after `end` from
+      which the position error stays below RECOVER_M for 1 s, and its time after `end`;
+    - max_err_m / mean_err_m: from `start` to the recovery (or the end of the run); ate_m;
+    - confident_wrong: poses with status ok, error > WRONG_M and the truth outside the
+      3-sigma ellipse (without a covariance: status ok and error > WRONG_M).
+    A fault from the run's start to (at least) its end counts as whole-run."""
+    traj = result.trajectory
+    gt = sim.groundtruth
+    t0 = int(sim.truth["start_stamp_ns"])
+    stamps = traj.stamps_ns
+    inside = (stamps >= gt.stamps_ns[0]) & (stamps <= gt.stamps_ns[-1])
+    stamps = stamps[inside]
+    est = traj.poses[inside][:, :2, 3]
+    truth = interpolate_poses(gt.stamps_ns, gt.poses, stamps)[:, :2, 3]
+    err = np.linalg.norm(est - truth, axis=1)
+    t = (stamps - t0) / 1e9
+    status = [s for s, keep in zip(result.run.status, inside) if keep]
+    level = np.array([LEVEL.get(s[1], 1) for s in status]) if status else np.zeros(len(t), int)
+    cov = traj.covariance[inside][:, :2, :2] if traj.covariance is not None else None
+    faults = sim.truth.get("faults", [])
+    if faults:
+        start, end = faults[-1]["start_s"], faults[-1]["end_s"]
+    else:
+        start, end = 40.0, 45.0  # the clean run: the same window, for comparison
+    whole = (start <= 0.0 and end >= (t[-1] if len(t) else 0.0) - 1.0) or end - start > 60
+    out: dict = {}
+    # noticed
+    before = (t >= start - 5) & (t < start)
+    win = (t >= start) & (t <= end + 2)
+    noticed = False
+    out["nonok_share"] = float(np.mean(level > 0)) if len(level) else 0.0
+    out["cov_trace_median"] = float(np.median(cov[:, 0, 0] + cov[:, 1, 1])) if cov is not None and len(cov) else None
+    if whole:
+        # against the clean run: 10 points more non-ok poses, or the median xy covariance trace doubled
+        if clean is not None:
+            noticed = out["nonok_share"] >= clean["nonok_share"] + 0.10
+            if out["cov_trace_median"] is not None and clean.get("cov_trace_median"):
+                noticed |= out["cov_trace_median"] >= 2 * clean["cov_trace_median"]
+    elif win.any():
+        if cov is not None and before.any():
+            tr = cov[:, 0, 0] + cov[:, 1, 1]
+            noticed |= bool(tr[win].max() >= 2 * np.median(tr[before]))
+        prior = int(np.median(level[before])) if before.any() else 0
+        noticed |= bool(level[win].max() > prior)
+    out["noticed"] = noticed
+    # recovery
+    after = np.flatnonzero(t >= end)
+    rec_t = None
+    good = err < RECOVER_M
+    for i in after:
+        j = np.flatnonzero((t >= t[i]) & (t <= t[i] + 1.0))
+        if good[j].all():
+            rec_t = t[i]
+            break
+    out["recovered"] = None if whole else rec_t is not None
+    out["recovery_s"] = None if rec_t is None or whole else float(rec_t - end)
+    stop = rec_t if rec_t is not None and not whole else t[-1]
+    during = (t >= start) & (t <= stop)
+    out["max_err_m"] = float(err[during].max()) if during.any() else float("nan")
+    out["mean_err_m"] = float(err[during].mean()) if during.any() else float("nan")
+    out["ate_m"] = float(np.sqrt(np.mean(err**2)))
+    # confident and wrong
+    wrong = 0
+    if cov is not None:
+        d = (truth - est)[:, :, None]
+        try:
+            m2 = (np.transpose(d, (0, 2, 1)) @ np.linalg.solve(cov + 1e-12 * np.eye(2), d))[:, 0, 0]
+        except np.linalg.LinAlgError:
+            m2 = np.full(len(t), np.inf)
+        wrong = int(np.sum((level == 0) & (err > WRONG_M) & (m2 > CHI2_2DOF_3SIGMA)))
+    else:
+        wrong = int(np.sum((level == 0) & (err > WRONG_M)))  # no covariance: every pose claims certainty
+    out["confident_wrong"] = wrong
+    return out
 
 
 # ---------------------------------------------------------------- outputs
