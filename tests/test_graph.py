@@ -156,3 +156,43 @@ def test_rearms_after_failing_matches(office):
     assert r.run.config["stats"]["rearms"] >= 1
     t, err = _errors(sim, r.trajectory)
     assert np.all(err[t > 15.0] < 0.10)
+
+
+def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
+    """Kidnapped at 40 s (carried >= 3 m, fgloc.sim.faults.kidnap): the innovation gate rejects
+    the matches at once, the status turns lost within 1 s and the particle filter is re-armed;
+    no pose off by more than 0.5 m is reported with status ok; after the probation the robot is
+    relocalised (office seed 0: back below 0.10 m about 22 s after the kidnapping)."""
+    from fgloc.sim.faults import kidnap
+
+    sim, grid = office
+    kid = kidnap(sim, 40.0, keep_s=30.0)
+    r = localize(_log(kid, imu=False), "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid))
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert r.run.config["stats"]["rearms"] >= 1 and r.run.config["stats"]["dropped_gate"] >= 1
+    assert np.all(status[t < 39.0] == "ok") and np.all(err[t < 39.0] < 0.05)
+    first_bad = np.flatnonzero((t > 40.5) & (status == "lost"))
+    assert len(first_bad) and t[first_bad[0]] < 42.5
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > t[-1] - 3.0] < 0.10)
+    reasons = {why for _, s, why in r.run.status if s != "ok"}
+    assert any("particle filter" in why for why in reasons)
+
+
+def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):
+    """The seeds of the confirming match: a 0.45 m / 4 deg offset is found to within one step."""
+    from fgloc.estimators.graph.init import correlative_search
+    from fgloc.maps.field import DistanceField
+    from fgloc.match import scan_points_in_base
+    from fgloc.types import interpolate_poses, planar_from_matrix
+
+    sim, grid = office
+    scan = sim.scans[200]
+    truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, np.array([scan.stamp_ns]))[0])
+    pts = scan_points_in_base(scan, sim.extrinsics.get(scan.frame_id, np.eye(4)), max_points=200)
+    start = truth + np.array([0.45, -0.3, np.radians(4.0)])
+    seeds = correlative_search(DistanceField(grid, 2.0), pts, start, radius_m=0.6, step_m=0.1, radius_rad=np.radians(6.0), step_rad=np.radians(2.0))
+    assert len(seeds) == 3
+    best = seeds[0]
+    assert np.hypot(*(best[:2] - truth[:2])) < 0.1 and abs(best[2] - truth[2]) < np.radians(2.5)

@@ -42,6 +42,13 @@ class MatchConfig(_Section):
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped
     min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate (dropped)
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
+    # innovation gate: a match is rejected when its pose disagrees with the prediction (last
+    # estimate + odometry) beyond gate_chi2 (Mahalanobis^2, 3 dof, prediction + match covariance)
+    # AND by more than gate_min_m / gate_min_deg (a wrong local minimum after kidnapping passes
+    # min_fitness in a room full of walls, but jumps away from the prediction); 0 disables
+    gate_chi2: float = 25.0
+    gate_min_m: float = 0.15
+    gate_min_deg: float = 5.0
 
 
 class InitConfig(_Section):
@@ -65,9 +72,13 @@ class InitConfig(_Section):
     converge_weight: float = 0.9  # heaviest cluster's share of the weight
     converge_std_m: float = 0.1  # position std of the heaviest cluster
     converge_std_deg: float = 3.0  # yaw std of the heaviest cluster
-    confirm_fitness: float = 0.8  # the confirming scan-to-map match's inlier share
-    confirm_distance_m: float = 0.2  # the confirming match may move the PF mean at most this far
-    rearm_after: int = 20  # consecutive scans whose match fails on fitness: re-arm (kidnapping)
+    confirm_fitness: float = 0.6  # the confirming scan-to-map match's inlier share (0.8 refused right poses in a room with far walls: office kidnap seeds 0-9)
+    confirm_distance_m: float = 0.6  # the confirming match may move the PF mean at most this far (the correlative search window, +-)
+    confirm_offset_deg: float = 6.0  # yaw window (+-) of the correlative search seeding the confirming match
+    probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and a failed match re-arms at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
+    degraded_after: int = 1  # consecutive failed matches (fitness, gate) before the status is degraded
+    lost_after: int = 5  # consecutive failed matches before the status is lost
+    rearm_after: int = 5  # consecutive failed matches (fitness or gate): re-arm the particle filter (kidnapping)
     seed: int = 0  # random seed of the particle filter
 
 

@@ -30,7 +30,7 @@ from fgloc.estimators.particles import (
 from fgloc.maps.field import DistanceField
 from fgloc.types import ScanRecord, wrap_angle
 
-__all__ = ["GlobalInitializer"]
+__all__ = ["GlobalInitializer", "correlative_search"]
 
 log = logging.getLogger(__name__)
 
@@ -123,3 +123,47 @@ class GlobalInitializer:
             mean = np.array([mean[0] + ca * d[0] - sa * d[1], mean[1] + sa * d[0] + ca * d[1],
                              wrap_angle(mean[2] + odom[2] - self._pf_odom[2])])
         return mean, cov
+
+
+def correlative_search(
+    field: DistanceField,
+    points_base: np.ndarray,
+    centre: np.ndarray,
+    *,
+    radius_m: float,
+    step_m: float,
+    radius_rad: float,
+    step_rad: float,
+    sigma_m: float = 0.05,
+    top: int = 3,
+    max_points: int = 100,
+) -> list[np.ndarray]:
+    """The `top` best poses (x, y, yaw) of an exhaustive search over a window around `centre`
+    (+-radius_m in x and y, +-radius_rad in yaw): each candidate scored by the sum of
+    exp(-d^2 / 2 sigma^2) over the scan points (d: distance to the nearest wall), one numpy
+    evaluation per yaw. The seeds of a local match when the particle filter's mean sits
+    outside the matcher's basin."""
+    pts = np.asarray(points_base, dtype=float)
+    if len(pts) > max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
+    offs = np.arange(-radius_m, radius_m + 1e-9, step_m)
+    dx, dy = (g.ravel() for g in np.meshgrid(offs, offs, indexing="ij"))
+    yaws = centre[2] + np.arange(-radius_rad, radius_rad + 1e-9, step_rad)
+    scores = np.empty((len(yaws), len(dx)))
+    for i, yaw in enumerate(yaws):
+        c, s = math.cos(yaw), math.sin(yaw)
+        wx = c * pts[:, 0] - s * pts[:, 1] + centre[0]
+        wy = s * pts[:, 0] + c * pts[:, 1] + centre[1]
+        xy = np.stack([(wx[None, :] + dx[:, None]).ravel(), (wy[None, :] + dy[:, None]).ravel()], axis=1)
+        d = field.distance(xy).reshape(len(dx), len(pts))
+        scores[i] = np.exp(-0.5 * (d / sigma_m) ** 2).sum(axis=1)
+    order = np.argsort(scores, axis=None)[::-1]
+    out: list[np.ndarray] = []
+    for flat in order:
+        i, j = divmod(int(flat), len(dx))
+        pose = np.array([centre[0] + dx[j], centre[1] + dy[j], wrap_angle(yaws[i])])
+        if all(math.hypot(*(pose[:2] - q[:2])) > 2 * step_m or abs(wrap_angle(pose[2] - q[2])) > 2 * step_rad for q in out):
+            out.append(pose)
+        if len(out) >= top:
+            break
+    return out

@@ -19,12 +19,12 @@ import numpy as np
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
-    cov6_from_pose2, odom_between_pose2, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
+    cov6_from_pose2, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
 )
-from fgloc.estimators.graph.init import GlobalInitializer
+from fgloc.estimators.graph.init import GlobalInitializer, correlative_search
 from fgloc.estimators.graph.keys import X
 from fgloc.match import make_matcher, scan_points_in_base
-from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
+from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix, wrap_angle
 
 __all__ = ["MapGraph"]
 
@@ -66,15 +66,19 @@ class MapGraph(Estimator):
         self._last_odom: np.ndarray | None = None  # odom pose at the last keyframe, 4 x 4
         self._last_est: gtsam.Pose2 | None = None
         self._stamps: list[int] = []  # stamp of each key (batch)
-        self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_degenerate": 0, "dropped_points": 0,
+        self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
                       "initialisations": 0, "rearms": 0}
+        self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
+        self._why = ""  # why the last match failed
+        self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
+        self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
         self._segment_prior: tuple[np.ndarray, np.ndarray] | None = None  # (x y yaw, 3 x 3) starting the next key
         self.converged_stamps_ns: list[int] = []  # particle-filter hand-overs
         self._held: list[Estimate] = []  # batch: the particle filter's estimates, merged at the end
-        self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness")}
+        self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness", "gate_chi2")}
         if global_start or self.initial_pose is None:
             self._arm()
         else:
@@ -122,8 +126,9 @@ class MapGraph(Estimator):
     def _laser(self, scan: ScanRecord) -> np.ndarray:
         return self.extrinsics.get(scan.frame_id, np.eye(4)) if scan.frame_id else np.eye(4)
 
-    def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float) -> None:
+    def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float, chi2: float = float("nan")) -> None:
         d = self._diag
+        d["gate_chi2"].append(float(chi2))
         d["stamp_ns"].append(stamp)
         d["x"].append(float(pose[0]))
         d["y"].append(float(pose[1]))
@@ -141,22 +146,41 @@ class MapGraph(Estimator):
         fitness = float("nan")
         if self._init.confident:
             pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
-            res = self.matcher.match(pts, mean) if len(pts) >= 20 else None
-            c = self.cfg.init
+            res = self._confirm(pts, mean) if len(pts) >= 20 else None
             if res is not None:
                 fitness = res.fitness
-                if res.fitness >= c.confirm_fitness and not res.degenerate and np.hypot(*(res.pose[:2] - mean[:2])) <= c.confirm_distance_m:
+                if res.fitness >= self.cfg.init.confirm_fitness:
                     self._initialising = False
                     self.stats["initialisations"] += 1
                     self.converged_stamps_ns.append(scan.stamp_ns)
+                    self._probation_until_ns = scan.stamp_ns + int(self.cfg.init.probation_s * 1e9)
                     self._segment_prior = (res.pose, cov)
                     return None  # the graph takes this scan
         self._record(scan.stamp_ns, mean, False, "init", fitness)
-        est = Estimate(scan.stamp_ns, matrix_from_planar(*mean), cov6_from_pose2(gtsam.Pose2(), cov))
+        why = "particle filter converged, waiting for a confirming scan match" if self._init.confident else "particle filter not converged"
+        est = Estimate(scan.stamp_ns, matrix_from_planar(*mean), cov6_from_pose2(gtsam.Pose2(), cov),
+                       status="lost", reason=f"global localization: {why}")
         if self.mode == "batch":
             self._held.append(est)
             return None
         return est
+
+    def _confirm(self, pts: np.ndarray, mean: np.ndarray):
+        """The best scan-to-map match (highest fitness, not degenerate, within confirm_distance_m
+        of the particle filter's mean), started from the mean and from the best poses of a
+        correlative search around it: the cluster mean can sit a few decimetres off, outside
+        the matcher's basin (max_distance_m)."""
+        c = self.cfg.init
+        seeds = [mean] + correlative_search(self._init.field, pts, mean, radius_m=c.confirm_distance_m, step_m=0.1,
+                                            radius_rad=np.radians(c.confirm_offset_deg), step_rad=np.radians(2.0))
+        best = None
+        for seed in seeds:
+            res = self.matcher.match(pts, seed)
+            if res.degenerate or np.hypot(*(res.pose[:2] - mean[:2])) > c.confirm_distance_m:
+                continue
+            if best is None or res.fitness > best.fitness:
+                best = res
+        return best
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
@@ -172,35 +196,61 @@ class MapGraph(Estimator):
             self._segment_prior = None
             guess = gtsam.Pose2(*map(float, pose0))
             graph.add(pose_prior_pose2(X(k), pose0, cov0))
-            if self.mode == "online":
-                self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s)
+            self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s)
+            pred_cov = np.asarray(cov0, dtype=float)
         else:
             delta = pose2_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
             guess = self._last_est.compose(delta)
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.cfg.odom))
-        matched = self._scan_factor(scan, k, guess, graph)
+            q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
+            c, s_ = np.cos(self._last_est.theta()), np.sin(self._last_est.theta())
+            R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            pred_cov = R @ (self._last_cov + q) @ R.T
+        matched = self._scan_factor(scan, k, guess, graph, pred_cov)
         values.insert(X(k), matched if matched is not None else guess)
         self._k, self._last_odom = k, odom_T
         if self.mode == "batch":
             self._stamps.append(scan.stamp_ns)
-        if self._lost >= self.cfg.init.rearm_after:
+        status, reason = self._status(scan.stamp_ns)
+        on_probation = scan.stamp_ns < self._probation_until_ns
+        if self._lost >= self.cfg.init.rearm_after or (on_probation and self._lost > 0):
             self.stats["rearms"] += 1
-            log.info("fg: %d consecutive scan matches failed; re-arming the particle filter", self._lost)
+            log.info("fg: %d consecutive scan matches failed%s; re-arming the particle filter", self._lost,
+                     " on probation after a hand-over" if on_probation else "")
             self._arm()
+            self._probation_until_ns = -1
+            status, reason = "lost", f"scan matches failed ({self._why}): particle filter re-armed"
         if self.mode == "batch":
             self.graph.push_back(graph)
             self.values.insert(values)
-            self._last_est = matched if matched is not None else guess
-            return None
+            self._key_status.append((status, reason))
+        # the fixed-lag smoother is the front end of both modes: the next scan's guess starts
+        # from its estimate, never from one raw match (in batch mode a single wrong match then
+        # dragged every later guess off: aces fg-batch lost track at 464 s)
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         stamps.insert((X(k), scan.stamp_ns * 1e-9))
         self.smoother.update(graph, values, stamps)
         est = self.smoother.calculateEstimatePose2(X(k))
         cov = self.smoother.marginalCovariance(X(k))
-        self._last_est = est
-        return Estimate(scan.stamp_ns, matrix_from_planar(est.x(), est.y(), est.theta()), cov6_from_pose2(est, cov))
+        self._last_est, self._last_cov = est, cov
+        if self.mode == "batch":
+            return None
+        return Estimate(scan.stamp_ns, matrix_from_planar(est.x(), est.y(), est.theta()), cov6_from_pose2(est, cov),
+                        status=status, reason=reason)
 
-    def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph) -> gtsam.Pose2 | None:
+    def _status(self, stamp_ns: int) -> tuple[str, str]:
+        """ok / degraded / lost from the run of consecutive failed scan matches, and degraded
+        while on probation after a particle-filter hand-over."""
+        c = self.cfg.init
+        if self._lost >= c.lost_after:
+            return "lost", f"{self._lost} consecutive scan matches failed ({self._why})"
+        if self._lost >= c.degraded_after:
+            return "degraded", f"scan match rejected ({self._why})"
+        if stamp_ns < self._probation_until_ns:
+            return "degraded", f"relocalised by the particle filter, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
+        return "ok", ""
+
+    def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph, pred_cov: np.ndarray) -> gtsam.Pose2 | None:
         pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
         g = np.array([guess.x(), guess.y(), guess.theta()])
         if len(pts) < 20:
@@ -208,18 +258,31 @@ class MapGraph(Estimator):
             self._record(scan.stamp_ns, g, False, "points", 0.0)
             return None
         res = self.matcher.match(pts, g)
-        if res.fitness < self.cfg.match.min_fitness:
+        m = self.cfg.match
+        if res.fitness < m.min_fitness:
             self.stats["dropped_fitness"] += 1
             self._lost += 1
+            self._why = f"fitness {res.fitness:.2f} < {m.min_fitness:g}"
             self._record(scan.stamp_ns, res.pose, False, "fitness", res.fitness)
             return None
         if res.degenerate:
             self.stats["dropped_degenerate"] += 1
             self._record(scan.stamp_ns, res.pose, False, "degenerate", res.fitness)
             return None
+        e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
+        chi2 = float("nan")
+        if m.gate_chi2 > 0:
+            S = pred_cov + res.covariance
+            chi2 = float(e @ np.linalg.solve(S, e))
+            if chi2 > m.gate_chi2 and (np.hypot(e[0], e[1]) > m.gate_min_m or abs(e[2]) > np.radians(m.gate_min_deg)):
+                self.stats["dropped_gate"] += 1
+                self._lost += 1
+                self._why = f"match {np.hypot(e[0], e[1]):.2f} m / {np.degrees(abs(e[2])):.1f} deg off the prediction"
+                self._record(scan.stamp_ns, res.pose, False, "gate", res.fitness, chi2)
+                return None
         self._lost = 0
         self.stats["matches"] += 1
-        self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness)
+        self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
         graph.add(scan_to_map_factor(X(k), res.pose, res.covariance, self.cfg.match.robust_k))
         return gtsam.Pose2(*map(float, res.pose))
 
@@ -232,7 +295,9 @@ class MapGraph(Estimator):
         out = []
         for k, stamp in enumerate(self._stamps):
             p = result.atPose2(X(k))
-            out.append(Estimate(stamp, matrix_from_planar(p.x(), p.y(), p.theta()), cov6_from_pose2(p, marginals.marginalCovariance(X(k)))))
+            status, reason = self._key_status[k]
+            out.append(Estimate(stamp, matrix_from_planar(p.x(), p.y(), p.theta()), cov6_from_pose2(p, marginals.marginalCovariance(X(k))),
+                                status=status, reason=reason))
         return out
 
     def diagnostics(self) -> dict:
@@ -243,9 +308,12 @@ class MapGraph(Estimator):
           match ran; the particle filter's estimate while it initialises);
         - `accepted` (bool): the match entered the graph as a scan-to-map factor;
         - `reason` (str): "ok" (accepted), "fitness" (inlier share below match.min_fitness),
-          "degenerate" (weak Hessian direction, e.g. a corridor), "points" (too few valid
-          returns), "init" (the particle filter is running: no factor);
+          "degenerate" (weak Hessian direction, e.g. a corridor), "gate" (the match disagrees
+          with the prediction: match.gate_chi2), "points" (too few valid returns), "init" (the
+          particle filter is running: no factor);
         - `fitness` (float): inlier share of the match (NaN when none ran);
+        - `gate_chi2` (float): Mahalanobis^2 of the match against the prediction (NaN when the
+          gate did not run);
         - `converged_stamp_ns` (int64): the stamps at which the particle filter handed over.
         """
         d = self._diag
@@ -257,6 +325,7 @@ class MapGraph(Estimator):
             "accepted": np.asarray(d["accepted"], dtype=bool),
             "reason": np.asarray(d["reason"], dtype=str),
             "fitness": np.asarray(d["fitness"], dtype=float),
+            "gate_chi2": np.asarray(d["gate_chi2"], dtype=float),
             "converged_stamp_ns": np.asarray(self.converged_stamps_ns, dtype=np.int64),
         }
 
