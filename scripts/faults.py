@@ -9,15 +9,23 @@ Measures per (fault, method), the fault window [start, end] taken from the fault
 - noticed: in [start, end + 2 s] the trace of the xy covariance reaches >= 2x its median over
   the 5 s before the fault, or the health status (RunResult.status, fgloc.estimators.base.
   HealthMonitor) is worse than it was just before the fault;
-  For faults lasting the whole run (blocked beams, time offset): against the clean run, >= 10
-  points more poses not ok, or the median xy covariance trace doubled;
+  For faults lasting the whole run (blocked beams, time offset, furniture moved): against the
+  clean run, >= 10 points more poses not ok, or the median xy covariance trace doubled;
 - recovered / recovery s (not for whole-run faults): first estimate at or after `end` from which the position error stays
   below 0.10 m for 1 s; the time from `end` to it;
 - max err: the largest position error from `start` to the recovery (or the end of the run);
 - confident wrong: estimates anywhere in the run with status ok, error > 0.5 m and the truth
   outside the 3-sigma ellipse (xy Mahalanobis^2 > 11.83, chi2 2 dof at 99.73 %).
-Every method gets the true start pose (map frame), map-based ones the world's map; "fg-global"
-starts fg without a pose (global localization) and is run on the kidnapping only.
+Every method gets the true start pose (map frame), map-based ones the world's map (furniture
+moved: the stale map with the boxes where they stood; the corridor: maps/corridor); "fg-global"
+starts fg without a pose (global localization) and is run on the kidnapping only. The scoring is
+fgloc.sim.faults.score_run, which tests/test_faults.py runs on a reduced suite in CI.
+
+Furniture moved: the world's six clutter boxes drawn into the map where they stood, the run
+simulated after each moved 0.8 m and three new boxes appeared near the route
+(fgloc.sim.faults.furniture_moved, seeds as the run). Featureless corridor: the `corridor`
+world's `straight` route (room A, 44 m of bare corridor, room B), the window being the 20 m
+where both corridor mouths are beyond the lidar's 12 m.
 
 Kidnapping trials (--kidnap-seeds): fg with the known start, kidnapped at 40 s, the robot set
 down >= 3 m away (A's own later records, fgloc.sim.faults.kidnap), 30 s kept after: the share
