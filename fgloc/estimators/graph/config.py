@@ -49,6 +49,13 @@ class MatchConfig(_Section):
     gate_chi2: float = 25.0
     gate_min_m: float = 0.15
     gate_min_deg: float = 5.0
+    # local search: from the second failed match in a row, a correlative search around the
+    # prediction (3 sigma, at most local_search_m / local_search_deg), accepted at
+    # local_fitness_ratio x the median fitness of the recent accepted matches; 0 disables
+    local_search_m: float = 0.6
+    local_search_deg: float = 10.0
+    local_search_step_m: float = 0.05
+    local_fitness_ratio: float = 0.9
 
 
 class InitConfig(_Section):
@@ -78,7 +85,7 @@ class InitConfig(_Section):
     probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and a failed match re-arms at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
     degraded_after: int = 1  # consecutive failed matches (fitness, gate) before the status is degraded
     lost_after: int = 5  # consecutive failed matches before the status is lost
-    rearm_after: int = 5  # consecutive failed matches (fitness or gate): re-arm the particle filter (kidnapping)
+    rearm_after: int = 5  # consecutive failed matches (fitness or gate, local search included): re-arm the particle filter (kidnapping)
     seed: int = 0  # random seed of the particle filter
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from fgloc.estimators.graph.config import ImuNoise, OdomNoise
 
 __all__ = [
+    "cov3_world",
     "cov6_from_pose2",
     "cov6_from_pose3",
     "imu_params",
@@ -108,11 +109,16 @@ def imu_params(noise: ImuNoise, body_T_imu: np.ndarray) -> gtsam.PreintegrationC
     return p
 
 
-def cov6_from_pose2(pose: gtsam.Pose2, cov_body: np.ndarray) -> np.ndarray:
-    """Pose2 marginal (body tangent x, y, yaw) -> 6 x 6 of x y z roll pitch yaw in the map frame."""
+def cov3_world(pose: gtsam.Pose2, cov_body: np.ndarray) -> np.ndarray:
+    """Pose2 covariance in the body tangent (x, y, yaw) -> x, y, yaw in the map frame."""
     c, s = math.cos(pose.theta()), math.sin(pose.theta())
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    cw = R @ cov_body @ R.T
+    return R @ cov_body @ R.T
+
+
+def cov6_from_pose2(pose: gtsam.Pose2, cov_body: np.ndarray) -> np.ndarray:
+    """Pose2 marginal (body tangent x, y, yaw) -> 6 x 6 of x y z roll pitch yaw in the map frame."""
+    cw = cov3_world(pose, cov_body)
     out = np.zeros((6, 6))
     idx = [0, 1, 5]
     out[np.ix_(idx, idx)] = cw

@@ -19,7 +19,7 @@ import numpy as np
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
-    cov6_from_pose2, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
+    cov3_world, cov6_from_pose2, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
 )
 from fgloc.estimators.graph.init import GlobalInitializer, correlative_search
 from fgloc.estimators.graph.keys import X
@@ -67,9 +67,11 @@ class MapGraph(Estimator):
         self._last_est: gtsam.Pose2 | None = None
         self._stamps: list[int] = []  # stamp of each key (batch)
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
-                      "initialisations": 0, "rearms": 0}
+                      "local_recoveries": 0, "initialisations": 0, "rearms": 0}
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
+        self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches
+        self._local_field = None  # DistanceField of the local search (built at its first use)
         self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
@@ -182,6 +184,50 @@ class MapGraph(Estimator):
                 best = res
         return best
 
+    def _chi2(self, res, g: np.ndarray, pred_cov: np.ndarray) -> float:
+        e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
+        return float(e @ np.linalg.solve(pred_cov + res.covariance, e))
+
+    def _judge(self, res, g: np.ndarray, pred_cov: np.ndarray) -> tuple[str, str, float] | None:
+        """None when the match may enter the graph, else (reason, why, gate chi2)."""
+        m = self.cfg.match
+        if res.fitness < m.min_fitness:
+            return "fitness", f"fitness {res.fitness:.2f} < {m.min_fitness:g}", float("nan")
+        if res.degenerate:
+            return "degenerate", "degenerate match", float("nan")
+        if m.gate_chi2 > 0:
+            chi2 = self._chi2(res, g, pred_cov)
+            dist, dyaw = np.hypot(res.pose[0] - g[0], res.pose[1] - g[1]), abs(wrap_angle(res.pose[2] - g[2]))
+            if chi2 > m.gate_chi2 and (dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg)):
+                return "gate", f"match {dist:.2f} m / {np.degrees(dyaw):.1f} deg off the prediction", chi2
+        return None
+
+    def _local_search(self, pts: np.ndarray, g: np.ndarray, pred_cov: np.ndarray):
+        """A correlative search around the prediction (window 3 sigma of the prediction, within
+        match.local_search_m and local_search_deg), then a match from its best seeds: accepted
+        when not degenerate and its fitness reaches local_fitness_ratio x the median of the
+        recent accepted matches (a robot that drifted out of the matcher's basin is found; a
+        kidnapped one, whose best local fit is much poorer than usual, is not)."""
+        m = self.cfg.match
+        if len(self._recent_fitness) < 10:
+            return None
+        need = max(m.min_fitness, m.local_fitness_ratio * float(np.median(self._recent_fitness)))
+        sd = np.sqrt(np.clip(np.diag(pred_cov), 0.0, None))
+        radius = float(np.clip(3 * max(sd[0], sd[1]), 2 * m.local_search_step_m, m.local_search_m))
+        radius_rad = float(np.clip(3 * sd[2], np.radians(2.0), np.radians(m.local_search_deg)))
+        if self._local_field is None:
+            from fgloc.maps.field import DistanceField
+
+            self._local_field = DistanceField(self.grid, max_distance_m=1.0)
+        seeds = correlative_search(self._local_field, pts, g, radius_m=radius, step_m=m.local_search_step_m,
+                                   radius_rad=radius_rad, step_rad=np.radians(1.0))
+        best = None
+        for seed in seeds:
+            res = self.matcher.match(pts, seed)
+            if not res.degenerate and res.fitness >= need and (best is None or res.fitness > best.fitness):
+                best = res
+        return best
+
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
         if self._initialising:
@@ -203,9 +249,7 @@ class MapGraph(Estimator):
             guess = self._last_est.compose(delta)
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.cfg.odom))
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
-            c, s_ = np.cos(self._last_est.theta()), np.sin(self._last_est.theta())
-            R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-            pred_cov = R @ (self._last_cov + q) @ R.T
+            pred_cov = cov3_world(self._last_est, self._last_cov + q)
         matched = self._scan_factor(scan, k, guess, graph, pred_cov)
         values.insert(X(k), matched if matched is not None else guess)
         self._k, self._last_odom = k, odom_T
@@ -259,27 +303,23 @@ class MapGraph(Estimator):
             return None
         res = self.matcher.match(pts, g)
         m = self.cfg.match
-        if res.fitness < m.min_fitness:
-            self.stats["dropped_fitness"] += 1
-            self._lost += 1
-            self._why = f"fitness {res.fitness:.2f} < {m.min_fitness:g}"
-            self._record(scan.stamp_ns, res.pose, False, "fitness", res.fitness)
-            return None
-        if res.degenerate:
-            self.stats["dropped_degenerate"] += 1
-            self._record(scan.stamp_ns, res.pose, False, "degenerate", res.fitness)
-            return None
-        e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
-        chi2 = float("nan")
-        if m.gate_chi2 > 0:
-            S = pred_cov + res.covariance
-            chi2 = float(e @ np.linalg.solve(S, e))
-            if chi2 > m.gate_chi2 and (np.hypot(e[0], e[1]) > m.gate_min_m or abs(e[2]) > np.radians(m.gate_min_deg)):
-                self.stats["dropped_gate"] += 1
+        failure = self._judge(res, g, pred_cov)
+        if failure is not None and failure[0] != "degenerate" and self._lost >= 1 and m.local_search_m > 0:
+            # the second failure in a row: search a window around the prediction before giving up
+            alt = self._local_search(pts, g, pred_cov)
+            if alt is not None:
+                res, failure = alt, None
+                self.stats["local_recoveries"] += 1
+        if failure is not None:
+            reason, why, chi2 = failure
+            self.stats[f"dropped_{reason}"] += 1
+            if reason != "degenerate":
                 self._lost += 1
-                self._why = f"match {np.hypot(e[0], e[1]):.2f} m / {np.degrees(abs(e[2])):.1f} deg off the prediction"
-                self._record(scan.stamp_ns, res.pose, False, "gate", res.fitness, chi2)
-                return None
+                self._why = why
+            self._record(scan.stamp_ns, res.pose, False, reason, res.fitness, chi2)
+            return None
+        chi2 = self._chi2(res, g, pred_cov)
+        self._recent_fitness.append(res.fitness)
         self._lost = 0
         self.stats["matches"] += 1
         self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
