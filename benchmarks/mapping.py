@@ -1,7 +1,17 @@
 """Mapping on the Freiburg logs: relations error (nearest pose within 50 ms) of `build_map`'s
-trajectory and of the raw odometry, loop closures, run time; PNG renderings under /tmp.
+trajectory and of the raw odometry, loop closures, run time; maps (YAML + PGM + PNG) and the
+trajectories (TUM) under /tmp/fgloc-maps.
 
-    .venv/bin/python benchmarks/mapping.py [LOG ...]      (default: mit-csail aces fr079 intel)
+    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [LOG ...]
+        (default: mit-csail aces fr079 intel; the config's `map:` section sets the mapper)
+
+One mapper parameter set for every log. The only per-log input is the laser mounting, which is
+sensor data, not a tuning: fr079's bag says base_link -> laser = (+0.04, 0, 0) m, but the
+original log's own parameters (kept in the Radish/GMapping copy,
+radish-gmapping-corrected/freiburg-079-corrected.log.gz) say `robot_frontlaser_offset -0.04`:
+the laser is 4 cm *behind* the robot centre, and the relations are between robot-centre poses
+(both GMapping's poses and ours score best with the centre 0.04-0.08 m ahead of the bag's
+laser-derived base pose, see README). The other three logs have offset 0 in both.
 """
 
 from __future__ import annotations
@@ -27,6 +37,9 @@ BAGS = {
     "intel": "freiburg-intel/intel.sort.bag",
 }
 OUT = Path("/tmp/fgloc-maps")
+STATIC_TF = {  # the original logs' robot_frontlaser_offset where the bag's /tf_static disagrees
+    "fr079": ["base_link", "laser", "-0.04", "0", "0", "0", "0", "0"],
+}
 
 
 def png(grid, path: Path) -> None:
@@ -38,15 +51,21 @@ def png(grid, path: Path) -> None:
     Image.fromarray(img[::-1]).save(path)
 
 
-def main(names: list[str]) -> None:
+def main(names: list[str], config_path: str | None = None) -> None:
+    from fgloc.config import load_config
+    from fgloc.io.frames import StaticTransform
+    from fgloc.io.tum import write_tum
+
+    cfg = load_config(config_path).map if config_path else None
     OUT.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in names:
         bag = DATA / BAGS[name]
         relations = read_relations(bag.parent / f"{name}.relations")
-        log = read_log(bag, require=("odom", "scan"))
+        tfs = [StaticTransform.from_words(STATIC_TF[name])] if name in STATIC_TF else []
+        log = read_log(bag, require=("odom", "scan"), static_tfs=tfs)
         t0 = time.perf_counter()
-        result = build_map(log)
+        result = build_map(log, cfg)
         wall = time.perf_counter() - t0
         ev = evaluate_relations(relations, result.trajectory)
         stamps = result.trajectory.stamps_ns
@@ -55,6 +74,7 @@ def main(names: list[str]) -> None:
         ev_odom = evaluate_relations(relations, odom)
         write_map(result.grid, OUT / f"{name}.yaml")
         png(result.grid, OUT / f"{name}.png")
+        write_tum(result.trajectory, OUT / f"{name}.tum")
         rows.append((name, ev, ev_odom, result.n_loop_closures, len(result.keyframe_poses), wall))
         print(f"{name}: {ev.translation.mean:.4f} m, {ev.rotation_deg.mean:.3f} deg, {result.n_loop_closures} loops, {wall:.0f} s", flush=True)
     print()
@@ -67,4 +87,10 @@ def main(names: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or list(BAGS))
+    args = sys.argv[1:]
+    config = None
+    if "--config" in args:
+        i = args.index("--config")
+        config = args[i + 1]
+        del args[i:i + 2]
+    main(args or list(BAGS), config)

@@ -59,6 +59,27 @@ def test_correlative_search_finds_a_known_pose_in_a_wide_window():
     assert res.score > 0.8
 
 
+def test_a_corridor_match_is_weak_along_the_corridor_only():
+    from fgloc.maps.build import shaped_loop_information, translation_constraint
+
+    rng = np.random.default_rng(2)
+    x = np.linspace(-5, 5, 400)
+    corridor = np.concatenate([np.stack([x, np.full_like(x, 1.0)], 1), np.stack([x, np.full_like(x, -1.0)], 1)])
+    room = np.concatenate([corridor, np.stack([np.full(100, 3.0), np.linspace(-1, 1, 100)], 1)])
+    for walls, degenerate in ((corridor, True), (room, False)):
+        pts = walls + rng.normal(0, 0.005, walls.shape)
+        res = icp_point_to_line(Submap(walls), pts, np.zeros(3))
+        ratio = translation_constraint(res.information)
+        assert (ratio < 0.01) if degenerate else (ratio > 0.05), ratio
+    # the corridor runs along world x; seen from a keyframe heading +90 deg that is its body y
+    H = np.diag([1e-3, 1e4, 1e4])
+    info = shaped_loop_information(H, np.pi / 2, (0.05, 0.05, 0.01))
+    cov = np.linalg.inv(info)
+    assert np.sqrt(cov[0, 0]) == pytest.approx(0.05, rel=1e-6)  # across the corridor: loop_sigma
+    assert np.sqrt(cov[1, 1]) > 1.0  # along it: hardly constrained
+    assert np.sqrt(cov[2, 2]) == pytest.approx(0.01, rel=1e-6)
+
+
 def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
     angles = np.linspace(-0.5, 0.5, 50)
     rng_m = 2.0 / np.cos(angles)  # a wall at x = 2 seen from the origin

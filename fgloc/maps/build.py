@@ -255,9 +255,56 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
         if res.inlier_ratio < cfg.loop_min_inliers or res.rms_m > cfg.loop_max_rms_m:
             log.debug("loop %d-%d rejected: inliers %.2f rms %.3f", j, k, res.inlier_ratio, res.rms_m)
             continue
-        graph.add_loop(j, k, relative(est[j], res.pose), robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k))
+        graph.loop_stats.append((j, k, translation_constraint(res.information)))
+        if cfg.loop_noise == "shaped":
+            noise = shaped_loop_noise(res.information, res.pose[2], cfg.loop_sigma, cfg.loop_kernel_k)
+        else:
+            noise = robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k)
+        graph.add_loop(j, k, relative(est[j], res.pose), noise)
         found = True
     return found
+
+
+def translation_constraint(information: np.ndarray) -> float:
+    """How well a scan match pins the translation in its weakest direction: the smallest over
+    the largest eigenvalue of the translation information with the yaw marginalised (Schur
+    complement). Near 0 in a featureless corridor (the match may slide along it), 1 when every
+    direction is equally constrained."""
+    H = np.asarray(information, dtype=float)
+    if H[2, 2] <= 0:
+        return 0.0
+    S = H[:2, :2] - np.outer(H[:2, 2], H[2, :2]) / H[2, 2]  # 2 x 2
+    lam = np.linalg.eigvalsh(S)
+    return float(max(lam[0], 0.0) / lam[1]) if lam[1] > 0 else 0.0
+
+
+def shaped_loop_information(information: np.ndarray, yaw: float, sigmas: Sequence[float]) -> np.ndarray:
+    """The loop factor's 3 x 3 information in the body frame of the matched keyframe: along the
+    scan match's best-constrained direction 1 / sigma_xy^2, along the weakest that times the
+    match's own weakest / strongest ratio (`translation_constraint`), so a match that could
+    slide along a corridor holds the map across the corridor but hardly along it; yaw 1 / sigma_yaw^2."""
+    H = np.asarray(information, dtype=float)
+    sx, _, syaw = sigmas
+    info = np.zeros((3, 3))
+    info[2, 2] = 1.0 / syaw**2
+    if H[2, 2] <= 0:
+        info[:2, :2] = np.eye(2) / sx**2
+        return info
+    S = H[:2, :2] - np.outer(H[:2, 2], H[2, :2]) / H[2, 2]  # world-frame translation information
+    lam, vec = np.linalg.eigh(S)  # ascending
+    ratio = max(lam[0], 0.0) / lam[1] if lam[1] > 0 else 0.0
+    world = (vec[:, 1:] @ vec[:, 1:].T + ratio * vec[:, :1] @ vec[:, :1].T) / sx**2
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rm = np.array([[c, -s], [s, c]])  # body -> world
+    info[:2, :2] = Rm.T @ world @ Rm
+    return info
+
+
+def shaped_loop_noise(information: np.ndarray, yaw: float, sigmas: Sequence[float], kernel_k: float):
+    import gtsam
+
+    base = gtsam.noiseModel.Gaussian.Information(shaped_loop_information(information, yaw, sigmas))
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(kernel_k), base)
 
 
 def map_agreement(built: OccupancyGrid, truth: OccupancyGrid, *, tolerance_cells: int = 1) -> float:

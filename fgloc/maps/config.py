@@ -3,6 +3,8 @@ imports so that `fgloc.config` can load it without GTSAM."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict
 
 __all__ = ["MappingConfig"]
@@ -35,10 +37,11 @@ class MappingConfig(BaseModel):
     loop_window_deg: tuple[float, float, float] = (8.0, 0.2, 30.0)  # the same for the yaw window
     loop_submap_keyframes: int = 10  # a candidate's submap spans its +- n keyframes
     loop_candidates: int = 2  # at most this many candidates per search
-    loop_recent_keyframes: int = 10  # within this many keyframes of the last loop closure the windows stay at their minimum
+    loop_recent_keyframes: int = 0  # within this many keyframes of the last loop closure the windows stay at their minimum (0: off; 10 let a wrong corridor loop reinforce itself on aces, 0.044 m)
     loop_min_score: float = 0.45  # correlative score (mean likelihood) to refine a candidate
     loop_min_inliers: float = 0.65  # verified: share of scan points on the submap after ICP
     loop_max_rms_m: float = 0.035  # verified: RMS point-to-line distance of the inliers
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)  # loop factor sigmas (Cauchy kernel)
+    loop_noise: Literal["diagonal", "shaped"] = "shaped"  # shaped: loop_sigma along the match's best-constrained direction, weaker along its weakest (corridors)
     loop_kernel_k: float = 1.0  # Cauchy kernel width (in sigmas)
     map_max_range_m: float = 30.0  # ray casting: beams are used up to this range

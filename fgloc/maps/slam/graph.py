@@ -39,6 +39,7 @@ class KeyframeGraph:
         self._values = gtsam.Values()
         self.estimates = np.zeros((0, 3))
         self.loop_closures: list[tuple[int, int]] = []
+        self.loop_stats: list[tuple[int, int, float]] = []  # verified candidates: (i, j, translation constraint)
 
     def __len__(self) -> int:
         return len(self.estimates)
