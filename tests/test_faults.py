@@ -102,9 +102,10 @@ def test_lidar_blackout_degrades_and_recovers(tmp_path, caplog):
 
 # ---------------------------------------------------------------- the fault suite, reduced (CI)
 # scripts/faults.py scores every fault for every method on the whole office loop (minutes); here
-# the same faults and the same scoring (F.score_run) on the loop's first 50 s, faults at 20 s.
+# the same faults and the same scoring (F.score_run) on the loop's first 60 s, faults at 40 s as
+# there (the robot is turning out of the first room then: odometry drifts most during a blackout).
 SUITE_METHODS = ("odom", "ekf", "mcl", "fg")
-SUITE_START_S = 20.0
+SUITE_START_S = 40.0
 
 
 def _localize(sim, method, grid):
@@ -115,13 +116,21 @@ def _localize(sim, method, grid):
     return api.localize(F.sensor_log(sim), method, options=options)
 
 
+class _Suite(dict):
+    """fault -> (run, {method: (LocalizeResult, score)}), with a short repr: pytest prints a
+    failing test's arguments, and the records' repr takes minutes."""
+
+    def __repr__(self) -> str:
+        return f"<fault suite: {', '.join(self)}>"
+
+
 @pytest.fixture(scope="module")
 def suite():
     """fault -> (run, {method: (LocalizeResult, score)})."""
     logging.disable(logging.WARNING)
     try:
         base = simulate_records(world="office", route="loop", seed=1)
-        short = F.trim(base, 50.0)
+        short = F.trim(base, 60.0)
         office = world_map(get_world("office"))
         moved, stale = F.furniture_moved("office", "loop", 1)
         runs = {
@@ -132,10 +141,10 @@ def suite():
             "blocked": (F.blocked_beams(short, 0.3), office),
             "offset": (F.time_offset(short, "scan", 0.1), office),
             "kidnap": (F.kidnap(base, 30.0, keep_s=20.0), office),
-            "furniture": (F.trim(moved, 50.0), stale),
+            "furniture": (F.trim(moved, 60.0), stale),
             "corridor": (F.trim(F.corridor_run("straight", 1), 60.0), world_map(get_world("corridor"))),
         }
-        out: dict = {}
+        out = _Suite()
         clean: dict = {}
         for fault, (sim, grid) in runs.items():
             scores = {}
@@ -161,14 +170,21 @@ def test_suite_every_method_runs_every_fault_with_a_status_per_pose(suite):
             assert np.all(np.isfinite(res.trajectory.poses)), (fault, method)
 
 
+def test_suite_fg_rides_through_a_5s_lidar_blackout(suite):
+    s = suite["blackout"][1]["fg"][1]
+    assert s["noticed"]  # the input gap
+    # no error meanwhile, on track right after (odometry carries it through 5 s), never confidently wrong.
+    # Fails since ebae05c: the innovation gate rejects the first match after the gap (0.24 m / 8 deg off the
+    # odometry prediction), global relocalisation picks a place 5 m off and reports it ok 10 s later.
+    assert s["recovered"] and s["recovery_s"] < 1.0 and s["max_err_m"] < 0.10, s
+    assert s["confident_wrong"] == 0
+
+
 def test_suite_fg_rides_through_sensor_faults(suite):
     s = {fault: suite[fault][1]["fg"][1] for fault in suite}
-    # the 5 s blackout: noticed (input gap), no error meanwhile, ok again right after
-    assert s["blackout"]["noticed"] and s["blackout"]["recovered"] and s["blackout"]["recovery_s"] < 1.0
-    assert s["blackout"]["max_err_m"] < 0.05
     assert s["imu"]["max_err_m"] < 0.05 and s["slip"]["max_err_m"] < 0.10 and s["slip"]["recovered"]
     assert s["offset"]["ate_m"] < 0.10 and s["blocked"]["ate_m"] < 0.10
-    for fault in ("none", "blackout", "imu", "slip", "blocked", "offset", "furniture"):
+    for fault in ("none", "imu", "slip", "blocked", "offset", "furniture"):
         assert s[fault]["confident_wrong"] == 0, fault
 
 
