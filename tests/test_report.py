@@ -287,6 +287,7 @@ def test_reason_kind_groups_without_numbers():
     assert reason_kind("position std 0.13 m > 0.1 m") == "position std"
     assert reason_kind("no scan for 5.1 s") == "no scan for"
     assert reason_kind("covariance not finite") == "covariance not finite"
+    assert reason_kind("scan match rejected (match 0.24 m / 8.2 deg off the prediction)") == "scan match rejected"
     assert reason_kind("") == "unspecified"
     assert reason_kind("-3 dB") == "-3 dB"
 

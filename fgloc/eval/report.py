@@ -224,9 +224,10 @@ def read_status(path: str | Path) -> list[tuple[int, str, str]]:
 
 
 def reason_kind(reason: str) -> str:
-    """A reason without its numbers, to group poses: 'position std 0.13 m > 0.1 m' -> 'position
-    std', 'no scan for 5.1 s' -> 'no scan for'; '' -> 'unspecified'."""
-    head = re.split(r"[-+]?\d", reason, maxsplit=1)[0]
+    """A reason without its numbers and details, to group poses: 'position std 0.13 m > 0.1 m' ->
+    'position std', 'no scan for 5.1 s' -> 'no scan for', 'scan match rejected (match 0.24 m off)'
+    -> 'scan match rejected'; '' -> 'unspecified'."""
+    head = re.split(r"[-+]?\d|\(", reason, maxsplit=1)[0]
     head = head.strip().rstrip(":=<>(,").strip()
     return head or (reason.strip() or "unspecified")
 
