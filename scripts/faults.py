@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kidnap-methods", default="fg")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-table", action="store_true")
-    ap.add_argument("--bags", type=Path, help="also write each faulted run as DIR/<fault>/bag + groundtruth.tum")
+    ap.add_argument("--bags", type=Path, help="also write each faulted run as DIR/<fault>/bag + groundtruth.tum + map.yaml")
     ap.add_argument("--fg-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override an fg config value, e.g. init.rearm_after=10")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "faults.md")
@@ -159,11 +159,14 @@ def main(argv=None) -> int:
         lines += [header, "|---|---|---|---|---:|---:|---:|---:|---:|"]
         print("\n".join(lines), flush=True)
         for fault, (sim, fault_map) in runs.items():
-            if a.bags:
-                write_fault(a.bags / fault.split()[0], sim)
             labels = methods + (["fg-global"] if fault.startswith("kidnap") and "fg" in methods else [])
             fault_grid = fault_map if fault_map is not None else (
                 grid if sim.truth["world"] == a.world else world_map(get_world(sim.truth["world"])))
+            if a.bags:  # the bag, its ground truth and the map the methods get: `fgloc localize` reproduces a row
+                from fgloc.io.mapfile import write_map
+
+                folder = write_fault(a.bags / fault.split()[0], sim)
+                write_map(fault_grid, folder / "map.yaml")
             for label in labels:
                 s = score(run_method(sim, label, fault_grid), sim, clean.get(label))
                 if fault == "none":
