@@ -126,7 +126,7 @@ def test_mit_csail_relations_error_bound():
     ev = evaluate_relations(read_relations(data_file("freiburg-mit-csail", "mit-csail.relations")), result.trajectory)
     assert ev.matched > 500
     assert result.n_loop_closures > 20
-    # measured: 0.0263 m / 0.353 deg over 552 relations, 64 loop closures (raw odometry: 1.68 m / 5.07 deg)
+    # measured: 0.0263 m / 0.354 deg over 552 relations, 63 loop closures (raw odometry: 1.68 m / 5.07 deg)
     assert ev.translation.mean < MIT_BOUND_M
     assert ev.rotation_deg.mean < MIT_BOUND_DEG
 
