@@ -44,8 +44,10 @@ class MatchConfig(_Section):
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
     # innovation gate: a match is rejected when its pose disagrees with the prediction (last
     # estimate + odometry) beyond gate_chi2 (Mahalanobis^2, 3 dof, prediction + match covariance)
-    # AND by more than gate_min_m / gate_min_deg (a wrong local minimum after kidnapping passes
-    # min_fitness in a room full of walls, but jumps away from the prediction); 0 disables
+    # AND by more than gate_min_m / gate_min_deg, unless it fits as well as the recent matches
+    # (local_fitness_ratio; real odometry errs beyond its model in turns) (a wrong local minimum
+    # after kidnapping passes min_fitness in a room full of walls, but jumps away from the
+    # prediction and fits worse than usual); 0 disables
     gate_chi2: float = 25.0
     gate_min_m: float = 0.15
     gate_min_deg: float = 5.0
@@ -53,9 +55,17 @@ class MatchConfig(_Section):
     # prediction (3 sigma, at most local_search_m / local_search_deg), accepted at
     # local_fitness_ratio x the median fitness of the recent accepted matches; 0 disables
     local_search_m: float = 0.6
-    local_search_deg: float = 10.0
+    local_search_deg: float = 20.0
     local_search_step_m: float = 0.05
     local_fitness_ratio: float = 0.9
+    # after a re-arm: a wide local search around the last graph pose carried on by odometry,
+    # accepted like the local search (a short loss on a large real map, where the global
+    # particle filter may take long); 0 disables
+    reacquire_m: float = 1.0
+    reacquire_deg: float = 30.0
+    # a scan taken while turning faster than this is smeared (no motion compensation): its failed
+    # match does not count towards lost / re-arm (mit-csail turns at 1.6 rad/s at 5 Hz)
+    fast_rotation_rad_s: float = 1.0
 
 
 class InitConfig(_Section):
@@ -82,7 +92,8 @@ class InitConfig(_Section):
     confirm_fitness: float = 0.6  # the confirming scan-to-map match's inlier share (0.8 refused right poses in a room with far walls: office kidnap seeds 0-9)
     confirm_distance_m: float = 0.6  # the confirming match may move the PF mean at most this far (the correlative search window, +-)
     confirm_offset_deg: float = 6.0  # yaw window (+-) of the correlative search seeding the confirming match
-    probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and a failed match re-arms at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
+    probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
+    probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
     degraded_after: int = 1  # consecutive failed matches (fitness, gate) before the status is degraded
     lost_after: int = 5  # consecutive failed matches before the status is lost
     rearm_after: int = 5  # consecutive failed matches (fitness or gate, local search included): re-arm the particle filter (kidnapping)

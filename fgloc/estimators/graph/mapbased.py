@@ -67,10 +67,14 @@ class MapGraph(Estimator):
         self._last_est: gtsam.Pose2 | None = None
         self._stamps: list[int] = []  # stamp of each key (batch)
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
-                      "local_recoveries": 0, "initialisations": 0, "rearms": 0}
+                      "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
+        self._dr: tuple[gtsam.Pose2, np.ndarray] | None = None  # (graph pose, odometry) at the last re-arm
+        self._handover = ""  # how the graph was last started: "pf" (particle filter) or "reacquire"
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
-        self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches
+        self._last_stamp: int | None = None  # stamp of the last key
+        self._fast = False  # the robot turns faster than match.fast_rotation_rad_s at this scan
+        self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._local_field = None  # DistanceField of the local search (built at its first use)
         self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
@@ -146,6 +150,14 @@ class MapGraph(Estimator):
         self._init.update(scan, odom, ext)
         mean, cov = self._init.estimate(odom)
         fitness = float("nan")
+        res = self._reacquire(scan, odom_T, ext)
+        if res is not None:
+            self._initialising = False
+            self.stats["reacquisitions"] += 1
+            self._handover = "reacquire"
+            self._probation_until_ns = scan.stamp_ns + int(self.cfg.init.probation_s * 1e9)
+            self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+            return None  # the graph takes this scan
         if self._init.confident:
             pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
             res = self._confirm(pts, mean) if len(pts) >= 20 else None
@@ -154,6 +166,7 @@ class MapGraph(Estimator):
                 if res.fitness >= self.cfg.init.confirm_fitness:
                     self._initialising = False
                     self.stats["initialisations"] += 1
+                    self._handover = "pf"
                     self.converged_stamps_ns.append(scan.stamp_ns)
                     self._probation_until_ns = scan.stamp_ns + int(self.cfg.init.probation_s * 1e9)
                     self._segment_prior = (res.pose, cov)
@@ -198,35 +211,54 @@ class MapGraph(Estimator):
         if m.gate_chi2 > 0:
             chi2 = self._chi2(res, g, pred_cov)
             dist, dyaw = np.hypot(res.pose[0] - g[0], res.pose[1] - g[1]), abs(wrap_angle(res.pose[2] - g[2]))
-            if chi2 > m.gate_chi2 and (dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg)):
+            as_good_as_usual = len(self._recent_fitness) >= 10 and res.fitness >= m.local_fitness_ratio * float(np.median(self._recent_fitness))
+            if chi2 > m.gate_chi2 and (dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg)) and not as_good_as_usual:
                 return "gate", f"match {dist:.2f} m / {np.degrees(dyaw):.1f} deg off the prediction", chi2
         return None
 
-    def _local_search(self, pts: np.ndarray, g: np.ndarray, pred_cov: np.ndarray):
-        """A correlative search around the prediction (window 3 sigma of the prediction, within
-        match.local_search_m and local_search_deg), then a match from its best seeds: accepted
-        when not degenerate and its fitness reaches local_fitness_ratio x the median of the
-        recent accepted matches (a robot that drifted out of the matcher's basin is found; a
-        kidnapped one, whose best local fit is much poorer than usual, is not)."""
+    def _local_search(self, pts: np.ndarray, g: np.ndarray, radius_m: float, radius_rad: float, step_m: float):
+        """A correlative search in a window around `g` (+-radius_m, +-radius_rad), then a match
+        from its best seeds: accepted when not degenerate and its fitness reaches
+        match.local_fitness_ratio x the median of the recent accepted matches (a robot that
+        drifted out of the matcher's basin is found; a kidnapped one, whose best local fit is
+        much poorer than usual, is not)."""
         m = self.cfg.match
         if len(self._recent_fitness) < 10:
             return None
         need = max(m.min_fitness, m.local_fitness_ratio * float(np.median(self._recent_fitness)))
-        sd = np.sqrt(np.clip(np.diag(pred_cov), 0.0, None))
-        radius = float(np.clip(3 * max(sd[0], sd[1]), 2 * m.local_search_step_m, m.local_search_m))
-        radius_rad = float(np.clip(3 * sd[2], np.radians(2.0), np.radians(m.local_search_deg)))
         if self._local_field is None:
             from fgloc.maps.field import DistanceField
 
             self._local_field = DistanceField(self.grid, max_distance_m=1.0)
-        seeds = correlative_search(self._local_field, pts, g, radius_m=radius, step_m=m.local_search_step_m,
-                                   radius_rad=radius_rad, step_rad=np.radians(1.0))
+        seeds = correlative_search(self._local_field, pts, g, radius_m=radius_m, step_m=step_m,
+                                   radius_rad=radius_rad, step_rad=np.radians(1.0 if radius_rad <= np.radians(10.0) else 2.0))
         best = None
         for seed in seeds:
             res = self.matcher.match(pts, seed)
             if not res.degenerate and res.fitness >= need and (best is None or res.fitness > best.fitness):
                 best = res
         return best
+
+    def _track_window(self, pred_cov: np.ndarray) -> tuple[float, float]:
+        """The local search window while tracking: 3 sigma of the prediction, within limits."""
+        m = self.cfg.match
+        sd = np.sqrt(np.clip(np.diag(pred_cov), 0.0, None))
+        return (float(np.clip(3 * max(sd[0], sd[1]), 2 * m.local_search_step_m, m.local_search_m)),
+                float(np.clip(3 * sd[2], np.radians(2.0), np.radians(m.local_search_deg))))
+
+    def _reacquire(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray):
+        """While the particle filter runs after a re-arm: a wide local search around the last
+        graph pose carried on by odometry (match.reacquire_m / reacquire_deg); a match as good
+        as the recent ones hands the graph back at once (then on probation)."""
+        m = self.cfg.match
+        if self._dr is None or m.reacquire_m <= 0:
+            return None
+        pose0, odom0 = self._dr
+        p = pose0.compose(pose2_from_matrix(np.linalg.inv(odom0) @ odom_T))
+        pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
+        if len(pts) < 20:
+            return None
+        return self._local_search(pts, np.array([p.x(), p.y(), p.theta()]), m.reacquire_m, np.radians(m.reacquire_deg), 2 * m.local_search_step_m)
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
@@ -244,23 +276,31 @@ class MapGraph(Estimator):
             graph.add(pose_prior_pose2(X(k), pose0, cov0))
             self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s)
             pred_cov = np.asarray(cov0, dtype=float)
+            delta = gtsam.Pose2()
+            self._last_stamp = None
         else:
             delta = pose2_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
             guess = self._last_est.compose(delta)
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.cfg.odom))
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
+        self._fast = self._last_stamp is not None and abs(delta.theta()) > self.cfg.match.fast_rotation_rad_s * max((scan.stamp_ns - self._last_stamp) * 1e-9, 1e-3)
+        self._last_stamp = scan.stamp_ns
         matched = self._scan_factor(scan, k, guess, graph, pred_cov)
         values.insert(X(k), matched if matched is not None else guess)
+        self._last_odom_prev = self._last_odom
         self._k, self._last_odom = k, odom_T
         if self.mode == "batch":
             self._stamps.append(scan.stamp_ns)
         status, reason = self._status(scan.stamp_ns)
         on_probation = scan.stamp_ns < self._probation_until_ns
-        if self._lost >= self.cfg.init.rearm_after or (on_probation and self._lost > 0):
+        if self._lost >= self.cfg.init.rearm_after or (on_probation and self._lost >= (1 if self._handover == "pf" else self.cfg.init.probation_failures)):
             self.stats["rearms"] += 1
             log.info("fg: %d consecutive scan matches failed%s; re-arming the particle filter", self._lost,
                      " on probation after a hand-over" if on_probation else "")
+            # failures on probation after a particle-filter hand-over mean it was wrong: no
+            # reacquisition around it (after a reacquisition, reacquire again)
+            self._dr = None if on_probation and self._handover == "pf" else (self._last_est, self._last_odom_prev)
             self._arm()
             self._probation_until_ns = -1
             status, reason = "lost", f"scan matches failed ({self._why}): particle filter re-armed"
@@ -306,20 +346,21 @@ class MapGraph(Estimator):
         failure = self._judge(res, g, pred_cov)
         if failure is not None and failure[0] != "degenerate" and self._lost >= 1 and m.local_search_m > 0:
             # the second failure in a row: search a window around the prediction before giving up
-            alt = self._local_search(pts, g, pred_cov)
+            alt = self._local_search(pts, g, *self._track_window(pred_cov), m.local_search_step_m)
             if alt is not None:
                 res, failure = alt, None
                 self.stats["local_recoveries"] += 1
         if failure is not None:
             reason, why, chi2 = failure
             self.stats[f"dropped_{reason}"] += 1
-            if reason != "degenerate":
+            if reason != "degenerate" and not self._fast:
                 self._lost += 1
                 self._why = why
             self._record(scan.stamp_ns, res.pose, False, reason, res.fitness, chi2)
             return None
         chi2 = self._chi2(res, g, pred_cov)
-        self._recent_fitness.append(res.fitness)
+        if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
+            self._recent_fitness.append(res.fitness)
         self._lost = 0
         self.stats["matches"] += 1
         self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
