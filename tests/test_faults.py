@@ -174,9 +174,8 @@ def test_suite_fg_rides_through_a_5s_lidar_blackout(suite):
     s = suite["blackout"][1]["fg"][1]
     assert s["noticed"]  # the input gap
     # ridden through: back within 0.10 m less than 1 s after the scans return, the error meanwhile no
-    # more than the dead reckoning over the gap (0.24 m here, while turning), never confidently wrong.
-    # (Since ebae05c the first match after the gap is gated out as 0.24 m / 8 deg off the prediction;
-    # at ebae05c itself fg then relocalised 5 m off and reported that ok: max error 9.7 m.)
+    # more than the dead reckoning over the gap (<= 0.24 m here, while turning), never confidently wrong.
+    # (At ebae05c fg gated out the first match after the gap, relocalised 5 m off and reported that ok.)
     assert s["recovered"] and s["recovery_s"] < 1.0 and s["max_err_m"] < 0.5, s
     assert s["confident_wrong"] == 0
 
