@@ -196,3 +196,32 @@ def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):
     assert len(seeds) == 3
     best = seeds[0]
     assert np.hypot(*(best[:2] - truth[:2])) < 0.1 and abs(best[2] - truth[2]) < np.radians(2.5)
+
+
+@pytest.mark.parametrize("jump", [(0.45, 0.15, 10.0), (0.9, 0.3, 25.0)])
+def test_odometry_glitch_is_recovered_without_a_global_search(office, jump):
+    """A jump of the odometry at 30 s (a wheel glitch; x, y in m and yaw in deg in the robot's
+    frame) puts the prediction off: a moderate one is absorbed by the matcher (the gate lets a
+    match through that fits as well as the recent ones), a large one outside its basin is
+    found by the local search or the reacquisition; the error is back below 0.05 m within 2 s."""
+    import dataclasses
+
+    from fgloc.types import matrix_from_planar, quat_from_matrix
+
+    sim, grid = office
+    t0 = sim.odom[0].stamp_ns
+    at = next(o for o in sim.odom if o.stamp_ns - t0 > 30e9).matrix
+    J = at @ matrix_from_planar(jump[0], jump[1], np.radians(jump[2])) @ np.linalg.inv(at)
+    odom = []
+    for o in sim.odom:
+        if o.stamp_ns - t0 > 30e9:
+            T = J @ o.matrix
+            o = dataclasses.replace(o, position=T[:3, 3].copy(), orientation=quat_from_matrix(T))
+        odom.append(o)
+    log = SensorLog("sim", odom=odom, scans=sim.scans, extrinsics=sim.extrinsics)
+    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid))
+    stats = r.run.config["stats"]
+    assert stats["initialisations"] == 0  # never handed over by the global particle filter
+    assert stats["local_recoveries"] + stats["reacquisitions"] >= (1 if jump[0] > 0.5 else 0)
+    t, err = _errors(sim, r.trajectory)
+    assert np.all(err[t > 32.0] < 0.05)

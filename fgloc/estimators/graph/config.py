@@ -52,10 +52,12 @@ class MatchConfig(_Section):
     gate_min_m: float = 0.15
     gate_min_deg: float = 5.0
     # local search: from the second failed match in a row, a correlative search around the
-    # prediction (3 sigma, at most local_search_m / local_search_deg), accepted at
+    # prediction (3 sigma, within local_search_min_* and local_search_*), accepted at
     # local_fitness_ratio x the median fitness of the recent accepted matches; 0 disables
     local_search_m: float = 0.6
     local_search_deg: float = 20.0
+    local_search_min_m: float = 0.3
+    local_search_min_deg: float = 6.0
     local_search_step_m: float = 0.05
     local_fitness_ratio: float = 0.9
     # after a re-arm: a wide local search around the last graph pose carried on by odometry,

@@ -240,11 +240,12 @@ class MapGraph(Estimator):
         return best
 
     def _track_window(self, pred_cov: np.ndarray) -> tuple[float, float]:
-        """The local search window while tracking: 3 sigma of the prediction, within limits."""
+        """The local search window while tracking: 3 sigma of the prediction, at least
+        local_search_min_m / local_search_min_deg, at most local_search_m / local_search_deg."""
         m = self.cfg.match
         sd = np.sqrt(np.clip(np.diag(pred_cov), 0.0, None))
-        return (float(np.clip(3 * max(sd[0], sd[1]), 2 * m.local_search_step_m, m.local_search_m)),
-                float(np.clip(3 * sd[2], np.radians(2.0), np.radians(m.local_search_deg))))
+        return (float(np.clip(3 * max(sd[0], sd[1]), m.local_search_min_m, m.local_search_m)),
+                float(np.clip(3 * sd[2], np.radians(m.local_search_min_deg), np.radians(m.local_search_deg))))
 
     def _reacquire(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray):
         """While the particle filter runs after a re-arm: a wide local search around the last
