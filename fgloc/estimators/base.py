@@ -16,6 +16,7 @@ import math
 import resource
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -194,8 +195,11 @@ class HealthMonitor:
     Without a covariance only the method's own status counts.
 
     Input gaps: the runner reports every record the method uses (`note_record`); a gap longer
-    than `max_gap_s` for that kind (scan 1.0 s, IMU 0.5 s, odometry 0.5 s) makes the estimates
-    from the end of the gap for `gap_hold_s` (1.0 s) at least degraded ("no scan for 5.1 s").
+    than `max_gap_s` for that kind (scan 1.0 s, IMU 0.5 s, odometry 0.5 s), and longer than
+    `gap_factor` (4) x the 90th percentile of that stream's last 200 intervals (a recording
+    that is bursty by nature, like intel's CARMEN log with routine 0.5-1 s pauses, is not
+    flagged all along), makes the estimates from the end of the gap for `gap_hold_s` (1.0 s)
+    at least degraded ("no scan for 5.1 s").
     Methods emit no estimate while scans are missing, so this is how a lidar blackout shows.
 
     State changes are logged at INFO ("status ok -> degraded at t=12.30 s (...)"), t relative
@@ -205,7 +209,7 @@ class HealthMonitor:
     LABEL = {"ScanRecord": "scan", "ImuRecord": "IMU", "OdomRecord": "odometry"}
 
     def __init__(self, degraded_std_m: float = 0.10, lost_std_m: float = 1.0, name: str = "",
-                 max_gap_s: dict[str, float] | None = None, gap_hold_s: float = 1.0) -> None:
+                 max_gap_s: dict[str, float] | None = None, gap_hold_s: float = 1.0, gap_factor: float = 4.0) -> None:
         self.degraded_std_m = degraded_std_m
         self.lost_std_m = lost_std_m
         self.name = name
@@ -216,6 +220,9 @@ class HealthMonitor:
         self._last: dict[str, int] = {}
         self._gap_until = -(2**62)
         self._gap_reason = ""
+        self.gap_factor = gap_factor
+        self._intervals: dict[str, deque] = {}
+        self._usual_ns: dict[str, float] = {}  # gap_factor x p90 of the recent intervals, per kind
 
     def note_record(self, record: Record) -> None:
         kind = type(record).__name__
@@ -223,7 +230,13 @@ class HealthMonitor:
         if self._t0 is None:
             self._t0 = stamp
         prev = self._last.get(kind)
-        if prev is not None and kind in self.max_gap_s and stamp - prev > self.max_gap_s[kind] * 1e9:
+        if prev is not None and stamp > prev:
+            recent = self._intervals.setdefault(kind, deque(maxlen=200))
+            recent.append(stamp - prev)
+            if len(recent) % 20 == 0 or kind not in self._usual_ns:
+                self._usual_ns[kind] = self.gap_factor * float(np.percentile(recent, 90))
+        if (prev is not None and kind in self.max_gap_s and stamp - prev > self.max_gap_s[kind] * 1e9
+                and stamp - prev > self._usual_ns.get(kind, 0.0)):
             self._gap_until = stamp + self.gap_hold_ns
             self._gap_reason = f"no {self.LABEL.get(kind, kind)} for {(stamp - prev) / 1e9:.1f} s"
         if prev is None or stamp > prev:
