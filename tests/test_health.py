@@ -44,3 +44,15 @@ def test_routine_pauses_of_a_bursty_recording_are_not_gaps_but_a_long_one_is():
     t += 4 * S
     m.note_record(_odom(t))
     assert _status_after(m, t) == "degraded"
+
+
+def test_gaps_are_matched_to_estimates_by_stamp_so_a_batch_method_is_judged_right():
+    """A batch method emits every estimate after the last record: only the estimates inside the
+    hold after a gap are degraded, not everything before the last gap."""
+    m = HealthMonitor()
+    stamps = [i * S // 10 for i in range(100)] + [20 * S + i * S // 10 for i in range(100)]  # a 10 s gap at 10 s
+    for t in stamps:
+        m.note_record(_odom(t))
+    status = [_status_after(m, t) for t in stamps]
+    assert status[:100] == ["ok"] * 100
+    assert status[100] == "degraded" and status[109] == "degraded" and status[111:] == ["ok"] * 89

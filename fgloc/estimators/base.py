@@ -218,8 +218,9 @@ class HealthMonitor:
         self.state = "ok"
         self._t0: int | None = None
         self._last: dict[str, int] = {}
-        self._gap_until = -(2**62)
-        self._gap_reason = ""
+        # input gaps: (end of the gap, end of its hold, reason), in stamp order; estimates are
+        # judged by their own stamp, so a batch method's estimates (all at the end) too
+        self._gaps: list[tuple[int, int, str]] = []
         self.gap_factor = gap_factor
         self._intervals: dict[str, deque] = {}
         self._usual_ns: dict[str, float] = {}  # gap_factor x p90 of the recent intervals, per kind
@@ -237,8 +238,7 @@ class HealthMonitor:
                 self._usual_ns[kind] = self.gap_factor * float(np.percentile(recent, 90))
         if (prev is not None and kind in self.max_gap_s and stamp - prev > self.max_gap_s[kind] * 1e9
                 and stamp - prev > self._usual_ns.get(kind, 0.0)):
-            self._gap_until = stamp + self.gap_hold_ns
-            self._gap_reason = f"no {self.LABEL.get(kind, kind)} for {(stamp - prev) / 1e9:.1f} s"
+            self._gaps.append((stamp, stamp + self.gap_hold_ns, f"no {self.LABEL.get(kind, kind)} for {(stamp - prev) / 1e9:.1f} s"))
         if prev is None or stamp > prev:
             self._last[kind] = stamp
 
@@ -261,8 +261,10 @@ class HealthMonitor:
                     level, why = "degraded", f"position std {std:.2f} m > {self.degraded_std_m:g} m"
             if STATUS_LEVELS.index(level) > STATUS_LEVELS.index(status):
                 status, reason = level, why
-        if status == "ok" and estimate.stamp_ns < self._gap_until:
-            status, reason = "degraded", self._gap_reason
+        if status == "ok" and self._gaps:
+            i = bisect.bisect_right(self._gaps, (estimate.stamp_ns, 2**63, "")) - 1
+            if i >= 0 and estimate.stamp_ns < self._gaps[i][1]:
+                status, reason = "degraded", self._gaps[i][2]
         return status, reason
 
     def update(self, estimate: Estimate) -> tuple[int, str, str]:
