@@ -73,7 +73,7 @@ class MatchConfig(_Section):
 class InitConfig(_Section):
     """The particle-filter initialiser (`--global`, re-armed after failing matches)."""
 
-    max_particles: int = 5000  # uniform spread over the free cells at the start / re-arm
+    max_particles: int = 15000  # uniform spread over the free cells at the start / re-arm (office kidnap seeds 0-9 within 15 s: 5000 -> 6/10, 15000 -> 8/10)
     min_particles: int = 300  # KLD lower bound
     pf_err: float = 0.01  # KLD error bound (nav2 kld_err)
     pf_z: float = 0.99  # KLD quantile (nav2 kld_z)
@@ -96,6 +96,7 @@ class InitConfig(_Section):
     confirm_offset_deg: float = 6.0  # yaw window (+-) of the correlative search seeding the confirming match
     probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
     probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
+    probation_max_s: float = 30.0  # the probation goes on while the matches fit worse than before the loss, at most this long
     degraded_after: int = 1  # consecutive failed matches (fitness, gate) before the status is degraded
     lost_after: int = 5  # consecutive failed matches before the status is lost
     rearm_after: int = 5  # consecutive failed matches (fitness or gate, local search included): re-arm the particle filter (kidnapping)

@@ -77,6 +77,8 @@ class MapGraph(Estimator):
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._local_field = None  # DistanceField of the local search (built at its first use)
         self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
+        self._probation_limit_ns = -1  # the probation ends by then whatever the matches say
+        self._probation_fit: list[float] = []  # fitness of the matches accepted on probation
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
         self._initialising = False
@@ -155,7 +157,7 @@ class MapGraph(Estimator):
             self._initialising = False
             self.stats["reacquisitions"] += 1
             self._handover = "reacquire"
-            self._probation_until_ns = scan.stamp_ns + int(self.cfg.init.probation_s * 1e9)
+            self._start_probation(scan.stamp_ns)
             self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
             return None  # the graph takes this scan
         if self._init.confident:
@@ -168,7 +170,7 @@ class MapGraph(Estimator):
                     self.stats["initialisations"] += 1
                     self._handover = "pf"
                     self.converged_stamps_ns.append(scan.stamp_ns)
-                    self._probation_until_ns = scan.stamp_ns + int(self.cfg.init.probation_s * 1e9)
+                    self._start_probation(scan.stamp_ns)
                     self._segment_prior = (res.pose, cov)
                     return None  # the graph takes this scan
         self._record(scan.stamp_ns, mean, False, "init", fitness)
@@ -179,6 +181,22 @@ class MapGraph(Estimator):
             self._held.append(est)
             return None
         return est
+
+    def _start_probation(self, stamp_ns: int) -> None:
+        c = self.cfg.init
+        self._probation_until_ns = stamp_ns + int(c.probation_s * 1e9)
+        self._probation_limit_ns = stamp_ns + int(max(c.probation_max_s, c.probation_s) * 1e9)
+        self._probation_fit: list[float] = []
+
+    def _probation_passed(self, stamp_ns: int) -> bool:
+        """At the end of the probation: the matches since the hand-over must fit about as well
+        as the confirmed ones before the loss (match.local_fitness_ratio x their median), else
+        the probation goes on (a symmetric room fits the wrong pose, but worse), at most until
+        init.probation_max_s after the hand-over."""
+        if stamp_ns >= self._probation_limit_ns or len(self._recent_fitness) < 10 or not self._probation_fit:
+            return True
+        need = self.cfg.match.local_fitness_ratio * float(np.median(self._recent_fitness))
+        return float(np.median(self._probation_fit[-20:])) >= need
 
     def _confirm(self, pts: np.ndarray, mean: np.ndarray):
         """The best scan-to-map match (highest fitness, not degenerate, within confirm_distance_m
@@ -331,8 +349,13 @@ class MapGraph(Estimator):
             return "lost", f"{self._lost} consecutive scan matches failed ({self._why})"
         if self._lost >= c.degraded_after:
             return "degraded", f"scan match rejected ({self._why})"
+        if stamp_ns >= self._probation_until_ns > 0:
+            if not self._probation_passed(stamp_ns):
+                self._probation_until_ns = stamp_ns + 1_000_000_000
+                return "degraded", "relocalised; the scan matches fit worse than before the loss"
+            self._probation_until_ns = -1
         if stamp_ns < self._probation_until_ns:
-            return "degraded", f"relocalised by the particle filter, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
+            return "degraded", f"relocalised, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
         return "ok", ""
 
     def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph, pred_cov: np.ndarray) -> gtsam.Pose2 | None:
@@ -362,6 +385,8 @@ class MapGraph(Estimator):
         chi2 = self._chi2(res, g, pred_cov)
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
+        else:
+            self._probation_fit.append(res.fitness)
         self._lost = 0
         self.stats["matches"] += 1
         self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
