@@ -73,6 +73,7 @@ class MapGraph(Estimator):
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
         self._last_stamp: int | None = None  # stamp of the last key
+        self._last_odom_prev: np.ndarray | None = None  # odom pose at the key before the last one
         self._fast = False  # the robot turns faster than match.fast_rotation_rad_s at this scan
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._local_field = None  # DistanceField of the local search (built at its first use)
@@ -193,10 +194,10 @@ class MapGraph(Estimator):
         as the confirmed ones before the loss (match.local_fitness_ratio x their median), else
         the probation goes on (a symmetric room fits the wrong pose, but worse), at most until
         init.probation_max_s after the hand-over."""
-        if stamp_ns >= self._probation_limit_ns or len(self._recent_fitness) < 10 or not self._probation_fit:
+        usual = self._usual_fitness()
+        if stamp_ns >= self._probation_limit_ns or usual is None or not self._probation_fit:
             return True
-        need = self.cfg.match.local_fitness_ratio * float(np.median(self._recent_fitness))
-        return float(np.median(self._probation_fit[-20:])) >= need
+        return float(np.median(self._probation_fit[-20:])) >= usual
 
     def _confirm(self, pts: np.ndarray, mean: np.ndarray):
         """The best scan-to-map match (highest fitness, not degenerate, within confirm_distance_m
@@ -219,20 +220,28 @@ class MapGraph(Estimator):
         e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
         return float(e @ np.linalg.solve(pred_cov + res.covariance, e))
 
-    def _judge(self, res, g: np.ndarray, pred_cov: np.ndarray) -> tuple[str, str, float] | None:
-        """None when the match may enter the graph, else (reason, why, gate chi2)."""
+    def _usual_fitness(self) -> float | None:
+        """match.local_fitness_ratio x the median fitness of the recent confirmed matches (None
+        before there are 10 of them): what "fits as well as usual" means."""
+        if len(self._recent_fitness) < 10:
+            return None
+        return self.cfg.match.local_fitness_ratio * float(np.median(self._recent_fitness))
+
+    def _judge(self, res, g: np.ndarray, pred_cov: np.ndarray) -> tuple[tuple[str, str] | None, float]:
+        """((reason, why) or None when the match may enter the graph, its gate chi2)."""
         m = self.cfg.match
         if res.fitness < m.min_fitness:
-            return "fitness", f"fitness {res.fitness:.2f} < {m.min_fitness:g}", float("nan")
+            return ("fitness", f"fitness {res.fitness:.2f} < {m.min_fitness:g}"), float("nan")
         if res.degenerate:
-            return "degenerate", "degenerate match", float("nan")
-        if m.gate_chi2 > 0:
-            chi2 = self._chi2(res, g, pred_cov)
+            return ("degenerate", "degenerate match"), float("nan")
+        chi2 = self._chi2(res, g, pred_cov)
+        if m.gate_chi2 > 0 and chi2 > m.gate_chi2:
             dist, dyaw = np.hypot(res.pose[0] - g[0], res.pose[1] - g[1]), abs(wrap_angle(res.pose[2] - g[2]))
-            as_good_as_usual = len(self._recent_fitness) >= 10 and res.fitness >= m.local_fitness_ratio * float(np.median(self._recent_fitness))
-            if chi2 > m.gate_chi2 and (dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg)) and not as_good_as_usual:
-                return "gate", f"match {dist:.2f} m / {np.degrees(dyaw):.1f} deg off the prediction", chi2
-        return None
+            if dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg):
+                usual = self._usual_fitness()
+                if usual is None or res.fitness < usual:  # a match as good as the recent ones passes
+                    return ("gate", f"match {dist:.2f} m / {np.degrees(dyaw):.1f} deg off the prediction"), chi2
+        return None, chi2
 
     def _local_search(self, pts: np.ndarray, g: np.ndarray, radius_m: float, radius_rad: float, step_m: float):
         """A correlative search in a window around `g` (+-radius_m, +-radius_rad), then a match
@@ -241,9 +250,10 @@ class MapGraph(Estimator):
         drifted out of the matcher's basin is found; a kidnapped one, whose best local fit is
         much poorer than usual, is not)."""
         m = self.cfg.match
-        if len(self._recent_fitness) < 10:
+        usual = self._usual_fitness()
+        if usual is None:
             return None
-        need = max(m.min_fitness, m.local_fitness_ratio * float(np.median(self._recent_fitness)))
+        need = max(m.min_fitness, usual)
         if self._local_field is None:
             from fgloc.maps.field import DistanceField
 
@@ -367,22 +377,21 @@ class MapGraph(Estimator):
             return None
         res = self.matcher.match(pts, g)
         m = self.cfg.match
-        failure = self._judge(res, g, pred_cov)
+        failure, chi2 = self._judge(res, g, pred_cov)
         if failure is not None and failure[0] != "degenerate" and self._lost >= 1 and m.local_search_m > 0:
             # the second failure in a row: search a window around the prediction before giving up
             alt = self._local_search(pts, g, *self._track_window(pred_cov), m.local_search_step_m)
             if alt is not None:
-                res, failure = alt, None
+                res, failure, chi2 = alt, None, self._chi2(alt, g, pred_cov)
                 self.stats["local_recoveries"] += 1
         if failure is not None:
-            reason, why, chi2 = failure
+            reason, why = failure
             self.stats[f"dropped_{reason}"] += 1
             if reason != "degenerate" and not self._fast:
                 self._lost += 1
                 self._why = why
             self._record(scan.stamp_ns, res.pose, False, reason, res.fitness, chi2)
             return None
-        chi2 = self._chi2(res, g, pred_cov)
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
         else:
