@@ -2,6 +2,8 @@
 defaults) on the map `fgloc map` built from the same log, scored with the relations metric.
 
     .venv/bin/python benchmarks/freiburg.py [LOG ...]   (default: aces mit-csail intel fr079)
+    FREIBURG_RUNS=fg-online .venv/bin/python benchmarks/freiburg.py   (a subset of the runs:
+    any of fg-online, fg-batch, mcl, comma-separated; default all three)
 
 Maps are read from /tmp/fgloc-maps/LOG.yaml (written by benchmarks/mapping.py; built here when
 missing). Every method starts at the map frame's origin pose: the odometry pose at the first scan
@@ -12,6 +14,7 @@ particle-filter re-arms) are printed beside its numbers.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -29,7 +32,8 @@ from fgloc.io.mapfile import read_map  # noqa: E402
 from fgloc.io.relations import read_relations  # noqa: E402
 from fgloc.types import interpolate_poses, planar_from_matrix  # noqa: E402
 
-RUNS = (("fg-online", "fg", "online"), ("fg-batch", "fg", "batch"), ("mcl", "mcl", None))
+RUNS = tuple(r for r in (("fg-online", "fg", "online"), ("fg-batch", "fg", "batch"), ("mcl", "mcl", None))
+             if r[0] in os.environ.get("FREIBURG_RUNS", "fg-online,fg-batch,mcl").split(","))
 
 
 def map_for(name: str) -> Path:

@@ -227,6 +227,9 @@ def test_suite_featureless_corridor(suite):
     assert err[early].max() < 0.10 and np.all(level[early] == "ok")
     # two parallel walls only: fg says so within 10 s of entering the stretch
     assert s["noticed"] and np.any(level[(t >= f["start_s"]) & (t <= f["start_s"] + 10.0)] != "ok")
+    # and keeps track: the walls fix heading and the offset across the corridor (partial factors),
+    # only the position along it is dead-reckoned (was 0.5 m off and 10 deg by 40 s, 3 m by 60 s)
+    assert err.max() < 0.15 and s["confident_wrong"] == 0
 
 
 def _errors(res, sim):

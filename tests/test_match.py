@@ -98,6 +98,12 @@ def test_long_corridor_is_degenerate():
     res = make_matcher("field", grid).match(scan_points_in_base(scan, LASER), truth + [0.05, 0.02, 0.01])
     assert res.degenerate
     assert res.eigenvalues[0] < 0.02 < res.eigenvalues[-1]
+    # the weak direction is along the corridor; the walls still fix the offset across it and the
+    # heading, and the covariance stays finite (an exactly axis-aligned corridor has a singular
+    # Hessian: the factor graph enters such a match as a partial factor)
+    assert abs(res.weak_direction[0]) > 0.99
+    assert abs(res.pose[1] - truth[1]) < 0.01 and abs(res.pose[2] - truth[2]) < np.radians(0.5)
+    assert np.all(np.isfinite(res.covariance)) and np.sqrt(res.covariance[1, 1]) < 0.05
 
 
 def test_beam_inflation_is_one_for_white_residuals_and_grows_with_correlation():

@@ -25,6 +25,7 @@ class MatchResult:
     degenerate: bool  # the Hessian is weak in some direction (long corridor)
     eigenvalues: np.ndarray  # 3, of the per-point information (Hessian / inliers), ascending
     iterations: int
+    weak_direction: np.ndarray | None = None  # 3, unit eigenvector of the smallest eigenvalue (x, y, yaw)
 
     @property
     def usable(self) -> bool:

@@ -11,7 +11,10 @@ across), times n / n_eff from the lag-1 autocorrelation of the residuals along t
 (neighbouring beams share map-discretisation errors), times `covariance_scale`, plus an optional
 floor; fitness is the share of inliers; the match
 is degenerate when the smallest eigenvalue of the per-point information is below
-`min_eigenvalue` (a long featureless corridor leaves the along-corridor direction weak).
+`min_eigenvalue` (a long featureless corridor leaves the along-corridor direction weak); its
+eigenvector is returned as `weak_direction`, and the covariance of a degenerate match is computed
+as if that direction had `min_eigenvalue` of information per point (users such as the factor
+graph's partial factor replace it there).
 """
 
 from __future__ import annotations
@@ -150,7 +153,12 @@ def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covarianc
         return MatchResult(np.asarray(pose, float), np.eye(3) * 1e6, n_in / max(n_points, 1), n_in, np.inf, True, np.zeros(3), iterations)
     var = float(np.sum(w[inl] * d[inl] ** 2) / max(n_in - 3, 1))
     var = max(var, min_sigma_m**2)
-    eig = np.linalg.eigvalsh(H / n_in)
+    eig, V = np.linalg.eigh(H / n_in)
+    degenerate = bool(eig[0] < min_eigenvalue)
+    if degenerate:
+        # the weak direction gets min_eigenvalue per point (an exactly axis-aligned corridor
+        # has none: H is singular); its covariance there means nothing (MatchResult.degenerate)
+        H = H + n_in * (min_eigenvalue - eig[0]) * np.outer(V[:, 0], V[:, 0])
     try:
         Hi = np.linalg.inv(H)
         if sandwich:
@@ -174,9 +182,10 @@ def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covarianc
         fitness=n_in / n_points,
         inliers=n_in,
         rmse_m=float(np.sqrt(np.mean(d[inl] ** 2))),
-        degenerate=bool(eig[0] < min_eigenvalue),
+        degenerate=degenerate,
         eigenvalues=eig,
         iterations=iterations,
+        weak_direction=V[:, 0],
     )
 
 

@@ -40,7 +40,14 @@ class MatchConfig(_Section):
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped
-    min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate (dropped)
+    min_eigenvalue: float = 0.02  # per-point information below which a match is degenerate
+    # a degenerate match (a featureless corridor: two parallel walls) enters the graph as a
+    # partial factor: its correction along the weak eigenvector is removed and that direction
+    # gets sigma partial_weak_sigma (the walls still fix heading and the across-corridor offset);
+    # 0 drops degenerate matches. After degenerate_degraded_after degenerate matches in a row
+    # the status is degraded (the along-corridor position is dead-reckoned)
+    partial_weak_sigma: float = 10.0
+    degenerate_degraded_after: int = 10
     robust_k: float = 1.345  # Huber kernel of the scan-to-map factor (whitened units)
     # innovation gate: a match is rejected when its pose disagrees with the prediction (last
     # estimate + odometry) beyond gate_chi2 (Mahalanobis^2, 3 dof, prediction + match covariance)

@@ -67,13 +67,14 @@ class MapGraph(Estimator):
         self._last_est: gtsam.Pose2 | None = None
         self._stamps: list[int] = []  # stamp of each key (batch)
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
-                      "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
+                      "partial": 0, "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
         self._dr: tuple[gtsam.Pose2, np.ndarray] | None = None  # (graph pose, odometry) at the last re-arm
         self._handover = ""  # how the graph was last started: "pf" (particle filter) or "reacquire"
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
         self._last_stamp: int | None = None  # stamp of the last key
         self._last_odom_prev: np.ndarray | None = None  # odom pose at the key before the last one
+        self._degenerate_run = 0  # consecutive degenerate matches (a featureless corridor)
         self._fast = False  # the robot turns faster than match.fast_rotation_rad_s at this scan
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._local_field = None  # DistanceField of the local search (built at its first use)
@@ -243,6 +244,30 @@ class MapGraph(Estimator):
                     return ("gate", f"match {dist:.2f} m / {np.degrees(dyaw):.1f} deg off the prediction"), chi2
         return None, chi2
 
+    def _partial(self, res, g: np.ndarray, pred_cov: np.ndarray):
+        """A degenerate match reduced to the directions it constrains: (pose, covariance,
+        gate chi2), or None when it fails the gate there. The weak direction is the matcher's (else
+        the covariance's largest eigenvector; along a corridor); the match's correction along it is removed (the
+        prediction's value is kept) and its sigma there set to match.partial_weak_sigma."""
+        m = self.cfg.match
+        if res.fitness < m.min_fitness:
+            return None
+        if res.weak_direction is not None:
+            v = np.asarray(res.weak_direction, dtype=float)
+        else:
+            v = np.linalg.eigh(res.covariance)[1][:, -1]
+        P = np.eye(3) - np.outer(v, v)
+        e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
+        e = P @ e
+        S = P @ (pred_cov + res.covariance) @ P
+        chi2 = float(e @ np.linalg.pinv(S, hermitian=True) @ e)
+        if m.gate_chi2 > 0 and chi2 > m.gate_chi2:
+            dist, dyaw = np.hypot(e[0], e[1]), abs(e[2])
+            if dist > m.gate_min_m or dyaw > np.radians(m.gate_min_deg):
+                return None
+        cov = P @ res.covariance @ P + m.partial_weak_sigma**2 * np.outer(v, v)
+        return g + e, 0.5 * (cov + cov.T), chi2
+
     def _local_search(self, pts: np.ndarray, g: np.ndarray, radius_m: float, radius_rad: float, step_m: float):
         """A correlative search in a window around `g` (+-radius_m, +-radius_rad), then a match
         from its best seeds: accepted when not degenerate and its fitness reaches
@@ -359,6 +384,8 @@ class MapGraph(Estimator):
             return "lost", f"{self._lost} consecutive scan matches failed ({self._why})"
         if self._lost >= c.degraded_after:
             return "degraded", f"scan match rejected ({self._why})"
+        if self._degenerate_run >= self.cfg.match.degenerate_degraded_after > 0:
+            return "degraded", f"{self._degenerate_run} degenerate scan matches in a row: the position along the weak direction is dead-reckoned"
         if stamp_ns >= self._probation_until_ns > 0:
             if not self._probation_passed(stamp_ns):
                 self._probation_until_ns = stamp_ns + 1_000_000_000
@@ -384,6 +411,19 @@ class MapGraph(Estimator):
             if alt is not None:
                 res, failure, chi2 = alt, None, self._chi2(alt, g, pred_cov)
                 self.stats["local_recoveries"] += 1
+        if failure is not None and failure[0] == "degenerate" and m.partial_weak_sigma > 0:
+            partial = self._partial(res, g, pred_cov)
+            if partial is not None:
+                pose, cov, chi2 = partial
+                self._degenerate_run += 1
+                self.stats["partial"] += 1
+                self._record(scan.stamp_ns, pose, True, "partial", res.fitness, chi2)
+                graph.add(scan_to_map_factor(X(k), pose, cov, m.robust_k))
+                return gtsam.Pose2(*map(float, pose))
+        if failure is None or failure[0] != "degenerate":
+            self._degenerate_run = 0
+        else:
+            self._degenerate_run += 1
         if failure is not None:
             reason, why = failure
             self.stats[f"dropped_{reason}"] += 1
