@@ -4,6 +4,9 @@ Prints markdown tables and writes them to benchmarks/results.md (the table the R
 
     .venv/bin/python benchmarks/run.py [--quick] [--seeds 1000-1004] [--methods odom,ekf,mcl,fg-online,fg-batch]
 
+`--methods` also takes mcl-gates0.1: the MCL with configs/nav2_amcl_gates_0.1.yaml (nav2's
+defaults, filter updates after 0.1 m / 0.1 rad instead of 0.25 m / 0.2 rad).
+
 Seeds 1000-1099 are the reserved benchmark seeds: nothing is tuned on them. Every method gets
 the start pose from the simulator's truth.json (`start_pose_map`), as `make demo` does, and is
 scored in the map frame against the ground truth. Per method: ATE RMSE, strict (0.05 m, 2 deg)
@@ -25,6 +28,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 ROUTES = ("straight", "curve", "loop")  # the localization routes (calib-* and static are for calibration)
 METHODS = "odom,ekf,mcl,fg-online,fg-batch"
+# labels beyond `method[-mode]`: a method with a parameter file of the repository
+CONFIGURED = {"mcl-gates0.1": ("mcl", None, REPO / "configs" / "nav2_amcl_gates_0.1.yaml")}
 
 
 def seeds_of(text: str) -> list[int]:
@@ -47,14 +52,15 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], tmp: Pat
     grid = read_map(sim.map_yaml)
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
     rows = []
-    modules = {label: api.parse_method_label(label) for label in methods}
-    require = sorted({k for name, _ in modules.values() for k in method_module(name).REQUIRES})
+    modules = {label: CONFIGURED[label] if label in CONFIGURED else (*api.parse_method_label(label), None) for label in methods}
+    require = sorted({k for name, _, _ in modules.values() for k in method_module(name).REQUIRES})
     sensor_log = api.load_sensor_log(sim.bag, require=require)
-    for label, (name, mode) in modules.items():
+    for label, (name, mode, config) in modules.items():
         uses_map = method_module(name).MAP != "none"
         options = MethodOptions(initial_pose=start, grid=grid if uses_map else None,
                                 map_path=sim.map_yaml if uses_map else None, mode=mode)
-        result = api.localize(sensor_log, name, options=options)
+        cfg = method_module(name).load_config(config) if config is not None else None
+        result = api.localize(sensor_log, name, config=cfg, options=options)
         ev = evaluate_trajectory(sim.groundtruth, result.trajectory)
         timing = api.timing_document(result.run)
         own = timing.get("method", {})
@@ -104,7 +110,7 @@ def tables(rows: list[dict], methods: list[str]) -> str:
         out += ["Batch methods solve once at the end of the run: their time per update covers only building the "
                 "graph (and the scan matching); the solve is in the whole-run time, hence in the real-time factor.", ""]
     fg = [m for m in methods if m.startswith("fg")]
-    baselines = [m for m in ("mcl", "ekf") if m in methods]
+    baselines = [m for m in ("mcl", "mcl-gates0.1", "ekf") if m in methods]
     if fg and baselines:
         out += ["### The factor graph against the baselines (all scenarios)", "",
                 "ATE ratio: the baseline's ATE RMSE / fg's (> 1: fg is more accurate), from the means over all runs and "

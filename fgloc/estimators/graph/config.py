@@ -101,6 +101,28 @@ class InitConfig(_Section):
     confirm_fitness: float = 0.6  # the confirming scan-to-map match's inlier share (0.8 refused right poses in a room with far walls: office kidnap seeds 0-9)
     confirm_distance_m: float = 0.6  # the confirming match may move the PF mean at most this far (the correlative search window, +-)
     confirm_offset_deg: float = 6.0  # yaw window (+-) of the correlative search seeding the confirming match
+    # after a re-arm, the best matches around the filter's `hypotheses` heaviest clusters are
+    # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
+    # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
+    # log of every check: the setting with no wrong hand-over and the most early right ones
+    hypotheses: int = 5
+    hypothesis_fitness_ratio: float = 0.9  # x the median fitness of the confirmed matches before the loss
+    hypothesis_margin: float = 0.05  # no other hypothesis (> 0.5 m / 10 deg away) fits within this of the best
+    hypothesis_min_weight: float = 0.1  # the winner's cluster holds this share of the filter's weight
+    hypothesis_max_std_m: float = 1.0  # and is this compact (the uniform spread is one huge cluster)
+    hypothesis_hold_s: float = 1.0  # the same pose, carried by odometry, wins every check for this long (a reacquisition too)
+    hypothesis_search_m: float = 1.5  # each cluster's match is seeded by a correlative search this wide (+-; cluster means sit up to ~1 m off)
+    respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
+    respread_updates: int = 40  # ... once it has run this many updates
+    # poses other than the handed-over one that fitted as well at a hypothesis check are tracked
+    # (matched at every scan) through the probation: while one still fits within
+    # ambiguity_margin of the handed-over pose, the probation goes on ("ambiguous", degraded);
+    # one that fits switch_margin better takes over (MapGraph._switch)
+    ambiguity_poses: int = 4
+    ambiguity_margin: float = 0.03
+    probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
+    probe_s: float = 2.0  # ... every this many seconds
+    switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over
     probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
     probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
     probation_max_s: float = 30.0  # the probation goes on while the matches fit worse than before the loss, at most this long

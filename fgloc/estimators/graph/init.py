@@ -5,6 +5,7 @@ matches keep failing): the MCL pieces (fgloc.estimators.particles) over the map'
     init.update(scan, odom_xyyaw)      # motion from odometry, likelihood field, KLD resampling
     init.estimate(odom_xyyaw)          # (x, y, yaw), 3 x 3 covariance: the heaviest cluster
     init.confident                     # unimodal (cluster weight) and tight (std x, y, yaw)
+    init.clusters(5, 0.02)             # the heaviest clusters' means: hypotheses for the graph
 
 Until confident, the estimate's covariance is the whole particle set's (large while the set is
 spread or multimodal). The graph confirms the hand-over with a scan-to-map match (MapGraph).
@@ -99,6 +100,22 @@ class GlobalInitializer:
         e[:, 2] = wrap_angle(e[:, 2])
         cov = (e * w[:, None]).T @ e
         return mean, cov, float(st.cluster_weights[b] / st.cluster_weights.sum())
+
+    def clusters(self, count: int, min_weight: float) -> list[tuple[np.ndarray, float, float]]:
+        """(mean, share of the weight, position std in m: the larger axis) of the `count`
+        heaviest clusters holding at least min_weight of it, heaviest first (the hypotheses a
+        scan match can tell apart)."""
+        st = self.stats
+        share = st.cluster_weights / st.cluster_weights.sum()
+        out = []
+        for i in np.argsort(share)[::-1][:count]:
+            if share[i] < min_weight:
+                break
+            m = st.labels == i
+            xy = self.particles[m, :2]
+            cov = np.cov(xy.T, aweights=self.weights[m]) if m.sum() > 1 else np.zeros((2, 2))
+            out.append((st.cluster_means[i].copy(), float(share[i]), float(np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0)))))
+        return out
 
     @property
     def confident(self) -> bool:

@@ -42,6 +42,17 @@ def make_smoother(kind: str, lag_s: float):
     raise ValueError(f"unknown smoother {kind!r}")
 
 
+def _held(last: tuple | None, pose: np.ndarray, odom_T: np.ndarray, stamp_ns: int) -> tuple:
+    """(pose, odometry, since): `since` is carried over from `last` when `pose` is last's pose
+    carried on by the odometry (within 0.3 m / 5 deg), else it is `stamp_ns`."""
+    since = stamp_ns
+    if last is not None:
+        p = gtsam.Pose2(*map(float, last[0])).compose(pose2_from_matrix(np.linalg.inv(last[1]) @ odom_T))
+        if np.hypot(p.x() - pose[0], p.y() - pose[1]) <= 0.3 and abs(wrap_angle(p.theta() - pose[2])) <= np.radians(5.0):
+            since = last[2]
+    return (np.asarray(pose, float), odom_T, since)
+
+
 class MapGraph(Estimator):
     """Map-based factor graph behind the streaming API (module docstring). `initial_pose`
     (x, y, yaw) starts the graph there; `global_start` (or no initial pose) starts the particle
@@ -67,7 +78,7 @@ class MapGraph(Estimator):
         self._last_est: gtsam.Pose2 | None = None
         self._stamps: list[int] = []  # stamp of each key (batch)
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
-                      "partial": 0, "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
+                      "partial": 0, "hypotheses": 0, "switches": 0, "respreads": 0, "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
         self._dr: tuple[gtsam.Pose2, np.ndarray] | None = None  # (graph pose, odometry) at the last re-arm
         self._handover = ""  # how the graph was last started: "pf" (particle filter) or "reacquire"
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
@@ -83,6 +94,7 @@ class MapGraph(Estimator):
         self._probation_fit: list[float] = []  # fitness of the matches accepted on probation
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
+        self._alts: list[dict] = []
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
         self._segment_prior: tuple[np.ndarray, np.ndarray] | None = None  # (x y yaw, 3 x 3) starting the next key
@@ -103,6 +115,10 @@ class MapGraph(Estimator):
         else:
             self._init.reset()
         self._initialising = True
+        self._hypothesis = None  # (pose, odometry, stamp it first won) of the hypothesis that won the last check
+        self._reacquired = None  # the same for the reacquisition
+        self._poor_since = None  # since when no hypothesis fits (_respread)
+        self._alts: list[dict] = []  # other poses that fit well since the re-arm, tracked by matching (ambiguity)
         self._lost = 0
 
     def uses(self, record: Record) -> bool:
@@ -151,14 +167,30 @@ class MapGraph(Estimator):
         """One particle-filter step; hand over to the graph once confident and confirmed."""
         odom = planar_from_matrix(odom_T)
         ext = self._laser(scan)
-        self._init.update(scan, odom, ext)
+        updated = self._init.update(scan, odom, ext)
         mean, cov = self._init.estimate(odom)
         fitness = float("nan")
         res = self._reacquire(scan, odom_T, ext)
+        # the same pose (carried by odometry) must be found for init.hypothesis_hold_s: a
+        # kidnapped robot's old room can fit one scan (office kidnap, varied seed 4: reacquired
+        # 4.4 m off, found out 9 s later)
+        self._reacquired = None if res is None else _held(self._reacquired, res.pose, odom_T, scan.stamp_ns)
+        if res is not None and (scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.hypothesis_hold_s:
+            res = None
         if res is not None:
             self._initialising = False
             self.stats["reacquisitions"] += 1
             self._handover = "reacquire"
+            self._start_probation(scan.stamp_ns)
+            self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+            return None  # the graph takes this scan
+        res = self._hypotheses(scan, odom_T, ext) if updated else None
+        if res is not None:
+            self._initialising = False
+            self.stats["initialisations"] += 1
+            self.stats["hypotheses"] += 1
+            self._handover = "pf"
+            self.converged_stamps_ns.append(scan.stamp_ns)
             self._start_probation(scan.stamp_ns)
             self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
             return None  # the graph takes this scan
@@ -184,11 +216,162 @@ class MapGraph(Estimator):
             return None
         return est
 
+    def _hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray):
+        """Before the particle filter is confident, after a re-arm: the best match seeded
+        around each of its heaviest clusters (init.hypotheses clusters holding at least 2 % of
+        the weight each; correlative search +-init.hypothesis_search_m). The best is handed
+        over when it fits init.hypothesis_fitness_ratio x the median before the loss, no other
+        hypothesis comes within init.hypothesis_margin of it, its cluster holds at least
+        init.hypothesis_min_weight of the weight with a position std below
+        init.hypothesis_max_std_m, and the same pose (carried by odometry) has won every filter
+        update for init.hypothesis_hold_s. A scan match tells the clusters apart far sooner
+        than the filter's own likelihood (office kidnap seed 9: the right cluster, 0.6 m off
+        the truth, matched at 0.92 1.6 s after the set-down, the others at most 0.78; the
+        filter then converged on a room 7 m away). None while that does not hold, and with no
+        fitness from before the loss (the global start waits for the filter)."""
+        c = self.cfg.init
+        median = self._median_fitness()
+        last, self._hypothesis = self._hypothesis, None
+        if c.hypotheses <= 0 or median is None or self._init.updates < c.min_updates:
+            return None
+        clusters = self._init.clusters(c.hypotheses, 0.02)
+        pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
+        if not clusters or len(pts) < 20:
+            return None
+        found = [(r, w, sd) for r, w, sd in ((self._confirm(pts, mean, c.hypothesis_search_m, 0.15), w, sd) for mean, w, sd in clusters)
+                 if r is not None]
+        if not found:
+            return None
+        self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= max(c.confirm_fitness, c.hypothesis_fitness_ratio * median)], odom_T)
+        best, weight, sd = max(found, key=lambda f: f[0].fitness)
+        self._respread(best.fitness, scan.stamp_ns)
+        if best.fitness < max(c.confirm_fitness, c.hypothesis_fitness_ratio * median) or weight < c.hypothesis_min_weight or sd > c.hypothesis_max_std_m:
+            return None
+        for r, _, _ in found:
+            apart = np.hypot(*(r.pose[:2] - best.pose[:2])) > 0.5 or abs(wrap_angle(r.pose[2] - best.pose[2])) > np.radians(10.0)
+            if apart and r.fitness > best.fitness - c.hypothesis_margin:
+                return None
+        self._hypothesis = _held(last, best.pose, odom_T, scan.stamp_ns)
+        return best if (scan.stamp_ns - self._hypothesis[2]) * 1e-9 >= c.hypothesis_hold_s else None
+
+    def _respread(self, fitness: float, stamp_ns: int) -> None:
+        """The filter lost the truth (its clusters all fit worse than init.confirm_fitness for
+        init.respread_s, after init.respread_updates updates): spread it over the map again
+        (office kidnap, varied seed 16: the right cluster died out at 4 s, the rest fitted
+        0.4-0.6 from 17 s on and the filter converged there)."""
+        c = self.cfg.init
+        if fitness >= c.confirm_fitness or c.respread_s <= 0 or self._init.updates < c.respread_updates:
+            self._poor_since = None
+            return
+        if self._poor_since is None:
+            self._poor_since = stamp_ns
+        elif (stamp_ns - self._poor_since) * 1e-9 >= c.respread_s:
+            log.info("fg: no cluster of the particle filter fits (best %.2f) for %.0f s: spreading it again", fitness, c.respread_s)
+            self._init.reset()
+            self.stats["respreads"] += 1
+            self._poor_since = None
+
+    def _note_alternatives(self, poses: list[np.ndarray], odom_T: np.ndarray) -> None:
+        """Add poses that fit well to the tracked alternatives (init.ambiguity_poses at most;
+        one within 0.5 m / 10 deg of a tracked one replaces it)."""
+        for pose in poses:
+            for alt in self._alts:
+                if np.hypot(*(alt["pose"][:2] - pose[:2])) <= 0.5 and abs(wrap_angle(alt["pose"][2] - pose[2])) <= np.radians(10.0):
+                    alt.update(pose=np.asarray(pose, float), odom=odom_T)
+                    break
+            else:
+                self._alts.append({"pose": np.asarray(pose, float), "odom": odom_T, "fits": deque(maxlen=20), "misses": 0})
+        if len(self._alts) > self.cfg.init.ambiguity_poses:  # keep the best fitting (new ones have no fits yet)
+            self._alts.sort(key=lambda a: float(np.median(a["fits"])) if a["fits"] else 1.0, reverse=True)
+            del self._alts[self.cfg.init.ambiguity_poses:]
+
+    def _probe(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray) -> None:
+        """On probation, every init.probe_s: a correlative search +-init.probe_m around the
+        current pose; poses > 0.5 m away whose match fits at least as well as the probation's
+        matches become tracked alternatives (_switch, _ambiguous). A wrong hand-over next to
+        the right pose is found so (apartment kidnap, varied seed 3: 2.5 m off, fitting 0.7
+        while the truth fitted 0.95)."""
+        c = self.cfg.init
+        if c.probe_m <= 0 or len(self._probation_fit) < 5 or scan.stamp_ns < self._next_probe_ns:
+            return
+        self._next_probe_ns = scan.stamp_ns + int(c.probe_s * 1e9)
+        pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
+        if len(pts) < 20:
+            return
+        mine = float(np.median(self._probation_fit[-20:]))
+        seeds = correlative_search(self._init.field, pts, current, radius_m=c.probe_m, step_m=0.2,
+                                   radius_rad=np.radians(10.0), step_rad=np.radians(2.0), top=5)
+        poses = []
+        for seed in seeds:
+            if np.hypot(*(seed[:2] - current[:2])) <= 0.5:
+                continue
+            res = self.matcher.match(pts, seed)
+            if not res.degenerate and res.fitness >= mine and np.hypot(*(res.pose[:2] - current[:2])) > 0.5:
+                poses.append(res.pose)
+        self._note_alternatives(poses, odom_T)
+
+    def _track_alternatives(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray | None) -> None:
+        """Carry every tracked alternative by odometry and match it to this scan (it follows
+        its match while that fits); drop it after five failed matches in a row, or once it is
+        within 0.5 m / 10 deg of the `current` pose (the same hypothesis)."""
+        if not self._alts:
+            return
+        pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
+        if len(pts) < 20:
+            return
+        keep = []
+        for alt in self._alts:
+            p = gtsam.Pose2(*map(float, alt["pose"])).compose(pose2_from_matrix(np.linalg.inv(alt["odom"]) @ odom_T))
+            guess = np.array([p.x(), p.y(), p.theta()])
+            res = self.matcher.match(pts, guess)
+            ok = res.fitness >= self.cfg.match.min_fitness
+            alt.update(pose=res.pose if ok else guess, odom=odom_T, misses=0 if ok else alt["misses"] + 1)
+            alt["fits"].append(res.fitness)
+            same = current is not None and np.hypot(*(alt["pose"][:2] - current[:2])) <= 0.5 and abs(wrap_angle(alt["pose"][2] - current[2])) <= np.radians(10.0)
+            if alt["misses"] < 5 and not same:
+                keep.append(alt)
+        self._alts = keep
+
+    def _switch(self, scan: ScanRecord, current: np.ndarray) -> None:
+        """On probation: a tracked alternative whose recent matches fit init.switch_margin
+        better than the probation's takes over (the graph restarts there, on probation again;
+        the pose left is tracked as an alternative in its turn)."""
+        if len(self._probation_fit) < 10:
+            return
+        mine = float(np.median(self._probation_fit[-20:]))
+        best = max((a for a in self._alts if len(a["fits"]) >= 10), key=lambda a: float(np.median(a["fits"])), default=None)
+        if best is None or float(np.median(best["fits"])) < mine + self.cfg.init.switch_margin:
+            return
+        log.info("fg: a pose %.1f m away fits better (%.2f against %.2f): the graph moves there",
+                 np.hypot(*(best["pose"][:2] - current[:2])), float(np.median(best["fits"])), mine)
+        self._alts = [a for a in self._alts if a is not best]
+        self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(self._probation_fit[-20:], maxlen=20), "misses": 0})
+        self.stats["switches"] += 1
+        self._segment_prior = (best["pose"], np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+        self._start_probation(scan.stamp_ns)
+        self._probation_fit.extend(best["fits"])
+
+    def _ambiguous(self) -> str:
+        """Why the pose is ambiguous ("" if not): a tracked alternative whose recent matches
+        fit within init.ambiguity_margin of the probation's (a symmetric building)."""
+        if not self._probation_fit or self._last_est is None:
+            return ""
+        mine = float(np.median(self._probation_fit[-20:]))
+        for alt in self._alts:
+            if len(alt["fits"]) >= 10:
+                theirs = float(np.median(alt["fits"]))
+                if theirs >= mine - self.cfg.init.ambiguity_margin:
+                    d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
+                    return f"ambiguous: a pose {d:.1f} m away fits as well ({theirs:.2f} against {mine:.2f})"
+        return ""
+
     def _start_probation(self, stamp_ns: int) -> None:
         c = self.cfg.init
         self._probation_until_ns = stamp_ns + int(c.probation_s * 1e9)
         self._probation_limit_ns = stamp_ns + int(max(c.probation_max_s, c.probation_s) * 1e9)
         self._probation_fit: list[float] = []
+        self._probation_why = ""  # why the probation goes on past probation_s
+        self._next_probe_ns = -1  # the next _probe
 
     def _probation_passed(self, stamp_ns: int) -> bool:
         """At the end of the probation: the matches since the hand-over must fit about as well
@@ -200,18 +383,19 @@ class MapGraph(Estimator):
             return True
         return float(np.median(self._probation_fit[-20:])) >= usual
 
-    def _confirm(self, pts: np.ndarray, mean: np.ndarray):
-        """The best scan-to-map match (highest fitness, not degenerate, within confirm_distance_m
-        of the particle filter's mean), started from the mean and from the best poses of a
-        correlative search around it: the cluster mean can sit a few decimetres off, outside
-        the matcher's basin (max_distance_m)."""
+    def _confirm(self, pts: np.ndarray, mean: np.ndarray, radius_m: float | None = None, step_m: float = 0.1):
+        """The best scan-to-map match (highest fitness, not degenerate, within radius_m, default
+        confirm_distance_m, of the particle filter's mean), started from the mean and from the
+        best poses of a correlative search around it: the cluster mean can sit a few decimetres
+        off, outside the matcher's basin (max_distance_m)."""
         c = self.cfg.init
-        seeds = [mean] + correlative_search(self._init.field, pts, mean, radius_m=c.confirm_distance_m, step_m=0.1,
+        radius = c.confirm_distance_m if radius_m is None else radius_m
+        seeds = [mean] + correlative_search(self._init.field, pts, mean, radius_m=radius, step_m=step_m,
                                             radius_rad=np.radians(c.confirm_offset_deg), step_rad=np.radians(2.0))
         best = None
         for seed in seeds:
             res = self.matcher.match(pts, seed)
-            if res.degenerate or np.hypot(*(res.pose[:2] - mean[:2])) > c.confirm_distance_m:
+            if res.degenerate or np.hypot(*(res.pose[:2] - mean[:2])) > radius:
                 continue
             if best is None or res.fitness > best.fitness:
                 best = res
@@ -224,9 +408,14 @@ class MapGraph(Estimator):
     def _usual_fitness(self) -> float | None:
         """match.local_fitness_ratio x the median fitness of the recent confirmed matches (None
         before there are 10 of them): what "fits as well as usual" means."""
+        median = self._median_fitness()
+        return None if median is None else self.cfg.match.local_fitness_ratio * median
+
+    def _median_fitness(self) -> float | None:
+        """The median fitness of the recent confirmed matches (None before there are 10)."""
         if len(self._recent_fitness) < 10:
             return None
-        return self.cfg.match.local_fitness_ratio * float(np.median(self._recent_fitness))
+        return float(np.median(self._recent_fitness))
 
     def _judge(self, res, g: np.ndarray, pred_cov: np.ndarray) -> tuple[tuple[str, str] | None, float]:
         """((reason, why) or None when the match may enter the graph, its gate chi2)."""
@@ -316,6 +505,14 @@ class MapGraph(Estimator):
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
+        if self._alts:
+            current = None if self._initialising or self._last_est is None else np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
+            self._track_alternatives(scan, odom_T, current)
+        if not self._initialising and self._last_est is not None and scan.stamp_ns < self._probation_until_ns:
+            current = np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
+            self._probe(scan, odom_T, current)
+            if self._alts:
+                self._switch(scan, current)
         if self._initialising:
             est = self._initialise(scan, odom_T)
             if self._initialising or est is not None:
@@ -387,12 +584,19 @@ class MapGraph(Estimator):
         if self._degenerate_run >= self.cfg.match.degenerate_degraded_after > 0:
             return "degraded", f"{self._degenerate_run} degenerate scan matches in a row: the position along the weak direction is dead-reckoned"
         if stamp_ns >= self._probation_until_ns > 0:
-            if not self._probation_passed(stamp_ns):
+            ambiguous = self._ambiguous()
+            self._probation_why = ""
+            if ambiguous:
+                self._probation_why = f"relocalised; {ambiguous}"
+            elif not self._probation_passed(stamp_ns):
+                self._probation_why = "relocalised; the scan matches fit worse than before the loss"
+            if self._probation_why:
                 self._probation_until_ns = stamp_ns + 1_000_000_000
-                return "degraded", "relocalised; the scan matches fit worse than before the loss"
+                return "degraded", self._probation_why
             self._probation_until_ns = -1
+            self._alts = []
         if stamp_ns < self._probation_until_ns:
-            return "degraded", f"relocalised, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
+            return "degraded", self._probation_why or f"relocalised, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
         return "ok", ""
 
     def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph, pred_cov: np.ndarray) -> gtsam.Pose2 | None:
