@@ -29,7 +29,10 @@ where both corridor mouths are beyond the lidar's 12 m.
 
 Kidnapping trials (--kidnap-seeds): fg with the known start, kidnapped at 40 s, the robot set
 down >= 3 m away (A's own later records, fgloc.sim.faults.kidnap), 30 s kept after: the share
-of trials recovered within 15 s.
+of trials recovered within 15 s. These trials of the office loop all land at about the same
+place; --kidnap-varied draws the kidnap and set-down moments per seed instead
+(fgloc.sim.faults.kidnap_trial_run: other rooms, earlier or later parts of the run), and
+--kidnap-worlds office,apartment,warehouse runs them in several worlds.
 """
 
 from __future__ import annotations
@@ -108,15 +111,15 @@ def _f(v, fmt=".3f"):
 
 
 def kidnap_trial(args: tuple) -> dict:
-    world, route, seed, label, fg_set = args
+    world, route, seed, label, fg_set, varied = args
     FG_SET.update(fg_set)
     logging.disable(logging.WARNING)
     from fgloc.sim import simulate_records
-    from fgloc.sim.faults import kidnap
+    from fgloc.sim.faults import kidnap, kidnap_trial_run
     from fgloc.sim.world import get_world, world_map
 
     base = simulate_records(world=world, route=route, seed=seed)
-    sim = kidnap(base, 40.0, keep_s=30.0)
+    sim = kidnap_trial_run(base, seed) if varied else kidnap(base, 40.0, keep_s=30.0)
     s = score(run_method(sim, label, world_map(get_world(world))), sim)
     s.update(seed=seed, method=label, jump_m=sim.truth["faults"][-1]["jump_m"])
     return s
@@ -130,6 +133,9 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default="odom,ekf,mcl,fg")
     ap.add_argument("--kidnap-seeds", default="0-9")
     ap.add_argument("--kidnap-methods", default="fg")
+    ap.add_argument("--kidnap-varied", action="store_true",
+                    help="randomised trials (fgloc.sim.faults.kidnap_trial_run): kidnap and set-down moments drawn per seed")
+    ap.add_argument("--kidnap-worlds", default=None, help="comma-separated worlds for the kidnapping trials (default --world)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-table", action="store_true")
     ap.add_argument("--bags", type=Path, help="also write each faulted run as DIR/<fault>/bag + groundtruth.tum + map.yaml")
@@ -184,26 +190,31 @@ def main(argv=None) -> int:
     if a.kidnap_seeds:
         lo, _, hi = a.kidnap_seeds.partition("-")
         seeds = list(range(int(lo), int(hi or lo) + 1))
-        jobs = [(a.world, a.route, s, m, dict(FG_SET)) for m in a.kidnap_methods.split(",") for s in seeds]
+        worlds = (a.kidnap_worlds or a.world).split(",")
+        jobs = [(w, a.route, s, m, dict(FG_SET), a.kidnap_varied) for w in worlds for m in a.kidnap_methods.split(",") for s in seeds]
         t_start = time.time()
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
             trials = list(pool.map(kidnap_trial, jobs))
-        lines += [f"## Kidnapping trials ({a.world}/{a.route}, kidnapped at 40 s, >= 3 m, 30 s kept; seeds {a.kidnap_seeds})", "",
-                  "| method | trials | recovered within 15 s % | median recovery s | max recovery s | noticed % | "
-                  "confident wrong poses (sum) | trials with any |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for m in a.kidnap_methods.split(","):
-            tr = [x for x in trials if x["method"] == m]
+        for x, job in zip(trials, jobs):
+            x["world"] = job[0]
+        how = ("kidnap and set-down moments drawn per seed (kidnap_trial_run), >= 3 m" if a.kidnap_varied
+               else "kidnapped at 40 s, >= 3 m")
+        lines += [f"## Kidnapping trials ({', '.join(worlds)} / {a.route}, {how}, 30 s kept; seeds {a.kidnap_seeds})", "",
+                  "| world | method | trials | recovered within 15 s % | median recovery s | max recovery s | noticed % | "
+                  "confident wrong poses (sum) | trials with any |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for w, m in [(w, m) for w in worlds + (["all"] if len(worlds) > 1 else []) for m in a.kidnap_methods.split(",")]:
+            tr = [x for x in trials if x["method"] == m and w in ("all", x["world"])]
             rec = [x["recovery_s"] for x in tr if x["recovery_s"] is not None]
             ok15 = np.mean([x["recovery_s"] is not None and x["recovery_s"] <= 15 for x in tr])
-            lines.append(f"| {m} | {len(tr)} | {100 * ok15:.1f} | {_f(float(np.median(rec)) if rec else None, '.1f')} "
+            lines.append(f"| {w} | {m} | {len(tr)} | {100 * ok15:.1f} | {_f(float(np.median(rec)) if rec else None, '.1f')} "
                          f"| {_f(float(max(rec)) if rec else None, '.1f')} | {100 * np.mean([x['noticed'] for x in tr]):.0f} "
                          f"| {sum(x['confident_wrong'] for x in tr)} | {sum(x['confident_wrong'] > 0 for x in tr)} |")
         failed = [x for x in trials if x["recovery_s"] is None or x["recovery_s"] > 15]
         if failed:
             lines += ["", "Not recovered within 15 s: " + ", ".join(
-                f"{x['method']} seed {x['seed']} (jump {x['jump_m']:.1f} m, max err {x['max_err_m']:.2f} m)" for x in failed)]
+                f"{x['method']} {x['world']} seed {x['seed']} (jump {x['jump_m']:.1f} m, max err {x['max_err_m']:.2f} m)" for x in failed)]
         lines += ["", f"({time.time() - t_start:.0f} s wall, {a.workers} workers.)", ""]
-        print("\n".join(lines[-(len(a.kidnap_methods.split(",")) + 8):]), flush=True)
+        print("\n".join(lines[-(len(a.kidnap_methods.split(",")) * (len(worlds) + 1) + 8):]), flush=True)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")

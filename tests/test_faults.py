@@ -65,6 +65,19 @@ def test_kidnap_splices_records_and_truth():
     assert abs(gt.duration_s - 51.0) < 0.2
 
 
+def test_randomised_kidnap_trials_land_in_different_places():
+    r = simulate_records(world="office", route="loop", seed=5)
+    trials = [F.kidnap_trial_run(r, s) for s in range(3)]
+    faults = [k.truth["faults"][-1] for k in trials]
+    assert all(f["kind"] == "kidnap" and f["jump_m"] >= 3.0 for f in faults)
+    assert all(abs(f["other_from_s"] - f["start_s"]) >= 20.0 for f in faults)
+    assert len({round(f["start_s"]) for f in faults}) == 3 and len({round(f["other_from_s"]) for f in faults}) == 3
+    again = F.kidnap_trial_run(r, 1).truth["faults"][-1]
+    assert again["start_s"] == faults[1]["start_s"] and again["to_pose"] == faults[1]["to_pose"]  # deterministic
+    for k in trials:
+        assert np.all(np.diff(k.groundtruth.stamps_ns) > 0) and abs(k.groundtruth.duration_s - (k.truth["faults"][-1]["start_s"] + 31.0)) < 0.3  # carried 1 s, 30 s kept
+
+
 def test_health_monitor_thresholds(caplog):
     mon = HealthMonitor()
     cov = np.zeros((6, 6))

@@ -56,6 +56,7 @@ from fgloc.sim.world import _box, _inside_polygon, _outline, _point_segment_dist
 from fgloc.types import OdomRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
 __all__ = [
+    "kidnap_trial_run",
     "blocked_beams",
     "corridor_run",
     "fault_windows",
@@ -284,6 +285,26 @@ def kidnap(
         "jump_m": float(np.linalg.norm(posB[:2] - posA)), "other_seed": int(other.truth["seed"]),
         "other_from_s": (tB - t0B) / NS_PER_S,
     }, odom=odom, imu=splice(r.imu, other.imu), scans=splice(r.scans, other.scans), groundtruth=gt)
+
+
+def kidnap_trial_run(r: SimResult, trial_seed: int, *, min_jump_m: float = 3.0, keep_s: float = 30.0) -> SimResult:
+    """A randomised kidnapping of run `r` (its own later or earlier records, as `kidnap` with
+    B = A): the kidnap moment uniform in [20 s, end - keep_s - 5 s], the set-down moment
+    uniform among the moments >= min_jump_m from the robot's position then and >= 20 s from
+    it (so the trials of one run land in different rooms). Deterministic in trial_seed."""
+    rng = np.random.default_rng(1000 + int(trial_seed))
+    t0 = _t0(r)
+    dur = (r.groundtruth.stamps_ns[-1] - t0) / NS_PER_S
+    if dur < keep_s + 30.0:
+        raise ValueError(f"the run is {dur:.0f} s long: too short for a {keep_s:.0f} s kidnapping trial")
+    at_s = float(rng.uniform(20.0, dur - keep_s - 5.0))
+    posA = _gt_xy(r, [t0 + int(at_s * NS_PER_S)])[0]
+    cand = np.arange(10.0, dur - keep_s - 1.0, 0.5)
+    xy = _gt_xy(r, (t0 + cand * NS_PER_S).astype(np.int64))
+    far = cand[(np.linalg.norm(xy - posA, axis=1) >= min_jump_m) & (np.abs(cand - at_s) >= 20.0)]
+    if not len(far):
+        raise ValueError(f"the run never gets {min_jump_m} m away from its position at {at_s:.0f} s")
+    return kidnap(r, at_s, other_from_s=float(rng.choice(far)), min_jump_m=min_jump_m, keep_s=keep_s)
 
 
 # ---------------------------------------------------------------- a changed world

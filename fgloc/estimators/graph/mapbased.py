@@ -242,8 +242,12 @@ class MapGraph(Estimator):
                  if r is not None]
         if not found:
             return None
-        self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= max(c.confirm_fitness, c.hypothesis_fitness_ratio * median)], odom_T)
         best, weight, sd = max(found, key=lambda f: f[0].fitness)
+        # every pose that fits about as well as the best (or as before the loss) is tracked from
+        # here on, whichever the filter hands over (office kidnap, varied seed 3: the truth fitted
+        # 0.84 in a cluster of weight 0.09; the filter converged on the other, fitting 0.80)
+        bar = max(c.confirm_fitness, min(c.hypothesis_fitness_ratio * median, best.fitness - c.hypothesis_margin))
+        self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= bar], odom_T)
         self._respread(best.fitness, scan.stamp_ns)
         if best.fitness < max(c.confirm_fitness, c.hypothesis_fitness_ratio * median) or weight < c.hypothesis_min_weight or sd > c.hypothesis_max_std_m:
             return None
