@@ -179,7 +179,9 @@ def main() -> int:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     text = tables(rows, methods)
     env = versions()
-    command = "benchmarks/run.py" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "")
+    command = ("benchmarks/run.py" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "")
+               + (f" --methods {args.methods}" if args.methods != METHODS else "") + (f" --worlds {args.worlds}" if args.worlds else "")
+               + (f" --routes {args.routes}" if args.routes != ",".join(ROUTES) else ""))
     head = (f"Measured {time.strftime('%Y-%m-%d')} by `{command}` in {time.perf_counter() - t0:.0f} s: worlds "
             f"{', '.join(worlds)}; routes {', '.join(routes)}; seeds {seeds[0]}-{seeds[-1]}; start pose from truth.json; "
             f"fgloc {env['fgloc']}, gtsam {env['gtsam']}, numpy {env['numpy']}, Python {env['python']}. "

@@ -110,7 +110,8 @@ class InitConfig(_Section):
     hypothesis_margin: float = 0.05  # no other hypothesis (> 0.5 m / 10 deg away) fits within this of the best
     hypothesis_min_weight: float = 0.1  # the winner's cluster holds this share of the filter's weight
     hypothesis_max_std_m: float = 1.0  # and is this compact (the uniform spread is one huge cluster)
-    hypothesis_hold_s: float = 1.0  # the same pose, carried by odometry, wins every check for this long (a reacquisition too)
+    hypothesis_hold_s: float = 1.0  # the same pose, carried by odometry, wins every check for this long
+    reacquire_hold_s: float = 0.0  # a reacquisition (MatchConfig.reacquire_m) must find the same pose for this long (1.0 lost mit-csail once: 0.068 m, was 0.040; a wrong reacquisition is left to the probation probe and switch)
     hypothesis_search_m: float = 1.5  # each cluster's match is seeded by a correlative search this wide (+-; cluster means sit up to ~1 m off)
     respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
     respread_updates: int = 40  # ... once it has run this many updates
@@ -120,6 +121,7 @@ class InitConfig(_Section):
     # one that fits switch_margin better takes over (MapGraph._switch)
     ambiguity_poses: int = 4
     ambiguity_margin: float = 0.03
+    shadow_filter: bool = True  # the particle filter keeps running on probation, its clusters tracked as alternatives
     probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
     probe_s: float = 2.0  # ... every this many seconds
     switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over

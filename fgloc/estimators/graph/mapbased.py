@@ -171,11 +171,11 @@ class MapGraph(Estimator):
         mean, cov = self._init.estimate(odom)
         fitness = float("nan")
         res = self._reacquire(scan, odom_T, ext)
-        # the same pose (carried by odometry) must be found for init.hypothesis_hold_s: a
+        # the same pose (carried by odometry) must be found for init.reacquire_hold_s: a
         # kidnapped robot's old room can fit one scan (office kidnap, varied seed 4: reacquired
         # 4.4 m off, found out 9 s later)
         self._reacquired = None if res is None else _held(self._reacquired, res.pose, odom_T, scan.stamp_ns)
-        if res is not None and (scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.hypothesis_hold_s:
+        if res is not None and (scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.reacquire_hold_s:
             res = None
         if res is not None:
             self._initialising = False
@@ -216,7 +216,7 @@ class MapGraph(Estimator):
             return None
         return est
 
-    def _hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray):
+    def _hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray, hand_over: bool = True):
         """Before the particle filter is confident, after a re-arm: the best match seeded
         around each of its heaviest clusters (init.hypotheses clusters holding at least 2 % of
         the weight each; correlative search +-init.hypothesis_search_m). The best is handed
@@ -228,7 +228,8 @@ class MapGraph(Estimator):
         than the filter's own likelihood (office kidnap seed 9: the right cluster, 0.6 m off
         the truth, matched at 0.92 1.6 s after the set-down, the others at most 0.78; the
         filter then converged on a room 7 m away). None while that does not hold, and with no
-        fitness from before the loss (the global start waits for the filter)."""
+        fitness from before the loss (the global start waits for the filter). With hand_over
+        False (on probation, the filter still running) it only notes the alternatives."""
         c = self.cfg.init
         median = self._median_fitness()
         last, self._hypothesis = self._hypothesis, None
@@ -248,6 +249,8 @@ class MapGraph(Estimator):
         # 0.84 in a cluster of weight 0.09; the filter converged on the other, fitting 0.80)
         bar = max(c.confirm_fitness, min(c.hypothesis_fitness_ratio * median, best.fitness - c.hypothesis_margin))
         self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= bar], odom_T)
+        if not hand_over:  # on probation: the filter only feeds the alternatives
+            return None
         self._respread(best.fitness, scan.stamp_ns)
         if best.fitness < max(c.confirm_fitness, c.hypothesis_fitness_ratio * median) or weight < c.hypothesis_min_weight or sd > c.hypothesis_max_std_m:
             return None
@@ -514,6 +517,13 @@ class MapGraph(Estimator):
             self._track_alternatives(scan, odom_T, current)
         if not self._initialising and self._last_est is not None and scan.stamp_ns < self._probation_until_ns:
             current = np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
+            if self._init is not None and self.cfg.init.shadow_filter:
+                # the particle filter keeps running through the probation: its clusters feed the
+                # alternatives (office kidnap, varied seed 4: a reacquisition 4.4 m off, the
+                # truth beyond the probe's reach)
+                ext = self._laser(scan)
+                if self._init.update(scan, planar_from_matrix(odom_T), ext):
+                    self._hypotheses(scan, odom_T, ext, hand_over=False)
             self._probe(scan, odom_T, current)
             if self._alts:
                 self._switch(scan, current)
