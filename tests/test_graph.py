@@ -162,7 +162,8 @@ def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     """Kidnapped at 40 s (carried >= 3 m, fgloc.sim.faults.kidnap): the innovation gate rejects
     the matches at once, the status turns lost within 1 s and the particle filter is re-armed;
     no pose off by more than 0.5 m is reported with status ok; after the probation the robot is
-    relocalised (office seed 0: back below 0.10 m about 22 s after the kidnapping)."""
+    relocalised (office seed 0: back below 0.10 m about 22 s after the kidnapping; 2.8 s with
+    configs/fg_kidnap.yaml)."""
     from fgloc.sim.faults import kidnap
 
     sim, grid = office
@@ -178,6 +179,32 @@ def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     assert np.all(err[t > t[-1] - 3.0] < 0.10)
     reasons = {why for _, s, why in r.run.status if s != "ok"}
     assert any("particle filter" in why for why in reasons)
+
+
+def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
+    """Randomised kidnapping (fgloc.sim.faults.kidnap_trial_run) of office loop seed 12, trial
+    12: the particle filter converges on a room 5 m from the truth whose scans fit nearly as
+    well; the pose that fitted best at the hypothesis checks is tracked as an alternative and
+    takes over once its matches fit clearly better (with the default config, hypotheses off:
+    5 m off and status ok for 12 s). configs/fg_kidnap.yaml, as a user would pass it."""
+    from pathlib import Path
+
+    from fgloc.estimators import method_module
+    from fgloc.sim import simulate_records
+    from fgloc.sim.faults import kidnap_trial_run
+    from fgloc.sim.world import get_world, world_map
+
+    sim = simulate_records(world="office", route="loop", seed=12)
+    kid = kidnap_trial_run(sim, 12)
+    cfg = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_kidnap.yaml")
+    r = localize(_log(kid, imu=False), "fg", config=cfg,
+                 options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world("office"))))
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    set_down = kid.truth["faults"][-1]["end_s"]
+    assert r.run.config["stats"]["switches"] >= 1
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > set_down + 15.0] < 0.10)
 
 
 def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):

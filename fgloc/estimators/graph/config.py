@@ -105,7 +105,13 @@ class InitConfig(_Section):
     # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
     # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
     # log of every check: the setting with no wrong hand-over and the most early right ones
-    hypotheses: int = 5
+    # 0 by default: on the simulated kidnappings 5 recovers 19 of 20 randomised office trials
+    # within 15 s (13 with 0) with no confident wrong pose (125 with 0), but on fr079, which fg
+    # loses 4-8 times by tracking failures, the extra hand-overs and switches made the relations
+    # error 0.8-3.3 m (0.20 m with 0). configs/fg_kidnap.yaml turns it on.
+    hypotheses: int = 0
+    hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
+    hypothesis_after_fitness_only: bool = True  # hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate
     hypothesis_fitness_ratio: float = 0.9  # x the median fitness of the confirmed matches before the loss
     hypothesis_margin: float = 0.05  # no other hypothesis (> 0.5 m / 10 deg away) fits within this of the best
     hypothesis_min_weight: float = 0.1  # the winner's cluster holds this share of the filter's weight
@@ -124,7 +130,8 @@ class InitConfig(_Section):
     shadow_filter: bool = True  # the particle filter keeps running on probation, its clusters tracked as alternatives
     probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
     probe_s: float = 2.0  # ... every this many seconds
-    switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over
+    switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over ...
+    switch_margin_per_m: float = 0.01  # ... plus this per metre between them (fr079: a switch to a twin office 20 m away, 0.82 against 0.71)
     probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
     probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
     probation_max_s: float = 30.0  # the probation goes on while the matches fit worse than before the loss, at most this long

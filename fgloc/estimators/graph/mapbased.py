@@ -95,6 +95,7 @@ class MapGraph(Estimator):
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
         self._alts: list[dict] = []
+        self._rearmed_on = ""  # what the failures that re-armed the filter were: "fitness" or "gate"
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
         self._segment_prior: tuple[np.ndarray, np.ndarray] | None = None  # (x y yaw, 3 x 3) starting the next key
@@ -249,7 +250,9 @@ class MapGraph(Estimator):
         # 0.84 in a cluster of weight 0.09; the filter converged on the other, fitting 0.80)
         bar = max(c.confirm_fitness, min(c.hypothesis_fitness_ratio * median, best.fitness - c.hypothesis_margin))
         self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= bar], odom_T)
-        if not hand_over:  # on probation: the filter only feeds the alternatives
+        # the filter only feeds the alternatives; it hands over itself after a tracking failure
+        # (fr079: hypotheses handed over to twin offices 20 m away after gate failures, 0.30 -> 1.1 m)
+        if not hand_over or not c.hypothesis_handover or (c.hypothesis_after_fitness_only and self._rearmed_on != "fitness"):
             return None
         self._respread(best.fitness, scan.stamp_ns)
         if best.fitness < max(c.confirm_fitness, c.hypothesis_fitness_ratio * median) or weight < c.hypothesis_min_weight or sd > c.hypothesis_max_std_m:
@@ -341,13 +344,18 @@ class MapGraph(Estimator):
 
     def _switch(self, scan: ScanRecord, current: np.ndarray) -> None:
         """On probation: a tracked alternative whose recent matches fit init.switch_margin
-        better than the probation's takes over (the graph restarts there, on probation again;
+        (+ init.switch_margin_per_m per metre away) better than the probation's takes over (the graph restarts there, on probation again;
         the pose left is tracked as an alternative in its turn)."""
         if len(self._probation_fit) < 10:
             return
+        c = self.cfg.init
         mine = float(np.median(self._probation_fit[-20:]))
-        best = max((a for a in self._alts if len(a["fits"]) >= 10), key=lambda a: float(np.median(a["fits"])), default=None)
-        if best is None or float(np.median(best["fits"])) < mine + self.cfg.init.switch_margin:
+
+        def lead(a: dict) -> float:  # how much better it fits than needed to take over (a far pose needs more)
+            return float(np.median(a["fits"])) - mine - c.switch_margin - c.switch_margin_per_m * float(np.hypot(*(a["pose"][:2] - current[:2])))
+
+        best = max((a for a in self._alts if len(a["fits"]) >= 10), key=lead, default=None)
+        if best is None or lead(best) < 0:
             return
         log.info("fg: a pose %.1f m away fits better (%.2f against %.2f): the graph moves there",
                  np.hypot(*(best["pose"][:2] - current[:2])), float(np.median(best["fits"])), mine)
@@ -566,6 +574,9 @@ class MapGraph(Estimator):
             # failures on probation after a particle-filter hand-over mean it was wrong: no
             # reacquisition around it (after a reacquisition, reacquire again)
             self._dr = None if on_probation and self._handover == "pf" else (self._last_est, self._last_odom_prev)
+            # lost on fitness (the scans stopped fitting the map around the pose: carried away)
+            # or on the gate (matches slid away from the odometry: a tracking failure near the pose)
+            self._rearmed_on = getattr(self, "_why_reason", "")
             self._arm()
             self._probation_until_ns = -1
             status, reason = "lost", f"scan matches failed ({self._why}): particle filter re-armed"
@@ -648,6 +659,7 @@ class MapGraph(Estimator):
             if reason != "degenerate" and not self._fast:
                 self._lost += 1
                 self._why = why
+                self._why_reason = reason
             self._record(scan.stamp_ns, res.pose, False, reason, res.fitness, chi2)
             return None
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
