@@ -1,14 +1,18 @@
-# fg (--method fg) with the kidnap recovery of MapGraph._hypotheses turned on: after a re-arm
-# the particle filter's heaviest clusters are each checked by a scan match; one that fits as
-# before the loss, alone, for 1 s is handed over; the others are tracked through the probation
-# and take over if they fit clearly better (fgloc dump-config lists the init.* settings).
+# fg (--method fg) with the kidnap recovery turned on (MapGraph._hypotheses, _probe, the shadow
+# filter; `fgloc dump-config` lists the init.* settings): after a re-arm the particle filter's
+# heaviest clusters are each checked by a scan match; one that fits as before the loss, alone,
+# for 1 s is handed over; poses that fit about as well are tracked through the probation (the
+# filter keeps running, a 3 m search around the pose every 2 s adds more), the status says
+# "ambiguous" while one fits as well, and one that fits clearly better takes over.
 #
 #   fgloc localize BAG --method fg --map MAP.yaml --config configs/fg_kidnap.yaml
 #
-# Simulated kidnappings (scripts/faults.py --kidnap-varied ...): office 19 of 20 randomised
-# trials back within 15 s, 0 confident wrong poses (default: 13, 125). Not the default because
-# on the real fr079 log, where fg loses track 4-8 times near the true pose, it made the
-# relations error worse (0.8-3.3 m against 0.20 m).
+# Simulated kidnappings (benchmarks/kidnap.md): office 19 of 20 randomised trials back within
+# 15 s with no confident wrong pose (default: 13 of 20, 125 confident wrong poses in one trial).
+# Not the default: on the real fr079 log, where fg loses track 4-8 times near the true pose, it
+# made the relations error worse (0.8-3.3 m against 0.30 m).
 graph:
   init:
     hypotheses: 5
+    shadow_filter: true
+    probe_m: 3.0

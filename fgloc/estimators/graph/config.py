@@ -105,10 +105,12 @@ class InitConfig(_Section):
     # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
     # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
     # log of every check: the setting with no wrong hand-over and the most early right ones
-    # 0 by default: on the simulated kidnappings 5 recovers 19 of 20 randomised office trials
-    # within 15 s (13 with 0) with no confident wrong pose (125 with 0), but on fr079, which fg
-    # loses 4-8 times by tracking failures, the extra hand-overs and switches made the relations
-    # error 0.8-3.3 m (0.20 m with 0). configs/fg_kidnap.yaml turns it on.
+    # off by default, with shadow_filter and probe_m below: on the simulated kidnappings they
+    # recover 19 of 20 randomised office trials within 15 s (13 without) with no confident wrong
+    # pose (125 without), but on fr079, which fg loses 4-8 times by tracking failures, the extra
+    # hand-overs and switches made the relations error 0.8-3.3 m (0.30 m without), and on the
+    # fault suite's kidnap (office seed 1) probe + shadow filter alone took 11.9 s (7.6 s
+    # without) and 48 s from a global start (12.3 s). configs/fg_kidnap.yaml turns them on.
     hypotheses: int = 0
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
     hypothesis_after_fitness_only: bool = True  # hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate
@@ -127,8 +129,8 @@ class InitConfig(_Section):
     # one that fits switch_margin better takes over (MapGraph._switch)
     ambiguity_poses: int = 4
     ambiguity_margin: float = 0.03
-    shadow_filter: bool = True  # the particle filter keeps running on probation, its clusters tracked as alternatives
-    probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
+    shadow_filter: bool = False  # the particle filter keeps running on probation, its clusters tracked as alternatives (fg_kidnap.yaml)
+    probe_m: float = 0.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none; fg_kidnap.yaml: 3)
     probe_s: float = 2.0  # ... every this many seconds
     switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over ...
     switch_margin_per_m: float = 0.01  # ... plus this per metre between them (fr079: a switch to a twin office 20 m away, 0.82 against 0.71)
