@@ -9,8 +9,10 @@
 #
 # Simulated kidnappings (benchmarks/kidnap.md): office 19 of 20 randomised trials back within
 # 15 s with no confident wrong pose (default: 13 of 20, 125 confident wrong poses in one trial).
-# Not the default: on the real fr079 log, where fg loses track 4-8 times near the true pose, it
-# made the relations error worse (0.8-3.3 m against 0.30 m).
+# Not the default: on the real fr079 log, where fg loses track many times near the true pose,
+# the relations error swings between 0.2 and 3.3 m with any change of the recovery settings
+# (0.8-1.1 m with this file), and from a global start the fault suite's kidnapping took 48 s
+# with the probe and the shadow filter (10.6 s without).
 graph:
   init:
     hypotheses: 5
