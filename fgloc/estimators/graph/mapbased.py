@@ -83,6 +83,8 @@ class MapGraph(Estimator):
         self._handover = ""  # how the graph was last started: "pf" (particle filter) or "reacquire"
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
+        self._why_reason = ""  # and on what: "fitness" or "gate"
+        self._probation_why = ""  # why the probation goes on past probation_s
         self._last_stamp: int | None = None  # stamp of the last key
         self._last_odom_prev: np.ndarray | None = None  # odom pose at the key before the last one
         self._degenerate_run = 0  # consecutive degenerate matches (a featureless corridor)
@@ -576,7 +578,7 @@ class MapGraph(Estimator):
             self._dr = None if on_probation and self._handover == "pf" else (self._last_est, self._last_odom_prev)
             # lost on fitness (the scans stopped fitting the map around the pose: carried away)
             # or on the gate (matches slid away from the odometry: a tracking failure near the pose)
-            self._rearmed_on = getattr(self, "_why_reason", "")
+            self._rearmed_on = self._why_reason
             self._arm()
             self._probation_until_ns = -1
             status, reason = "lost", f"scan matches failed ({self._why}): particle filter re-armed"
