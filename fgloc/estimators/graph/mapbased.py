@@ -42,13 +42,21 @@ def make_smoother(kind: str, lag_s: float):
     raise ValueError(f"unknown smoother {kind!r}")
 
 
+_HANDOVER_COV = np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2)  # prior of a pose handed to the graph by a scan match
+
+
+def _near(a, b, dist_m: float, yaw_deg: float) -> bool:
+    """Poses (x, y, yaw) within dist_m and yaw_deg of each other."""
+    return bool(np.hypot(a[0] - b[0], a[1] - b[1]) <= dist_m and abs(wrap_angle(a[2] - b[2])) <= np.radians(yaw_deg))
+
+
 def _held(last: tuple | None, pose: np.ndarray, odom_T: np.ndarray, stamp_ns: int) -> tuple:
     """(pose, odometry, since): `since` is carried over from `last` when `pose` is last's pose
     carried on by the odometry (within 0.3 m / 5 deg), else it is `stamp_ns`."""
     since = stamp_ns
     if last is not None:
         p = gtsam.Pose2(*map(float, last[0])).compose(pose2_from_matrix(np.linalg.inv(last[1]) @ odom_T))
-        if np.hypot(p.x() - pose[0], p.y() - pose[1]) <= 0.3 and abs(wrap_angle(p.theta() - pose[2])) <= np.radians(5.0):
+        if _near((p.x(), p.y(), p.theta()), pose, 0.3, 5.0):
             since = last[2]
     return (np.asarray(pose, float), odom_T, since)
 
@@ -185,7 +193,7 @@ class MapGraph(Estimator):
             self.stats["reacquisitions"] += 1
             self._handover = "reacquire"
             self._start_probation(scan.stamp_ns)
-            self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+            self._segment_prior = (res.pose, _HANDOVER_COV)
             return None  # the graph takes this scan
         res = self._hypotheses(scan, odom_T, ext) if updated else None
         if res is not None:
@@ -195,7 +203,7 @@ class MapGraph(Estimator):
             self._handover = "pf"
             self.converged_stamps_ns.append(scan.stamp_ns)
             self._start_probation(scan.stamp_ns)
-            self._segment_prior = (res.pose, np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+            self._segment_prior = (res.pose, _HANDOVER_COV)
             return None  # the graph takes this scan
         if self._init.confident:
             pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
@@ -260,8 +268,7 @@ class MapGraph(Estimator):
         if best.fitness < max(c.confirm_fitness, c.hypothesis_fitness_ratio * median) or weight < c.hypothesis_min_weight or sd > c.hypothesis_max_std_m:
             return None
         for r, _, _ in found:
-            apart = np.hypot(*(r.pose[:2] - best.pose[:2])) > 0.5 or abs(wrap_angle(r.pose[2] - best.pose[2])) > np.radians(10.0)
-            if apart and r.fitness > best.fitness - c.hypothesis_margin:
+            if not _near(r.pose, best.pose, 0.5, 10.0) and r.fitness > best.fitness - c.hypothesis_margin:
                 return None
         self._hypothesis = _held(last, best.pose, odom_T, scan.stamp_ns)
         return best if (scan.stamp_ns - self._hypothesis[2]) * 1e-9 >= c.hypothesis_hold_s else None
@@ -288,7 +295,7 @@ class MapGraph(Estimator):
         one within 0.5 m / 10 deg of a tracked one replaces it)."""
         for pose in poses:
             for alt in self._alts:
-                if np.hypot(*(alt["pose"][:2] - pose[:2])) <= 0.5 and abs(wrap_angle(alt["pose"][2] - pose[2])) <= np.radians(10.0):
+                if _near(alt["pose"], pose, 0.5, 10.0):
                     alt.update(pose=np.asarray(pose, float), odom=odom_T)
                     break
             else:
@@ -339,8 +346,7 @@ class MapGraph(Estimator):
             ok = res.fitness >= self.cfg.match.min_fitness
             alt.update(pose=res.pose if ok else guess, odom=odom_T, misses=0 if ok else alt["misses"] + 1)
             alt["fits"].append(res.fitness)
-            same = current is not None and np.hypot(*(alt["pose"][:2] - current[:2])) <= 0.5 and abs(wrap_angle(alt["pose"][2] - current[2])) <= np.radians(10.0)
-            if alt["misses"] < 5 and not same:
+            if alt["misses"] < 5 and not (current is not None and _near(alt["pose"], current, 0.5, 10.0)):
                 keep.append(alt)
         self._alts = keep
 
@@ -364,7 +370,7 @@ class MapGraph(Estimator):
         self._alts = [a for a in self._alts if a is not best]
         self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(self._probation_fit[-20:], maxlen=20), "misses": 0})
         self.stats["switches"] += 1
-        self._segment_prior = (best["pose"], np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2))
+        self._segment_prior = (best["pose"], _HANDOVER_COV)
         self._start_probation(scan.stamp_ns)
         self._probation_fit.extend(best["fits"])
 
@@ -522,11 +528,10 @@ class MapGraph(Estimator):
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
+        current = None if self._initialising or self._last_est is None else np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
         if self._alts:
-            current = None if self._initialising or self._last_est is None else np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
             self._track_alternatives(scan, odom_T, current)
-        if not self._initialising and self._last_est is not None and scan.stamp_ns < self._probation_until_ns:
-            current = np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
+        if current is not None and scan.stamp_ns < self._probation_until_ns:
             if self._init is not None and self.cfg.init.shadow_filter:
                 # the particle filter keeps running through the probation: its clusters feed the
                 # alternatives (office kidnap, varied seed 4: a reacquisition 4.4 m off, the
