@@ -255,6 +255,38 @@ def test_a_robot_driving_through_the_origin_is_not_a_reset():
     assert resets == 0 and out == odom
 
 
+def _back_and_forth(unsigned: bool):
+    """A robot driving 1.05 m forward along x and 0.95 m back at 0.5 m/s (odometry at 10 Hz);
+    with `unsigned` its pose integrates the speed without its sign (forward all the way)."""
+    odom, x, pose_x = [], 0.0, 0.0
+    for i in range(41):
+        v = 0.5 if i <= 20 else -0.5
+        odom.append(odom_record(T0 + i * S // 10, pose_x, v=v))
+        step = 0.05 * np.sign(v) if i < 40 else 0.0
+        x += step
+        pose_x += abs(step) if unsigned else step
+    return odom, x
+
+
+def test_unsigned_speed_odometry_gets_its_sign_back():
+    from fgloc.io.tidy import sign_unsigned_odometry
+
+    odom, true_end = _back_and_forth(unsigned=True)
+    assert odom[-1].position[0] == pytest.approx(2.0)  # never backward
+    out, flipped = sign_unsigned_odometry(odom)
+    assert flipped == 19  # the steps whose twist is negative (the mean of both ends)
+    assert out[-1].position[0] == pytest.approx(0.1, abs=1e-9) and true_end == pytest.approx(0.1)
+    assert [r.stamp_ns for r in out] == [r.stamp_ns for r in odom] and out[0] == odom[0]
+    # a signed pose (it goes backward) or a twist that never reverses is left alone
+    signed, _ = _back_and_forth(unsigned=False)
+    assert sign_unsigned_odometry(signed) == (signed, 0)
+    forward = [odom_record(T0 + i * S // 10, 0.05 * i) for i in range(41)]
+    assert sign_unsigned_odometry(forward) == (forward, 0)
+    # nor a twist of the wrong sign throughout (it would turn the whole run round)
+    wrong = [odom_record(T0 + i * S // 10, 0.05 * i, v=-0.5) for i in range(41)]
+    assert sign_unsigned_odometry(wrong) == (wrong, 0)
+
+
 @pytest.fixture(scope="module")
 def ros1_bytes(tmp_path_factory):
     return write_ros1(tmp_path_factory.mktemp("r1") / "seed.bag", simple_log(n=40)).read_bytes()

@@ -3,7 +3,10 @@ reckoning scored against the hand-verified relations reproduces SOURCE.md's raw-
 
 SOURCE.md's figures pair each relation stamp with the nearest odometry message; fgloc's
 default interpolates the odometry at the scan stamp (as a tf lookup does), which on aces,
-whose odometry is up to 90 ms off the scans, gives a lower error. Both are checked."""
+whose odometry is up to 90 ms off the scans, gives a lower error. Both are checked. fr079's pose
+was integrated from an unsigned speed (it never goes backward; its twist does): fgloc gives it
+its sign back (fgloc.io.tidy.sign_unsigned_odometry), which lowers the translation error below
+SOURCE.md's figure for the pose as recorded and leaves the rotation error as it was."""
 
 from __future__ import annotations
 
@@ -43,6 +46,9 @@ def test_bag_loads_with_extrinsic_and_pose_only_odometry(name):
     assert np.allclose(laser[:3, 3], [0.04 if name == "fr079" else 0.0, 0, 0])
     if name == "aces":
         assert log.warnings == {"/odom: messages with duplicate stamps dropped": 1}
+    reversed_steps = {k: v for k, v in log.warnings.items() if "unsigned speed" in k}
+    assert reversed_steps == ({"/odom: pose integrated from an unsigned speed (never backward, the twist reverses): "
+                               "steps reversed by the twist's sign": 575} if name == "fr079" else {})
 
 
 def test_killian_loads():
@@ -78,6 +84,9 @@ def test_dead_reckoning_reproduces_source_md(name):
         assert ev.matched == ev.total == len(relations)
         results[interpolation] = (ev.translation.mean, ev.rotation_deg.mean)
     t, r = results["nearest"]
+    if name == "fr079":  # the sign given back: 6.51 -> 5.03 m, the heading untouched
+        assert t < 0.8 * trans and abs(r / rot - 1) < 0.02, results
+        return
     assert abs(t / trans - 1) < 0.02 and abs(r / rot - 1) < 0.02, results
     t, r = results["linear"]
     if name == "aces":  # interpolation removes the scan / odometry timing error

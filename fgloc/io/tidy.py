@@ -17,7 +17,11 @@ Repairs, each with one warning line and a count:
 - zero-length scans (skipped), scans whose every beam reads range_max (read as no-returns, as
   nav2's AMCL reads max-range beams), NaN / inf / out-of-range beams (counted: no-returns);
 - odometry that resets to the origin mid-run: a new segment, re-anchored so that its first pose
-  continues from the last pose before the reset (not a teleport).
+  continues from the last pose before the reset (not a teleport);
+- odometry whose pose never moves backward while its twist says the robot reverses (a speed
+  integrated without its sign: Freiburg fr079's log, 422 messages with tv < 0 and not one backward
+  pose step): the pose steps taken while the twist is negative are reversed and the pose chain
+  composed again (fr079: fg lost track whenever the robot backed out of a doorway).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ __all__ = [
     "MAX_SCAN_BEAMS",
     "finite_record",
     "reanchor_odometry_resets",
+    "sign_unsigned_odometry",
     "tidy_stream",
 ]
 
@@ -49,6 +54,9 @@ MAX_SCAN_BEAMS = 100_000  # 2D lidars give at most a few thousand; readers refus
 COV_UNKNOWN = 1e9  # variance given to a NaN / inf covariance entry
 RESET_ORIGIN_M = 1e-3  # a pose this close to the origin (and yaw) ...
 RESET_MIN_STEP = 0.1  # ... reached by a step of at least this (m, or rad of yaw): a reset
+UNSIGNED_MIN_STEP_M = 1e-3  # a pose step at least this long (along x of the base) has a direction
+UNSIGNED_MIN_SPEED = 0.02  # m/s: a twist this fast (mean of a step's two ends) has a direction
+UNSIGNED_MIN_STEPS = 10  # steps reversing by the twist, none by the pose: an unsigned speed was integrated
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -162,6 +170,37 @@ def reanchor_odometry_resets(odom: list[OdomRecord]) -> tuple[list[OdomRecord], 
     return out, resets
 
 
+def sign_unsigned_odometry(odom: list[OdomRecord]) -> tuple[list[OdomRecord], int]:
+    """Odometry (time order) whose pose was integrated from an unsigned speed, given its sign
+    back. It is, when no pose step goes backward (along the base's x, at least
+    UNSIGNED_MIN_STEP_M) while at least UNSIGNED_MIN_STEPS steps reverse by the twist (the mean
+    linear x of the step's two messages below -UNSIGNED_MIN_SPEED) and more steps go forward by
+    it than backward (a twist of the wrong sign throughout is not believed over the pose). Then
+    every step whose twist mean is negative has its translation reversed and the poses are
+    composed again from the first one. Returns the records and the number of steps reversed
+    (0: the records unchanged)."""
+    if len(odom) < 2:
+        return odom, 0
+    T = [r.matrix for r in odom]
+    steps = [np.linalg.inv(a) @ b for a, b in zip(T[:-1], T[1:])]
+    fwd = np.array([D[0, 3] for D in steps])
+    vx = np.array([r.linear_velocity[0] for r in odom])
+    speed = 0.5 * (vx[:-1] + vx[1:])
+    moving = np.abs(fwd) >= UNSIGNED_MIN_STEP_M
+    back = np.count_nonzero(moving & (speed < -UNSIGNED_MIN_SPEED))
+    if np.any(moving & (fwd < 0)) or back < UNSIGNED_MIN_STEPS or np.count_nonzero(moving & (speed > UNSIGNED_MIN_SPEED)) <= back:
+        return odom, 0
+    out, M, flipped = [odom[0]], T[0], 0
+    for rec, D, v in zip(odom[1:], steps, speed):
+        if v < 0:
+            D = D.copy()
+            D[:3, 3] *= -1.0
+            flipped += 1
+        M = M @ D
+        out.append(dataclasses.replace(rec, position=M[:3, 3].copy(), orientation=quat_from_matrix(M)))
+    return out, flipped
+
+
 def tidy_stream(records: list[Record], label: str, log: SensorLog) -> list[Record]:
     """Repair `records` (in recording order) as the module docstring says; `label` names the
     topic in warnings. DataError on a clock jump."""
@@ -200,6 +239,9 @@ def tidy_stream(records: list[Record], label: str, log: SensorLog) -> list[Recor
         usable, resets = reanchor_odometry_resets(usable)
         if resets:
             log.warn(f"{label}: resets to the origin re-anchored as new segments", resets)
+        usable, flipped = sign_unsigned_odometry(usable)
+        if flipped:
+            log.warn(f"{label}: pose integrated from an unsigned speed (never backward, the twist reverses): steps reversed by the twist's sign", flipped)
     if usable and isinstance(usable[0], ScanRecord):
         nonempty = [r for r in usable if len(r.ranges) > 0]
         if len(nonempty) < len(usable):
