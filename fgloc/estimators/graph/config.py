@@ -58,6 +58,18 @@ class MatchConfig(_Section):
     gate_chi2: float = 25.0
     gate_min_m: float = 0.15
     gate_min_deg: float = 5.0
+    # a match that passes the gate by fitting as well as usual is believed over the odometry:
+    # that step's odometry sigmas are scaled by sqrt(chi2) (fr079's odometry runs 0.1 m ahead of
+    # the scans when the robot sets off; the graph held the odometry and slid out of the basin)
+    odom_outlier: bool = True
+    # a sudden drop: a match fitting below drop_ratio x the median of the last drop_window
+    # accepted matches is rejected as a fitness failure (local search from the second, re-arm
+    # after init.rearm_after); a kidnapped robot set down in a room that fits the old pose
+    # poorly (apartment, varied seed 15: 0.94 -> 0.53 in one scan, 4.5 s status ok 3-5 m off),
+    # a slide into a neighbouring minimum (fr079 at 1001 s: 1.00 -> 0.69 in 2 s, 0.34 m off).
+    # A gradual decline (aces at 480 s: 0.94 -> 0.56 over 9 s, right) follows the median; 0 disables
+    drop_ratio: float = 0.7
+    drop_window: int = 10
     # local search: from the second failed match in a row, a correlative search around the
     # prediction (3 sigma, within local_search_min_* and local_search_*), accepted at
     # local_fitness_ratio x the median fitness of the recent accepted matches; 0 disables

@@ -42,9 +42,9 @@ def odom_sigmas(delta: np.ndarray, noise: OdomNoise) -> np.ndarray:
     return np.array([s_t, s_t, s_r])
 
 
-def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise) -> gtsam.BetweenFactorPose2:
-    """Wheel-odometry between-factor on two Pose2 keys."""
-    sig = odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), noise)
+def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise, scale: float = 1.0) -> gtsam.BetweenFactorPose2:
+    """Wheel-odometry between-factor on two Pose2 keys (sigmas times `scale`)."""
+    sig = scale * odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), noise)
     return gtsam.BetweenFactorPose2(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 

@@ -108,6 +108,8 @@ class MapGraph(Estimator):
         self._rearmed_on = ""  # what the failures that re-armed the filter were: "fitness" or "gate"
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
+        self._fit_ref: deque[float] = deque(maxlen=cfg.match.drop_window)  # fitness of the last accepted matches (a sudden drop)
+        self._odom_scale = 1.0  # sigma scale of this scan's odometry step (an outlier against a good match)
         self._segment_prior: tuple[np.ndarray, np.ndarray] | None = None  # (x y yaw, 3 x 3) starting the next key
         self.converged_stamps_ns: list[int] = []  # particle-filter hand-overs
         self._held: list[Estimate] = []  # batch: the particle filter's estimates, merged at the end
@@ -131,6 +133,7 @@ class MapGraph(Estimator):
         self._poor_since = None  # since when no hypothesis fits (_respread)
         self._alts: list[dict] = []  # other poses that fit well since the re-arm, tracked by matching (ambiguity)
         self._lost = 0
+        self._fit_ref.clear()
 
     def uses(self, record: Record) -> bool:
         return isinstance(record, (OdomRecord, ScanRecord))
@@ -445,6 +448,10 @@ class MapGraph(Estimator):
         m = self.cfg.match
         if res.fitness < m.min_fitness:
             return ("fitness", f"fitness {res.fitness:.2f} < {m.min_fitness:g}"), float("nan")
+        if m.drop_ratio > 0 and len(self._fit_ref) >= 5:
+            before = float(np.median(self._fit_ref))
+            if res.fitness < m.drop_ratio * before:
+                return ("fitness", f"fitness {res.fitness:.2f}, down from {before:.2f}"), float("nan")
         if res.degenerate:
             return ("degenerate", "degenerate match"), float("nan")
         chi2 = self._chi2(res, g, pred_cov)
@@ -558,15 +565,21 @@ class MapGraph(Estimator):
             pred_cov = np.asarray(cov0, dtype=float)
             delta = gtsam.Pose2()
             self._last_stamp = None
+            starts = True  # a new segment: no odometry factor into this key
         else:
+            starts = False
             delta = pose2_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
             guess = self._last_est.compose(delta)
-            graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.cfg.odom))
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
         self._fast = self._last_stamp is not None and abs(delta.theta()) > self.cfg.match.fast_rotation_rad_s * max((scan.stamp_ns - self._last_stamp) * 1e-9, 1e-3)
         self._last_stamp = scan.stamp_ns
+        self._odom_scale = 1.0
         matched = self._scan_factor(scan, k, guess, graph, pred_cov)
+        if not starts:
+            # the odometry step, its sigmas scaled when a match that fits as well as usual
+            # disagrees with it beyond the gate (_scan_factor): the step is the outlier then
+            graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.cfg.odom, self._odom_scale))
         values.insert(X(k), matched if matched is not None else guess)
         self._last_odom_prev = self._last_odom
         self._k, self._last_odom = k, odom_T
@@ -674,6 +687,10 @@ class MapGraph(Estimator):
         else:
             self._probation_fit.append(res.fitness)
         self._lost = 0
+        self._fit_ref.append(res.fitness)
+        usual = self._usual_fitness()
+        if m.odom_outlier and m.gate_chi2 > 0 and chi2 > m.gate_chi2 and usual is not None and res.fitness >= usual:
+            self._odom_scale = float(np.sqrt(min(chi2, 1e4)))
         self.stats["matches"] += 1
         self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
         graph.add(scan_to_map_factor(X(k), res.pose, res.covariance, self.cfg.match.robust_k))
