@@ -213,8 +213,12 @@ def main(argv=None) -> int:
         if failed:
             lines += ["", "Not recovered within 15 s: " + ", ".join(
                 f"{x['method']} {x['world']} seed {x['seed']} (jump {x['jump_m']:.1f} m, max err {x['max_err_m']:.2f} m)" for x in failed)]
+        wrong = [x for x in trials if x["confident_wrong"] > 0]
+        if wrong:
+            lines += ["", "Confident wrong poses: " + ", ".join(
+                f"{x['method']} {x['world']} seed {x['seed']} ({x['confident_wrong']})" for x in wrong)]
         lines += ["", f"({time.time() - t_start:.0f} s wall, {a.workers} workers.)", ""]
-        print("\n".join(lines[-(len(a.kidnap_methods.split(",")) * (len(worlds) + 1) + 8):]), flush=True)
+        print("\n".join(lines[-(len(a.kidnap_methods.split(",")) * (len(worlds) + 1) + 10):]), flush=True)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")

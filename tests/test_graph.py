@@ -158,6 +158,28 @@ def test_rearms_after_failing_matches(office):
     assert np.all(err[t > 15.0] < 0.10)
 
 
+def test_poses_while_lost_after_a_rearm_are_dead_reckoned(office):
+    """The lidar reads every range at half its length for 3 s at 30 s: the matches fail on
+    fitness with the pose right and the particle filter is re-armed; until it converges the pose
+    put out is the last graph pose carried on by odometry (status lost, the filter's covariance),
+    not the mean of a filter spread over the whole map (fault suite, 30 % of the beams blocked:
+    6 m off before)."""
+    import dataclasses
+
+    sim, grid = office
+    t0 = sim.scans[0].stamp_ns
+    scans = [dataclasses.replace(s, ranges=(s.ranges * 0.5).astype(np.float32)) if 30e9 <= s.stamp_ns - t0 < 33e9 else s
+             for s in sim.scans]
+    log = SensorLog("sim", odom=sim.odom, scans=scans, extrinsics=sim.extrinsics)
+    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid))
+    t, err = _errors(sim, r.trajectory)
+    lost = np.array(["particle filter not converged" in why for _, _, why in r.run.status])
+    assert r.run.config["stats"]["rearms"] >= 1 and lost.sum() >= 10
+    assert np.all(err[lost] < 0.2)
+    assert np.all(np.sqrt(r.trajectory.covariance[lost, 0, 0]) > 0.3)  # and says it does not know
+    assert np.all(err[t > 40.0] < 0.10)
+
+
 def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     """Kidnapped at 40 s (carried >= 3 m, fgloc.sim.faults.kidnap): the innovation gate rejects
     the matches at once, the status turns lost within 1 s and the particle filter is re-armed;

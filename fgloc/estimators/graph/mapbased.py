@@ -223,7 +223,14 @@ class MapGraph(Estimator):
                     return None  # the graph takes this scan
         self._record(scan.stamp_ns, mean, False, "init", fitness)
         why = "particle filter converged, waiting for a confirming scan match" if self._init.confident else "particle filter not converged"
-        est = Estimate(scan.stamp_ns, matrix_from_planar(*mean), cov6_from_pose2(gtsam.Pose2(), cov),
+        # the pose put out: the filter's mean once it converged; before, after a re-arm, the last
+        # graph pose dead-reckoned (the mean of a filter spread over the map is its middle: 30 %
+        # of the beams blocked, a re-arm on fitness 0.48 with the pose right put out poses 6 m off)
+        pose = mean
+        if not self._init.confident:
+            dr = self._dead_reckoned(odom_T)
+            pose = mean if dr is None else dr
+        est = Estimate(scan.stamp_ns, matrix_from_planar(*pose), cov6_from_pose2(gtsam.Pose2(), cov),
                        status="lost", reason=f"global localization: {why}")
         if self.mode == "batch":
             self._held.append(est)
@@ -524,14 +531,22 @@ class MapGraph(Estimator):
         graph pose carried on by odometry (match.reacquire_m / reacquire_deg); a match as good
         as the recent ones hands the graph back at once (then on probation)."""
         m = self.cfg.match
-        if self._dr is None or m.reacquire_m <= 0:
+        p = self._dead_reckoned(odom_T)
+        if p is None or m.reacquire_m <= 0:
             return None
-        pose0, odom0 = self._dr
-        p = pose0.compose(pose2_from_matrix(np.linalg.inv(odom0) @ odom_T))
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
         if len(pts) < 20:
             return None
-        return self._local_search(pts, np.array([p.x(), p.y(), p.theta()]), m.reacquire_m, np.radians(m.reacquire_deg), 2 * m.local_search_step_m)
+        return self._local_search(pts, p, m.reacquire_m, np.radians(m.reacquire_deg), 2 * m.local_search_step_m)
+
+    def _dead_reckoned(self, odom_T: np.ndarray) -> np.ndarray | None:
+        """The last graph pose before the re-arm carried on by odometry (x, y, yaw); None after
+        a wrong hand-over or a global start."""
+        if self._dr is None:
+            return None
+        pose0, odom0 = self._dr
+        p = pose0.compose(pose2_from_matrix(np.linalg.inv(odom0) @ odom_T))
+        return np.array([p.x(), p.y(), p.theta()])
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
