@@ -7,12 +7,11 @@
 #
 #   fgloc localize BAG --method fg --map MAP.yaml --config configs/fg_kidnap.yaml
 #
-# Simulated kidnappings (benchmarks/kidnap.md): office 19 of 20 randomised trials back within
-# 15 s with no confident wrong pose (default: 13 of 20, 125 confident wrong poses in one trial).
-# Not the default: on the real fr079 log, where fg loses track many times near the true pose,
-# the relations error swings between 0.2 and 3.3 m with any change of the recovery settings
-# (0.8-1.1 m with this file), and from a global start the fault suite's kidnapping took 48 s
-# with the probe and the shadow filter (10.6 s without).
+# Simulated kidnappings (benchmarks/kidnap.md): 95 % of the randomised office + apartment trials
+# back within 15 s (default: 77.5 %); office with no confident wrong pose (default: 125 in a twin
+# room), apartment 64 in one trial (a switch to a pose 3 m away). Not the default: with 30 % of
+# the beams blocked (people walking) it switches to wrong poses (fault suite ATE 0.755 m, default
+# 0.008 m), and from a global start the fault suite's kidnapping took 34 s (default 12.1 s).
 graph:
   init:
     hypotheses: 5

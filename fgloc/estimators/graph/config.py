@@ -117,14 +117,12 @@ class InitConfig(_Section):
     # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
     # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
     # log of every check: the setting with no wrong hand-over and the most early right ones
-    # off by default, with shadow_filter and probe_m below: on the simulated kidnappings they
-    # recover 19 of 20 randomised office trials within 15 s (13 without) with no confident wrong
-    # pose (125 without), but on fr079, which fg loses many times by tracking failures, the
-    # relations error swings between 0.2 and 3.3 m with any change of the recovery settings (with
-    # these on: 0.8-1.1 m; all off: 3.3 m on the map built 2026-12-16, 0.30 m on the previous
-    # one), so they are not turned on for fr079's sake either way; and on the
-    # fault suite's kidnap from a global start (office seed 1) probe + shadow filter alone took
-    # 48 s to recover (10.6 s without). configs/fg_kidnap.yaml turns them on.
+    # off by default, with shadow_filter and probe_m below: on the randomised kidnappings they
+    # recover 95 % of the office + apartment trials within 15 s (default 77.5 %), but with 30 % of
+    # the beams blocked the probe makes the graph switch to wrong poses (fault suite ATE 0.755 m,
+    # default 0.008 m) and from a global start the fault suite's kidnapping took 34 s (default
+    # 12.1 s); on the four real logs they change nothing (fg does not re-arm there).
+    # configs/fg_kidnap.yaml turns them on.
     hypotheses: int = 0
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
     hypothesis_after_fitness_only: bool = True  # hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate
