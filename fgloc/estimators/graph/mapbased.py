@@ -732,7 +732,8 @@ class MapGraph(Estimator):
         - `x`, `y`, `yaw` (float, m, m, rad, map frame): the registered pose (the guess when no
           match ran; the particle filter's estimate while it initialises);
         - `accepted` (bool): the match entered the graph as a scan-to-map factor;
-        - `reason` (str): "ok" (accepted), "fitness" (inlier share below match.min_fitness),
+        - `reason` (str): "ok" (accepted), "fitness" (inlier share below match.min_fitness, or
+          below match.drop_ratio x the median of the last accepted matches: a sudden drop),
           "degenerate" (weak Hessian direction, e.g. a corridor), "gate" (the match disagrees
           with the prediction: match.gate_chi2), "points" (too few valid returns), "init" (the
           particle filter is running: no factor);
