@@ -146,6 +146,7 @@ class InitConfig(_Section):
     probe_s: float = 2.0  # ... every this many seconds
     switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over ...
     switch_margin_per_m: float = 0.01  # ... plus this per metre between them (fr079: a switch to a twin office 20 m away, 0.82 against 0.71)
+    switch_hold_s: float = 2.0  # ... at every scan for this long
     probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
     probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
     probation_max_s: float = 30.0  # the probation goes on while the matches fit worse than before the loss, at most this long

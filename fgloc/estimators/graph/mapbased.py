@@ -105,6 +105,7 @@ class MapGraph(Estimator):
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
         self._alts: list[dict] = []
+        self._leader = None  # (alternative, since when) leading the switch test (_switch)
         self._rearmed_on = ""  # what the failures that re-armed the filter were: "fitness" or "gate"
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
@@ -374,7 +375,15 @@ class MapGraph(Estimator):
 
         best = max((a for a in self._alts if len(a["fits"]) >= 10), key=lead, default=None)
         if best is None or lead(best) < 0:
+            self._leader = None
             return
+        # the same alternative must lead for init.switch_hold_s (30 % of the beams blocked: the
+        # fitness jumps from scan to scan and a pose found by the probe led for a moment)
+        if self._leader is None or self._leader[0] is not best:
+            self._leader = (best, scan.stamp_ns)
+        if (scan.stamp_ns - self._leader[1]) * 1e-9 < c.switch_hold_s:
+            return
+        self._leader = None
         log.info("fg: a pose %.1f m away fits better (%.2f against %.2f): the graph moves there",
                  np.hypot(*(best["pose"][:2] - current[:2])), float(np.median(best["fits"])), mine)
         self._alts = [a for a in self._alts if a is not best]
@@ -405,6 +414,7 @@ class MapGraph(Estimator):
         self._probation_fit: list[float] = []
         self._probation_why = ""  # why the probation goes on past probation_s
         self._next_probe_ns = -1  # the next _probe
+        self._leader = None  # (alternative, since when) leading the switch test (_switch)
 
     def _probation_passed(self, stamp_ns: int) -> bool:
         """At the end of the probation: the matches since the hand-over must fit about as well
