@@ -184,8 +184,7 @@ def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     """Kidnapped at 40 s (carried >= 3 m, fgloc.sim.faults.kidnap): the innovation gate rejects
     the matches at once, the status turns lost within 1 s and the particle filter is re-armed;
     no pose off by more than 0.5 m is reported with status ok; after the probation the robot is
-    relocalised (office seed 0: back below 0.10 m about 22 s after the kidnapping; 2.8 s with
-    configs/fg_kidnap.yaml)."""
+    relocalised."""
     from fgloc.sim.faults import kidnap
 
     sim, grid = office
@@ -207,8 +206,9 @@ def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
     """Randomised kidnapping (fgloc.sim.faults.kidnap_trial_run) of office loop seed 12, trial
     12: the particle filter converges on a room 5 m from the truth whose scans fit nearly as
     well; the pose that fitted best at the hypothesis checks is tracked as an alternative and
-    takes over once its matches fit clearly better (with the default config, hypotheses off:
-    5 m off and status ok for 12 s). configs/fg_kidnap.yaml, as a user would pass it."""
+    takes over once its matches fit clearly better. With the kidnap recovery off
+    (configs/fg_no_kidnap_recovery.yaml, as a user would pass it) the graph stays 5 m off with
+    status ok."""
     from pathlib import Path
 
     from fgloc.estimators import method_module
@@ -218,15 +218,19 @@ def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
 
     sim = simulate_records(world="office", route="loop", seed=12)
     kid = kidnap_trial_run(sim, 12)
-    cfg = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_kidnap.yaml")
-    r = localize(_log(kid, imu=False), "fg", config=cfg,
-                 options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world("office"))))
+    options = MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world("office")))
+    set_down = kid.truth["faults"][-1]["end_s"]
+    r = localize(_log(kid, imu=False), "fg", options=options)
     t, err = _errors(kid, r.trajectory)
     status = np.array([s for _, s, _ in r.run.status])
-    set_down = kid.truth["faults"][-1]["end_s"]
     assert r.run.config["stats"]["switches"] >= 1
     assert not np.any((status == "ok") & (err > 0.5))
     assert np.all(err[t > set_down + 15.0] < 0.10)
+    off = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_no_kidnap_recovery.yaml")
+    r = localize(_log(kid, imu=False), "fg", config=off, options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert r.run.config["stats"]["switches"] == 0 and np.any((status == "ok") & (err > 0.5))
 
 
 def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):

@@ -117,13 +117,13 @@ class InitConfig(_Section):
     # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
     # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
     # log of every check: the setting with no wrong hand-over and the most early right ones
-    # off by default, with shadow_filter and probe_m below: on the randomised kidnappings they
-    # recover 95 % of the office + apartment trials within 15 s (default 77.5 %), but with 30 % of
-    # the beams blocked the probe makes the graph switch to wrong poses (fault suite ATE 0.755 m,
-    # default 0.008 m) and from a global start the fault suite's kidnapping took 34 s (default
-    # 12.1 s); on the four real logs they change nothing (fg does not re-arm there).
-    # configs/fg_kidnap.yaml turns them on.
-    hypotheses: int = 0
+    # on by default since 2026-12-16, with shadow_filter and probe_m below: on the randomised
+    # kidnappings (office + apartment, seeds 0-19) 92.5 % back within 15 s and no confident wrong
+    # pose (all off: 77.5 %, 125 confident wrong poses in a twin room); the fault suite is the
+    # same but for the kidnapping from a global start (36 s, "ambiguous" for 20 s, against 12.1 s);
+    # on the four real logs they change nothing (fg does not re-arm there).
+    # configs/fg_no_kidnap_recovery.yaml turns them off.
+    hypotheses: int = 5
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
     hypothesis_after_fitness_only: bool = True  # hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate
     hypothesis_fitness_ratio: float = 0.9  # x the median fitness of the confirmed matches before the loss
@@ -141,8 +141,8 @@ class InitConfig(_Section):
     # one that fits switch_margin better takes over (MapGraph._switch)
     ambiguity_poses: int = 4
     ambiguity_margin: float = 0.03
-    shadow_filter: bool = False  # the particle filter keeps running on probation, its clusters tracked as alternatives (fg_kidnap.yaml)
-    probe_m: float = 0.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none; fg_kidnap.yaml: 3)
+    shadow_filter: bool = True  # the particle filter keeps running on probation, its clusters tracked as alternatives
+    probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
     probe_s: float = 2.0  # ... every this many seconds
     switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over ...
     switch_margin_per_m: float = 0.01  # ... plus this per metre between them (fr079: a switch to a twin office 20 m away, 0.82 against 0.71)
