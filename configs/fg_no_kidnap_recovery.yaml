@@ -7,8 +7,8 @@
 #
 # Simulated kidnappings (scripts/faults.py --kidnap-varied, office + apartment seeds 0-19):
 # 77.5 % back within 15 s and 125 confident wrong poses in one twin-room trial, against the
-# default's 92.5 % and none (benchmarks/kidnap.md). Faster only where the particle filter settles
-# at once: the fault suite's kidnapping from a global start, 12.1 s against the default's 36 s.
+# default's 92.5 % and none (benchmarks/kidnap.md); fixed office trials 8 of 10 (default 10),
+# the fault suite's kidnapping from a global start 12.1 s (default 2.7 s).
 graph:
   init:
     hypotheses: 0

@@ -119,13 +119,13 @@ class InitConfig(_Section):
     # log of every check: the setting with no wrong hand-over and the most early right ones
     # on by default since 2026-12-16, with shadow_filter and probe_m below: on the randomised
     # kidnappings (office + apartment, seeds 0-19) 92.5 % back within 15 s and no confident wrong
-    # pose (all off: 77.5 %, 125 confident wrong poses in a twin room); the fault suite is the
-    # same but for the kidnapping from a global start (36 s, "ambiguous" for 20 s, against 12.1 s);
-    # on the four real logs they change nothing (fg does not re-arm there).
+    # pose (all off: 77.5 %, 125 confident wrong poses in a twin room), the fixed office trials
+    # 10 of 10 (8), the fault suite's kidnapping from a global start 2.7 s (12.1 s); on the four
+    # real logs they change nothing (fg does not re-arm there).
     # configs/fg_no_kidnap_recovery.yaml turns them off.
     hypotheses: int = 5
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
-    hypothesis_after_fitness_only: bool = True  # hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate
+    hypothesis_after_fitness_only: bool = False  # True: hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate (kept fr079's tracking failures from twin offices; fr079 no longer re-arms, and gate re-arms are how most kidnappings show: fixed office trials 8 -> 10 of 10)
     hypothesis_fitness_ratio: float = 0.9  # x the median fitness of the confirmed matches before the loss
     hypothesis_margin: float = 0.05  # no other hypothesis (> 0.5 m / 10 deg away) fits within this of the best
     hypothesis_min_weight: float = 0.1  # the winner's cluster holds this share of the filter's weight
