@@ -181,9 +181,9 @@ def sign_unsigned_odometry(odom: list[OdomRecord]) -> tuple[list[OdomRecord], in
     (0: the records unchanged)."""
     if len(odom) < 2:
         return odom, 0
-    T = [r.matrix for r in odom]
-    steps = [np.linalg.inv(a) @ b for a, b in zip(T[:-1], T[1:])]
-    fwd = np.array([D[0, 3] for D in steps])
+    T = np.stack([r.matrix for r in odom])
+    steps = np.linalg.inv(T[:-1]) @ T[1:]  # n-1 x 4 x 4, each step in the frame of its start
+    fwd = steps[:, 0, 3]
     vx = np.array([r.linear_velocity[0] for r in odom])
     speed = 0.5 * (vx[:-1] + vx[1:])
     moving = np.abs(fwd) >= UNSIGNED_MIN_STEP_M

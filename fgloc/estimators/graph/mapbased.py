@@ -105,7 +105,6 @@ class MapGraph(Estimator):
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
         self._alts: list[dict] = []
-        self._leader = None  # (alternative, since when) leading the switch test (_switch)
         self._rearmed_on = ""  # what the failures that re-armed the filter were: "fitness" or "gate"
         self._initialising = False
         self._lost = 0  # consecutive matches rejected on fitness
@@ -713,9 +712,10 @@ class MapGraph(Estimator):
             self._probation_fit.append(res.fitness)
         self._lost = 0
         self._fit_ref.append(res.fitness)
-        usual = self._usual_fitness()
-        if m.odom_outlier and m.gate_chi2 > 0 and chi2 > m.gate_chi2 and usual is not None and res.fitness >= usual:
-            self._odom_scale = float(np.sqrt(min(chi2, 1e4)))
+        if m.odom_outlier and m.gate_chi2 > 0 and chi2 > m.gate_chi2:
+            usual = self._usual_fitness()
+            if usual is not None and res.fitness >= usual:
+                self._odom_scale = float(np.sqrt(min(chi2, 1e4)))
         self.stats["matches"] += 1
         self._record(scan.stamp_ns, res.pose, True, "ok", res.fitness, chi2)
         graph.add(scan_to_map_factor(X(k), res.pose, res.covariance, self.cfg.match.robust_k))
