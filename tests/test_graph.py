@@ -202,35 +202,108 @@ def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     assert any("particle filter" in why for why in reasons)
 
 
-def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
-    """Randomised kidnapping (fgloc.sim.faults.kidnap_trial_run) of office loop seed 12, trial
-    12: the particle filter converges on a room 5 m from the truth whose scans fit nearly as
-    well; the pose that fitted best at the hypothesis checks is tracked as an alternative and
-    takes over once its matches fit clearly better. With the kidnap recovery off
-    (configs/fg_no_kidnap_recovery.yaml, as a user would pass it) the graph stays 5 m off with
-    status ok."""
-    from pathlib import Path
-
-    from fgloc.estimators import method_module
+def _kidnap_trial(world: str, seed: int):
+    """(faulted run, MethodOptions, set-down time s) of the randomised kidnapping of `world`
+    loop seed `seed`, trial `seed` (fgloc.sim.faults.kidnap_trial_run)."""
     from fgloc.sim import simulate_records
     from fgloc.sim.faults import kidnap_trial_run
     from fgloc.sim.world import get_world, world_map
 
-    sim = simulate_records(world="office", route="loop", seed=12)
-    kid = kidnap_trial_run(sim, 12)
-    options = MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world("office")))
-    set_down = kid.truth["faults"][-1]["end_s"]
-    r = localize(_log(kid, imu=False), "fg", options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert r.run.config["stats"]["switches"] >= 1
-    assert not np.any((status == "ok") & (err > 0.5))
-    assert np.all(err[t > set_down + 15.0] < 0.10)
+    sim = simulate_records(world=world, route="loop", seed=seed)
+    kid = kidnap_trial_run(sim, seed)
+    options = MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world(world)))
+    return kid, options, kid.truth["faults"][-1]["end_s"]
+
+
+def _fg_config(**init):
+    """fg's default config with InitConfig fields overridden."""
+    from fgloc.estimators import method_module
+
+    cfg = method_module("fg").load_config(None)
+    for key, value in init.items():
+        setattr(cfg.graph.init, key, value)
+    return cfg
+
+
+def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
+    """Randomised kidnapping of office loop seed 12, trial 12: a room 5 m from the truth fits
+    its scans nearly as well. The default hands over to the truth: the whole-map search tracks
+    both poses and a hand-over to either waits while the other fits as well. Without the
+    whole-map search and that wait (init.global_search_s 0, init.rival_check false) the
+    particle filter hands over to the twin; the pose that fitted best at
+    the hypothesis checks is tracked and takes over once its matches fit clearly better (a
+    switch). With the kidnap recovery off (configs/fg_no_kidnap_recovery.yaml, as a user would
+    pass it) the graph stays 5 m off with status ok."""
+    from pathlib import Path
+
+    from fgloc.estimators import method_module
+
+    kid, options, set_down = _kidnap_trial("office", 12)
+    for cfg, switches in ((None, 0), (_fg_config(global_search_s=0.0, rival_check=False), 1)):
+        r = localize(_log(kid, imu=False), "fg", config=cfg, options=options)
+        t, err = _errors(kid, r.trajectory)
+        status = np.array([s for _, s, _ in r.run.status])
+        assert r.run.config["stats"]["switches"] >= switches
+        assert not np.any((status == "ok") & (err > 0.5))
+        assert np.all(err[t > set_down + 15.0] < 0.10)
     off = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_no_kidnap_recovery.yaml")
     r = localize(_log(kid, imu=False), "fg", config=off, options=options)
     t, err = _errors(kid, r.trajectory)
     status = np.array([s for _, s, _ in r.run.status])
     assert r.run.config["stats"]["switches"] == 0 and np.any((status == "ok") & (err > 0.5))
+
+
+def test_whole_map_search_finds_a_truth_the_particle_filter_missed():
+    """Randomised kidnapping of office loop seed 16, trial 16: the truth fits its scans at
+    0.94, but the filter's clusters there face the other way (0.84) and die out; the filter
+    has not converged 30 s later. The whole-map search finds the truth and gives it particles:
+    relocalised within 15 s, no confident wrong pose. Without it (init.global_search_s 0) the
+    robot is still lost at the end of the run."""
+    kid, options, set_down = _kidnap_trial("office", 16)
+    r = localize(_log(kid, imu=False), "fg", options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > set_down + 15.0] < 0.10)
+    r = localize(_log(kid, imu=False), "fg", config=_fg_config(global_search_s=0.0), options=options)
+    t, err = _errors(kid, r.trajectory)
+    assert np.all(err[t > set_down + 20.0] > 1.0)
+
+
+def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
+    """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
+    the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""
+    from fgloc.estimators.graph.init import GlobalSearch
+    from fgloc.maps.field import DistanceField
+    from fgloc.match import scan_points_in_base
+    from fgloc.types import interpolate_poses, planar_from_matrix, wrap_angle
+
+    sim, grid = office
+    search = GlobalSearch(DistanceField(grid, 2.0), step_m=0.25, yaw_step_rad=np.radians(5.0), max_positions=2000)
+    assert 0 < len(search.cells) <= 2000
+    gt = sim.groundtruth
+    for scan in sim.scans[100:1000:60]:
+        truth = planar_from_matrix(interpolate_poses(gt.stamps_ns, gt.poses, np.array([scan.stamp_ns]))[0])
+        pts = scan_points_in_base(scan, sim.extrinsics.get(scan.frame_id, np.eye(4)), max_points=200)
+        best = search.search(pts, 8)
+        assert len(best) == 8
+        assert any(np.hypot(*(p[:2] - truth[:2])) < 0.4 and abs(wrap_angle(p[2] - truth[2])) < np.radians(8.0) for p in best)
+
+
+def test_injected_particles_sit_around_the_pose_and_replace_others(office):
+    """GlobalInitializer.inject: `count` particles move next to the pose (0.05 m, 0.03 rad
+    spread), the set keeps its size and uniform weights."""
+    from fgloc.estimators.graph.config import InitConfig
+    from fgloc.estimators.graph.init import GlobalInitializer
+
+    _, grid = office
+    init = GlobalInitializer(grid, InitConfig(max_particles=2000), np.random.default_rng(0))
+    pose = np.array([5.0, 4.0, 3.1])
+    init.inject(pose, 300)
+    p = init.particles
+    near = (np.hypot(p[:, 0] - pose[0], p[:, 1] - pose[1]) < 0.25) & (np.abs(np.angle(np.exp(1j * (p[:, 2] - pose[2])))) < 0.15)
+    assert len(p) == 2000 and 300 <= near.sum() < 320
+    assert np.allclose(init.weights, 1.0 / 2000)
 
 
 def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):

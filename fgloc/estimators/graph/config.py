@@ -133,6 +133,19 @@ class InitConfig(_Section):
     hypothesis_hold_s: float = 1.0  # the same pose, carried by odometry, wins every check for this long
     reacquire_hold_s: float = 0.0  # a reacquisition (MatchConfig.reacquire_m) must find the same pose for this long (1.0 lost mit-csail once: 0.068 m, was 0.040; a wrong reacquisition is left to the probation probe and switch)
     hypothesis_search_m: float = 1.5  # each cluster's match is seeded by a correlative search this wide (+-; cluster means sit up to ~1 m off)
+    # while the re-armed filter has not converged: every global_search_s a coarse scan search
+    # over the whole map (GlobalSearch: a lattice of free cells global_search_step_m apart, at
+    # most global_search_max_positions, every global_search_yaw_deg), its global_search_top
+    # poses refined by a scan match; those fitting as well as the hypotheses must
+    # (hypothesis_fitness_ratio, hypothesis_margin) get inject_share of the particles each and
+    # are tracked as alternatives (sensor resetting; 0: off)
+    global_search_s: float = 1.0
+    global_search_top: int = 8
+    global_search_step_m: float = 0.25
+    global_search_yaw_deg: float = 5.0
+    global_search_max_positions: int = 2000
+    inject_share: float = 0.05
+    rival_check: bool = True  # no hand-over (particle filter, reacquisition) while a tracked alternative elsewhere fits within hypothesis_margin of it (MapGraph._rivalled)
     respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
     respread_updates: int = 40  # ... once it has run this many updates
     # poses other than the handed-over one that fitted as well at a hypothesis check are tracked

@@ -6,6 +6,7 @@ matches keep failing): the MCL pieces (fgloc.estimators.particles) over the map'
     init.estimate(odom_xyyaw)          # (x, y, yaw), 3 x 3 covariance: the heaviest cluster
     init.confident                     # unimodal (cluster weight) and tight (std x, y, yaw)
     init.clusters(5, 0.02)             # the heaviest clusters' means: hypotheses for the graph
+    init.inject(pose, 50)              # particles around a pose a scan match found (sensor resetting)
 
 Until confident, the estimate's covariance is the whole particle set's (large while the set is
 spread or multimodal). The graph confirms the hand-over with a scan-to-map match (MapGraph).
@@ -31,7 +32,7 @@ from fgloc.estimators.particles import (
 from fgloc.maps.field import DistanceField
 from fgloc.types import ScanRecord, wrap_angle
 
-__all__ = ["GlobalInitializer", "correlative_search"]
+__all__ = ["GlobalInitializer", "GlobalSearch", "correlative_search"]
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +87,23 @@ class GlobalInitializer:
         count = kld_sample_count(candidates, pf_err=c.pf_err, pf_z=c.pf_z, min_particles=c.min_particles, max_particles=c.max_particles)
         self.particles = candidates[:count]
         self.weights = np.full(count, 1.0 / count)
+        self.stats = cluster_stats(self.particles, self.weights)
+
+    def inject(self, pose: np.ndarray, count: int, sd_m: float = 0.05, sd_rad: float = 0.03) -> None:
+        """Replace `count` random particles with samples around `pose` (x, y, yaw): a pose the
+        whole-map scan search found (sensor resetting: the filter's own samples can miss it,
+        apartment kidnap, varied seed 6: 900 of 15,000 particles within 1 m of the truth, none
+        close enough to outweigh a wrong room, the filter converged there)."""
+        count = min(int(count), len(self.particles))
+        if count <= 0:
+            return
+        idx = self.rng.choice(len(self.particles), count, replace=False)
+        new = np.empty((count, 3))
+        new[:, :2] = pose[:2] + self.rng.normal(0.0, sd_m, (count, 2))
+        new[:, 2] = wrap_angle(pose[2] + self.rng.normal(0.0, sd_rad, count))
+        self.particles = self.particles.copy()
+        self.particles[idx] = new
+        self.weights = np.full(len(self.particles), 1.0 / len(self.particles))
         self.stats = cluster_stats(self.particles, self.weights)
 
     def _best(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -184,3 +202,62 @@ def correlative_search(
         if len(out) >= top:
             break
     return out
+
+
+class GlobalSearch:
+    """A coarse exhaustive scan-to-map search over the whole map's free space: candidate
+    positions on a lattice of free cells (spacing `step_m`, widened until at most
+    `max_positions` remain), every `yaw_step_rad`, each scored by the sum over the scan points
+    of exp(-d^2 / 2 sigma^2) read at the nearest cell (d: distance to the nearest wall; sigma =
+    0.6 x the spacing, so a lattice point next to the pose still scores high). The seeds of
+    the re-armed filter's sensor resetting (MapGraph._global_hypotheses)."""
+
+    def __init__(self, field: DistanceField, *, step_m: float, yaw_step_rad: float, max_positions: int) -> None:
+        grid = field.grid
+        res = grid.resolution
+        free = np.argwhere(grid.free)
+        area = len(free) * res * res
+        step = max(step_m, math.sqrt(area / max(max_positions, 1)) if len(free) else step_m)
+        stride = max(1, int(round(step / res)))
+        while True:
+            keep = (free[:, 0] % stride == 0) & (free[:, 1] % stride == 0)
+            if keep.sum() <= max(max_positions, 1):
+                break
+            stride += 1
+        self.cells = free[keep]  # row, col of the candidate positions
+        self.step_m = stride * res
+        sigma = 0.6 * self.step_m
+        self.score = np.exp(-0.5 * (field.distance_grid / sigma) ** 2)  # H x W
+        self.grid = grid
+        self.yaws = np.arange(-math.pi, math.pi, yaw_step_rad)
+
+    def search(self, points_base: np.ndarray, top: int, *, max_points: int = 60, separation_m: float = 1.0) -> list[np.ndarray]:
+        """The `top` best poses (x, y, yaw, world frame), at least separation_m (or 30 deg) apart."""
+        pts = np.asarray(points_base, dtype=float)
+        if len(pts) > max_points:
+            pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
+        if not len(self.cells) or not len(pts):
+            return []
+        g = self.grid
+        res = g.resolution
+        h, w = self.score.shape
+        rows, cols = self.cells[:, 0][:, None], self.cells[:, 1][:, None]
+        best = np.empty((len(self.yaws), len(self.cells)))
+        for i, yaw in enumerate(self.yaws):  # yaw in the grid's frame
+            c, s = math.cos(yaw), math.sin(yaw)
+            dc = np.rint((c * pts[:, 0] - s * pts[:, 1]) / res).astype(np.int64)  # cells from the cell centre
+            dr = np.rint((s * pts[:, 0] + c * pts[:, 1]) / res).astype(np.int64)
+            r = np.clip(rows + dr[None, :], 0, h - 1)
+            q = np.clip(cols + dc[None, :], 0, w - 1)
+            best[i] = self.score[r, q].sum(axis=1)
+        order = np.argsort(best, axis=None)[::-1]
+        centres = g.cell_to_world(self.cells)
+        out: list[np.ndarray] = []
+        for flat in order[: 50 * top]:
+            i, j = divmod(int(flat), len(self.cells))
+            pose = np.array([centres[j, 0], centres[j, 1], wrap_angle(self.yaws[i] + g.origin[2])])
+            if all(math.hypot(*(pose[:2] - q[:2])) > separation_m or abs(wrap_angle(pose[2] - q[2])) > math.radians(30.0) for q in out):
+                out.append(pose)
+            if len(out) >= top:
+                break
+        return out

@@ -21,7 +21,7 @@ from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
     cov3_world, cov6_from_pose2, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor,
 )
-from fgloc.estimators.graph.init import GlobalInitializer, correlative_search
+from fgloc.estimators.graph.init import GlobalInitializer, GlobalSearch, correlative_search
 from fgloc.estimators.graph.keys import X
 from fgloc.match import make_matcher, scan_points_in_base
 from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix, wrap_angle
@@ -104,6 +104,7 @@ class MapGraph(Estimator):
         self._probation_fit: list[float] = []  # fitness of the matches accepted on probation
         self._key_status: list[tuple[str, str]] = []  # batch: (status, reason) of each key
         self._init: GlobalInitializer | None = None
+        self._global: GlobalSearch | None = None  # the whole-map scan search (built at its first use)
         self._alts: list[dict] = []
         self._rearmed_on = ""  # what the failures that re-armed the filter were: "fitness" or "gate"
         self._initialising = False
@@ -134,6 +135,8 @@ class MapGraph(Estimator):
         self._alts: list[dict] = []  # other poses that fit well since the re-arm, tracked by matching (ambiguity)
         self._lost = 0
         self._fit_ref.clear()
+        self._next_global_ns = -1  # the next _global_hypotheses
+        self._cluster_fit: tuple[int, float] | None = None  # (stamp, best fitness) of the last matches around the filter's clusters
 
     def uses(self, record: Record) -> bool:
         return isinstance(record, (OdomRecord, ScanRecord))
@@ -189,7 +192,7 @@ class MapGraph(Estimator):
         # kidnapped robot's old room can fit one scan (office kidnap, varied seed 4: reacquired
         # 4.4 m off, found out 9 s later)
         self._reacquired = None if res is None else _held(self._reacquired, res.pose, odom_T, scan.stamp_ns)
-        if res is not None and (scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.reacquire_hold_s:
+        if res is not None and ((scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.reacquire_hold_s or self._rivalled(res)):
             res = None
         if res is not None:
             self._initialising = False
@@ -199,6 +202,8 @@ class MapGraph(Estimator):
             self._segment_prior = (res.pose, _HANDOVER_COV)
             return None  # the graph takes this scan
         res = self._hypotheses(scan, odom_T, ext) if updated else None
+        if updated and res is None:
+            self._global_hypotheses(scan, odom_T, ext)
         if res is not None:
             self._initialising = False
             self.stats["initialisations"] += 1
@@ -213,7 +218,7 @@ class MapGraph(Estimator):
             res = self._confirm(pts, mean) if len(pts) >= 20 else None
             if res is not None:
                 fitness = res.fitness
-                if res.fitness >= self.cfg.init.confirm_fitness:
+                if res.fitness >= self.cfg.init.confirm_fitness and not self._rivalled(res):
                     self._initialising = False
                     self.stats["initialisations"] += 1
                     self._handover = "pf"
@@ -236,6 +241,20 @@ class MapGraph(Estimator):
             self._held.append(est)
             return None
         return est
+
+    def _rivalled(self, res) -> bool:
+        """A tracked alternative > 0.5 m / 10 deg from the match `res` has fitted within
+        init.hypothesis_margin of it over its last 5 matches: no hand-over there yet (office
+        kidnap, varied seed 11: the reacquisition took a room 5 m from the truth, 0.84 against
+        the truth's 0.85, while the whole-map search tracked both)."""
+        if not self.cfg.init.rival_check:
+            return False
+        margin = self.cfg.init.hypothesis_margin
+        for alt in self._alts:
+            fits = list(alt["fits"])[-5:]
+            if len(fits) >= 5 and not _near(alt["pose"], res.pose, 0.5, 10.0) and float(np.median(fits)) >= res.fitness - margin:
+                return True
+        return False
 
     def _hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray, hand_over: bool = True):
         """Before the particle filter is confident, after a re-arm: the best match seeded
@@ -260,8 +279,8 @@ class MapGraph(Estimator):
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
         if not clusters or len(pts) < 20:
             return None
-        found = [(r, w, sd) for r, w, sd in ((self._confirm(pts, mean, c.hypothesis_search_m, 0.15), w, sd) for mean, w, sd in clusters)
-                 if r is not None]
+        found = self._cluster_matches(pts, clusters)
+        self._cluster_fit = (scan.stamp_ns, max((r.fitness for r, _, _ in found), default=0.0))
         if not found:
             return None
         best, weight, sd = max(found, key=lambda f: f[0].fitness)
@@ -282,6 +301,49 @@ class MapGraph(Estimator):
                 return None
         self._hypothesis = _held(last, best.pose, odom_T, scan.stamp_ns)
         return best if (scan.stamp_ns - self._hypothesis[2]) * 1e-9 >= c.hypothesis_hold_s else None
+
+    def _cluster_matches(self, pts: np.ndarray, clusters: list) -> list:
+        """(match, weight, std) of the best match around each cluster (mean, weight, std) that
+        has one (correlative search +-init.hypothesis_search_m)."""
+        found = ((self._confirm(pts, mean, self.cfg.init.hypothesis_search_m, 0.15), w, sd) for mean, w, sd in clusters)
+        return [(r, w, sd) for r, w, sd in found if r is not None]
+
+    def _global_hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray) -> None:
+        """Until the filter is confident, every init.global_search_s: the best poses of a
+        coarse scan search over the whole map (GlobalSearch), each refined by a match; those
+        fitting as well as a hypothesis must get init.inject_share of the particles and are
+        tracked as alternatives. The filter's own samples can miss the truth: office kidnap,
+        varied seed 16, the truth fitted 0.94 and the filter's clusters there faced the other
+        way (0.84) and died out; apartment seed 6, the truth fitted 0.88 with no cluster near
+        it and the filter converged on a room fitting 0.76."""
+        c = self.cfg.init
+        if c.global_search_s <= 0 or c.global_search_top <= 0 or scan.stamp_ns < self._next_global_ns or self._init.confident:
+            return
+        self._next_global_ns = scan.stamp_ns + int(c.global_search_s * 1e9)
+        pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
+        if len(pts) < 20:
+            return
+        if self._global is None:
+            self._global = GlobalSearch(self._init.field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
+                                        max_positions=c.global_search_max_positions)
+        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.1) for seed in self._global.search(pts, c.global_search_top))
+                 if r is not None]
+        if not found:
+            return
+        best = max(r.fitness for r in found)
+        median = self._median_fitness()
+        bar = best - c.hypothesis_margin if median is None else min(c.hypothesis_fitness_ratio * median, best - c.hypothesis_margin)
+        keep = [r for r in found if r.fitness >= max(c.confirm_fitness, bar)]
+        self._note_alternatives([r.pose for r in keep], odom_T)
+        # particles only for poses fitting clearly better than every cluster of the filter: one
+        # that fits as well already has its cluster, and more particles there would only keep a
+        # twin alive (office kidnap, varied seed 11: the truth 0.85, a room 5 m away 0.84)
+        if self._cluster_fit is None or self._cluster_fit[0] != scan.stamp_ns:
+            clusters = self._init.clusters(c.hypotheses, 0.02) if c.hypotheses > 0 else []
+            self._cluster_fit = (scan.stamp_ns, max((r.fitness for r, _, _ in self._cluster_matches(pts, clusters)), default=0.0))
+        for r in keep:
+            if r.fitness > self._cluster_fit[1] + c.hypothesis_margin:
+                self._init.inject(r.pose, max(20, int(c.inject_share * len(self._init.particles))))
 
     def _respread(self, fitness: float, stamp_ns: int) -> None:
         """The filter lost the truth (its clusters all fit worse than init.confirm_fitness for
