@@ -120,8 +120,10 @@ class InitConfig(_Section):
     # on by default since 2026-12-16, with shadow_filter and probe_m below: on the randomised
     # kidnappings (office + apartment, seeds 0-19) 92.5 % back within 15 s and no confident wrong
     # pose (all off: 77.5 %, 125 confident wrong poses in a twin room), the fixed office trials
-    # 10 of 10 (8), the fault suite's kidnapping from a global start 2.7 s (12.1 s); on the four
-    # real logs they change nothing (fg does not re-arm there).
+    # 10 of 10 (8), the fault suite's kidnapping from a global start 2.7 s (12.1 s); with the
+    # whole-map search (global_search_s) and rival_check below: seeds 0-19 100 %, held-out seeds
+    # 20-39 87.5 % (75 % without). On the four real logs they change nothing after a known start
+    # (fg does not re-arm there).
     # configs/fg_no_kidnap_recovery.yaml turns them off.
     hypotheses: int = 5
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)

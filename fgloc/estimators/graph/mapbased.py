@@ -311,8 +311,9 @@ class MapGraph(Estimator):
     def _global_hypotheses(self, scan: ScanRecord, odom_T: np.ndarray, ext: np.ndarray) -> None:
         """Until the filter is confident, every init.global_search_s: the best poses of a
         coarse scan search over the whole map (GlobalSearch), each refined by a match; those
-        fitting as well as a hypothesis must get init.inject_share of the particles and are
-        tracked as alternatives. The filter's own samples can miss the truth: office kidnap,
+        fitting as well as a hypothesis must are tracked as alternatives, and those fitting
+        init.hypothesis_margin better than every cluster of the filter get init.inject_share
+        of its particles. The filter's own samples can miss the truth: office kidnap,
         varied seed 16, the truth fitted 0.94 and the filter's clusters there faced the other
         way (0.84) and died out; apartment seed 6, the truth fitted 0.88 with no cluster near
         it and the filter converged on a room fitting 0.76."""
