@@ -229,6 +229,7 @@ class GlobalSearch:
         sigma = 0.6 * self.step_m
         self.score = np.exp(-0.5 * (field.distance_grid / sigma) ** 2)  # H x W
         self.grid = grid
+        self.centres = grid.cell_to_world(self.cells)  # world x, y of the candidate positions
         self.yaws = np.arange(-math.pi, math.pi, yaw_step_rad)
 
     def search(self, points_base: np.ndarray, top: int, *, max_points: int = 60, separation_m: float = 1.0) -> list[np.ndarray]:
@@ -251,7 +252,7 @@ class GlobalSearch:
             q = np.clip(cols + dc[None, :], 0, w - 1)
             best[i] = self.score[r, q].sum(axis=1)
         order = np.argsort(best, axis=None)[::-1]
-        centres = g.cell_to_world(self.cells)
+        centres = self.centres
         out: list[np.ndarray] = []
         for flat in order[: 50 * top]:
             i, j = divmod(int(flat), len(self.cells))
