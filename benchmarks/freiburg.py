@@ -45,15 +45,25 @@ def map_for(name: str) -> Path:
     return path
 
 
+def load_log(name: str):
+    """The log's odometry and scans (fr079 with its laser offset, STATIC_TF)."""
+    tf = [STATIC_TF[name]] if name in STATIC_TF else []
+    return load_sensor_log(DATA / BAGS[name], static_tf_words=tf, require=("odom", "scan"))
+
+
+def start_pose(log) -> np.ndarray:
+    """The odometry pose at the first scan (x, y, yaw): the mapper's map frame, where every
+    method starts."""
+    stamps = np.array([o.stamp_ns for o in log.odom])
+    return planar_from_matrix(interpolate_poses(stamps, np.stack([o.matrix for o in log.odom]), np.array([log.scans[0].stamp_ns]))[0])
+
+
 def main(names: list[str]) -> None:
     rows = []
     for name in names:
-        bag = DATA / BAGS[name]
-        relations = read_relations(bag.parent / f"{name}.relations")
-        tf = [STATIC_TF[name]] if name in STATIC_TF else []
-        log = load_sensor_log(bag, static_tf_words=tf, require=("odom", "scan"))
-        stamps = np.array([o.stamp_ns for o in log.odom])
-        start = planar_from_matrix(interpolate_poses(stamps, np.stack([o.matrix for o in log.odom]), np.array([log.scans[0].stamp_ns]))[0])
+        relations = read_relations((DATA / BAGS[name]).parent / f"{name}.relations")
+        log = load_log(name)
+        start = start_pose(log)
         map_path = map_for(name)
         grid = read_map(map_path)
         for label, method, mode in RUNS:

@@ -23,31 +23,25 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from freiburg import map_for  # noqa: E402
-from mapping import BAGS, DATA, OUT, STATIC_TF  # noqa: E402
+from freiburg import load_log, map_for, start_pose  # noqa: E402
+from mapping import OUT  # noqa: E402
 
-from fgloc.api import load_sensor_log, localize  # noqa: E402
+from fgloc.api import localize  # noqa: E402
 from fgloc.estimators import MethodOptions, method_module  # noqa: E402
 from fgloc.io.mapfile import read_map  # noqa: E402
 from fgloc.io.tum import read_tum  # noqa: E402
 from fgloc.types import interpolate_poses, planar_from_matrix  # noqa: E402
 
 
-def run(name: str, global_search: bool, known: bool) -> str:
-    """One line: fg from a global start (or, with `known`, from the map frame's origin pose)."""
-    bag = DATA / BAGS[name]
-    tf = [STATIC_TF[name]] if name in STATIC_TF else []
-    log = load_sensor_log(bag, static_tf_words=tf, require=("odom", "scan"))
+def run(name: str, log, grid, global_search: bool, known: bool) -> str:
+    """One line: fg from a global start (or, with `known`, from benchmarks/freiburg.py's start)."""
     map_path = map_for(name)
     cfg = method_module("fg").load_config(None)
     if not global_search:
         cfg.graph.init.global_search_s = 0.0
         cfg.graph.init.rival_check = False
-    options = MethodOptions(grid=read_map(map_path), map_path=map_path, mode="online", global_start=not known)
-    if known:  # the odometry pose at the first scan, as benchmarks/freiburg.py starts
-        stamps = np.array([o.stamp_ns for o in log.odom])
-        start = planar_from_matrix(interpolate_poses(stamps, np.stack([o.matrix for o in log.odom]), np.array([log.scans[0].stamp_ns]))[0])
-        options = MethodOptions(grid=options.grid, map_path=map_path, mode="online", initial_pose=tuple(float(v) for v in start))
+    start = tuple(float(v) for v in start_pose(log)) if known else None
+    options = MethodOptions(grid=grid, map_path=map_path, mode="online", global_start=not known, initial_pose=start)
     t0 = time.perf_counter()
     r = localize(log, "fg", config=cfg, options=options)
     wall = time.perf_counter() - t0
@@ -74,8 +68,9 @@ def main() -> None:
     ap.add_argument("--no-global-search", action="store_true")
     args = ap.parse_args()
     for name in args.logs:
-        print(run(name, not args.no_global_search, known=False), flush=True)
-        print(run(name, True, known=True), flush=True)
+        log, grid = load_log(name), read_map(map_for(name))
+        print(run(name, log, grid, not args.no_global_search, known=False), flush=True)
+        print(run(name, log, grid, True, known=True), flush=True)
 
 
 if __name__ == "__main__":
