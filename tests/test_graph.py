@@ -270,6 +270,24 @@ def test_whole_map_search_finds_a_truth_the_particle_filter_missed():
     assert np.all(err[t > set_down + 20.0] > 1.0)
 
 
+def test_no_reacquisition_before_a_whole_map_search_looked_for_rivals():
+    """Randomised kidnapping of office loop seed 36, trial 36: on the first scan after the
+    re-arm the reacquisition (a wide search around the dead-reckoned pose) matches a room 5 m
+    from the truth (0.85; the truth 0.88). A whole-map search runs before that hand-over and
+    finds the truth, which vetoes it: relocalised within 15 s, never confident and wrong.
+    Without the veto (init.rival_check false) the graph takes the twin room and is still
+    there 15 s after the set-down."""
+    kid, options, set_down = _kidnap_trial("office", 36)
+    r = localize(_log(kid, imu=False), "fg", options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > set_down + 15.0] < 0.10)
+    r = localize(_log(kid, imu=False), "fg", config=_fg_config(rival_check=False), options=options)
+    t, err = _errors(kid, r.trajectory)
+    assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 4.0)
+
+
 def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
     """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
     the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""

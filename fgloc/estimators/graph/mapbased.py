@@ -192,7 +192,14 @@ class MapGraph(Estimator):
         # kidnapped robot's old room can fit one scan (office kidnap, varied seed 4: reacquired
         # 4.4 m off, found out 9 s later)
         self._reacquired = None if res is None else _held(self._reacquired, res.pose, odom_T, scan.stamp_ns)
-        if res is not None and ((scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.reacquire_hold_s or self._rivalled(res)):
+        if res is not None and (scan.stamp_ns - self._reacquired[2]) * 1e-9 < self.cfg.init.reacquire_hold_s:
+            res = None
+        if res is not None and self._next_global_ns < 0 and self.cfg.init.rival_check:
+            # no hand-over before one whole-map search has looked for rivals (office kidnap,
+            # varied seed 36: reacquired on the first scan after the re-arm in a room 5 m from
+            # the truth, 0.85 against the truth's 0.88, and kept there for 24 s)
+            self._global_hypotheses(scan, odom_T, ext)
+        if res is not None and self._rivalled(res):
             res = None
         if res is not None:
             self._initialising = False
@@ -252,7 +259,9 @@ class MapGraph(Estimator):
         margin = self.cfg.init.hypothesis_margin
         for alt in self._alts:
             fits = list(alt["fits"])[-5:]
-            if len(fits) >= 5 and not _near(alt["pose"], res.pose, 0.5, 10.0) and float(np.median(fits)) >= res.fitness - margin:
+            if len(fits) < 5:  # a young one: its fitness when it was found counts too
+                fits = [alt["found"]] + fits
+            if not _near(alt["pose"], res.pose, 0.5, 10.0) and float(np.median(fits)) >= res.fitness - margin:
                 return True
         return False
 
@@ -288,7 +297,7 @@ class MapGraph(Estimator):
         # here on, whichever the filter hands over (office kidnap, varied seed 3: the truth fitted
         # 0.84 in a cluster of weight 0.09; the filter converged on the other, fitting 0.80)
         bar = max(c.confirm_fitness, min(c.hypothesis_fitness_ratio * median, best.fitness - c.hypothesis_margin))
-        self._note_alternatives([r.pose for r, _, _ in found if r.fitness >= bar], odom_T)
+        self._note_alternatives([r for r, _, _ in found if r.fitness >= bar], odom_T)
         # the filter only feeds the alternatives; it hands over itself after a tracking failure
         # (fr079: hypotheses handed over to twin offices 20 m away after gate failures, 0.30 -> 1.1 m)
         if not hand_over or not c.hypothesis_handover or (c.hypothesis_after_fitness_only and self._rearmed_on != "fitness"):
@@ -335,7 +344,7 @@ class MapGraph(Estimator):
         median = self._median_fitness()
         bar = best - c.hypothesis_margin if median is None else min(c.hypothesis_fitness_ratio * median, best - c.hypothesis_margin)
         keep = [r for r in found if r.fitness >= max(c.confirm_fitness, bar)]
-        self._note_alternatives([r.pose for r in keep], odom_T)
+        self._note_alternatives(keep, odom_T)
         # particles only for poses fitting clearly better than every cluster of the filter: one
         # that fits as well already has its cluster, and more particles there would only keep a
         # twin alive (office kidnap, varied seed 11: the truth 0.85, a room 5 m away 0.84)
@@ -363,16 +372,17 @@ class MapGraph(Estimator):
             self.stats["respreads"] += 1
             self._poor_since = None
 
-    def _note_alternatives(self, poses: list[np.ndarray], odom_T: np.ndarray) -> None:
-        """Add poses that fit well to the tracked alternatives (init.ambiguity_poses at most;
-        one within 0.5 m / 10 deg of a tracked one replaces it)."""
-        for pose in poses:
+    def _note_alternatives(self, matches: list, odom_T: np.ndarray) -> None:
+        """Add the poses of matches that fit well to the tracked alternatives (init.ambiguity_poses
+        at most; one within 0.5 m / 10 deg of a tracked one replaces it)."""
+        for res in matches:
+            pose = np.asarray(res.pose, float)
             for alt in self._alts:
                 if _near(alt["pose"], pose, 0.5, 10.0):
-                    alt.update(pose=np.asarray(pose, float), odom=odom_T)
+                    alt.update(pose=pose, odom=odom_T, found=float(res.fitness))
                     break
             else:
-                self._alts.append({"pose": np.asarray(pose, float), "odom": odom_T, "fits": deque(maxlen=20), "misses": 0})
+                self._alts.append({"pose": pose, "odom": odom_T, "fits": deque(maxlen=20), "misses": 0, "found": float(res.fitness)})
         if len(self._alts) > self.cfg.init.ambiguity_poses:  # keep the best fitting (new ones have no fits yet)
             self._alts.sort(key=lambda a: float(np.median(a["fits"])) if a["fits"] else 1.0, reverse=True)
             del self._alts[self.cfg.init.ambiguity_poses:]
@@ -393,14 +403,14 @@ class MapGraph(Estimator):
         mine = float(np.median(self._probation_fit[-20:]))
         seeds = correlative_search(self._init.field, pts, current, radius_m=c.probe_m, step_m=0.2,
                                    radius_rad=np.radians(10.0), step_rad=np.radians(2.0), top=5)
-        poses = []
+        found = []
         for seed in seeds:
             if np.hypot(*(seed[:2] - current[:2])) <= 0.5:
                 continue
             res = self.matcher.match(pts, seed)
             if not res.degenerate and res.fitness >= mine and np.hypot(*(res.pose[:2] - current[:2])) > 0.5:
-                poses.append(res.pose)
-        self._note_alternatives(poses, odom_T)
+                found.append(res)
+        self._note_alternatives(found, odom_T)
 
     def _track_alternatives(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray | None) -> None:
         """Carry every tracked alternative by odometry and match it to this scan (it follows
@@ -449,7 +459,8 @@ class MapGraph(Estimator):
         log.info("fg: a pose %.1f m away fits better (%.2f against %.2f): the graph moves there",
                  np.hypot(*(best["pose"][:2] - current[:2])), float(np.median(best["fits"])), mine)
         self._alts = [a for a in self._alts if a is not best]
-        self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(self._probation_fit[-20:], maxlen=20), "misses": 0})
+        self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(self._probation_fit[-20:], maxlen=20), "misses": 0,
+                           "found": mine})
         self.stats["switches"] += 1
         self._segment_prior = (best["pose"], _HANDOVER_COV)
         self._start_probation(scan.stamp_ns)
