@@ -14,5 +14,6 @@ graph:
     hypotheses: 0
     global_search_s: 0.0
     rival_check: false
+    watch_s: 0.0
     shadow_filter: false
     probe_m: 0.0

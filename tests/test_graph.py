@@ -288,6 +288,26 @@ def test_no_reacquisition_before_a_whole_map_search_looked_for_rivals():
     assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 4.0)
 
 
+def test_a_kidnapping_along_the_corridor_that_keeps_fitting_is_found_by_the_watch():
+    """Randomised kidnapping of office loop seed 59, trial 59: carried 3.7 m back along the
+    corridor, same heading. The old pose goes on fitting (0.8, 0.97 before), so no match fails
+    and nothing re-arms. The watch (init.watch_s) sees the drop, marks the pose degraded, finds
+    the truth with a whole-map search and switches there: relocalised within 15 s, never
+    confident and wrong. Without it (init.watch_s 0) the graph stays 3.7 m off with status ok."""
+    kid, options, set_down = _kidnap_trial("office", 59)
+    r = localize(_log(kid, imu=False), "fg", options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > set_down + 15.0] < 0.10)
+    assert any("a pose 3.7 m away fits better" in why for _, _, why in r.run.status)
+    r = localize(_log(kid, imu=False), "fg", config=_fg_config(watch_s=0.0), options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    late = (t > set_down + 5.0) & (t < set_down + 15.0)
+    assert np.all(err[late] > 3.0) and np.all(status[late] == "ok")
+
+
 def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
     """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
     the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""

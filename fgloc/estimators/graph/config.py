@@ -147,7 +147,16 @@ class InitConfig(_Section):
     global_search_yaw_deg: float = 5.0
     global_search_max_positions: int = 2000
     inject_share: float = 0.05
-    rival_check: bool = True  # no hand-over (particle filter, reacquisition) while a tracked alternative elsewhere fits within hypothesis_margin of it (MapGraph._rivalled)
+    # no hand-over (particle filter, reacquisition) while a tracked alternative elsewhere fits within
+    # hypothesis_margin of it (MapGraph._rivalled), and no reacquisition before one whole-map search
+    # since the re-arm has looked for such alternatives
+    rival_check: bool = True
+    # off probation, while the recent matches fit worse than usual (the median of the last 10 below
+    # MatchConfig.local_fitness_ratio x that of the 50 before): status degraded, and every watch_s a
+    # whole-map search; a pose elsewhere fitting switch_margin better is tracked and takes over as on
+    # probation (MapGraph._watch; 0: off)
+    watch_s: float = 1.0
+    watch_max_s: float = 10.0  # ... for at most this long: then the lower fitness is the usual one
     respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
     respread_updates: int = 40  # ... once it has run this many updates
     # poses other than the handed-over one that fitted as well at a hypothesis check are tracked

@@ -88,7 +88,7 @@ class MapGraph(Estimator):
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
                       "partial": 0, "hypotheses": 0, "switches": 0, "respreads": 0, "local_recoveries": 0, "reacquisitions": 0, "initialisations": 0, "rearms": 0}
         self._dr: tuple[gtsam.Pose2, np.ndarray] | None = None  # (graph pose, odometry) at the last re-arm
-        self._handover = ""  # how the graph was last started: "pf" (particle filter) or "reacquire"
+        self._handover = ""  # how the graph was last started: "pf" (particle filter), "reacquire" or "watch" (_watch)
         self._last_cov: np.ndarray | None = None  # marginal covariance of the last key (body frame)
         self._why = ""  # why the last match failed
         self._why_reason = ""  # and on what: "fitness" or "gate"
@@ -98,6 +98,9 @@ class MapGraph(Estimator):
         self._degenerate_run = 0  # consecutive degenerate matches (a featureless corridor)
         self._fast = False  # the robot turns faster than match.fast_rotation_rad_s at this scan
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
+        self._accepted = 0  # matches appended to _recent_fitness so far
+        self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp) when the recent matches began to fit worse than usual (_drop)
+        self._next_watch_ns = -1  # the next whole-map search of _watch
         self._local_field = None  # DistanceField of the local search (built at its first use)
         self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
         self._probation_limit_ns = -1  # the probation ends by then whatever the matches say
@@ -433,14 +436,16 @@ class MapGraph(Estimator):
                 keep.append(alt)
         self._alts = keep
 
-    def _switch(self, scan: ScanRecord, current: np.ndarray) -> None:
-        """On probation: a tracked alternative whose recent matches fit init.switch_margin
-        (+ init.switch_margin_per_m per metre away) better than the probation's takes over (the graph restarts there, on probation again;
-        the pose left is tracked as an alternative in its turn)."""
-        if len(self._probation_fit) < 10:
-            return
+    def _switch(self, scan: ScanRecord, current: np.ndarray, own: list[float]) -> bool:
+        """On probation (or while _watch looks): a tracked alternative whose recent matches fit
+        init.switch_margin (+ init.switch_margin_per_m per metre away) better than `own` (the
+        current pose's recent fitness) takes over (the graph restarts there, on probation again;
+        the pose left is tracked as an alternative in its turn). True if it did."""
+        if len(own) < 10:
+            return False
         c = self.cfg.init
-        mine = float(np.median(self._probation_fit[-20:]))
+        own = list(own)[-20:]
+        mine = float(np.median(own))
 
         def lead(a: dict) -> float:  # how much better it fits than needed to take over (a far pose needs more)
             return float(np.median(a["fits"])) - mine - c.switch_margin - c.switch_margin_per_m * float(np.hypot(*(a["pose"][:2] - current[:2])))
@@ -448,23 +453,98 @@ class MapGraph(Estimator):
         best = max((a for a in self._alts if len(a["fits"]) >= 10), key=lead, default=None)
         if best is None or lead(best) < 0:
             self._leader = None
-            return
+            return False
         # the same alternative must lead for init.switch_hold_s (30 % of the beams blocked: the
         # fitness jumps from scan to scan and a pose found by the probe led for a moment)
         if self._leader is None or self._leader[0] is not best:
             self._leader = (best, scan.stamp_ns)
         if (scan.stamp_ns - self._leader[1]) * 1e-9 < c.switch_hold_s:
-            return
+            return False
         self._leader = None
         log.info("fg: a pose %.1f m away fits better (%.2f against %.2f): the graph moves there",
                  np.hypot(*(best["pose"][:2] - current[:2])), float(np.median(best["fits"])), mine)
         self._alts = [a for a in self._alts if a is not best]
-        self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(self._probation_fit[-20:], maxlen=20), "misses": 0,
-                           "found": mine})
+        self._alts.append({"pose": current, "odom": self._last_odom, "fits": deque(own, maxlen=20), "misses": 0, "found": mine})
         self.stats["switches"] += 1
         self._segment_prior = (best["pose"], _HANDOVER_COV)
         self._start_probation(scan.stamp_ns)
         self._probation_fit.extend(best["fits"])
+        return True
+
+    def _drop(self, stamp_ns: int) -> list[float] | None:
+        """Off probation: the fitness of the matches since the recent ones began to fit worse
+        than usual (the median of the last 10 below match.local_fitness_ratio x the median of
+        the last 50 before), None while they do not, and after init.watch_max_s of it (a part
+        of the map that fits worse)."""
+        c = self.cfg.init
+        recent = list(self._recent_fitness)
+        ratio = self.cfg.match.local_fitness_ratio
+        if c.watch_s <= 0 or len(recent) < 30:
+            self._drop_at = None
+            return None
+        if self._drop_at is None:
+            if float(np.median(recent[-10:])) >= ratio * float(np.median(recent)):
+                return None
+            self._drop_at = (self._accepted - 10, float(np.median(recent[:-10])), stamp_ns)
+        start, before, since = self._drop_at
+        if (stamp_ns - since) * 1e-9 > c.watch_max_s:
+            return None  # the new level is the usual one once the last 50 hold only it
+        if float(np.median(recent[-10:])) >= ratio * before:
+            self._drop_at = None
+            return None
+        return recent[-min(self._accepted - start, len(recent)):]
+
+    def _watch(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray) -> None:
+        """Off probation, while the recent matches fit worse than usual (_drop): every
+        init.watch_s a whole-map scan search; its poses > 0.5 m away whose refined match fits
+        init.switch_margin better than the recent matches are tracked, and one that keeps
+        fitting better takes over as on probation (_switch). A kidnapping along a corridor can
+        leave the old pose fitting well enough to pass every test (office kidnap, varied seed
+        59: carried 3.7 m back along the corridor, the old pose went on fitting 0.80 against
+        0.97 before, with status ok for 17 s)."""
+        own = self._drop(scan.stamp_ns)
+        if own is None:
+            if self._alts:
+                self._alts = []
+                self._leader = None
+            return
+        if self._alts and self._switch(scan, current, own):
+            self._handover = "watch"  # no shadow filter on this probation: the filter was never armed
+            # the fits of the pose left are not "usual" ones
+            for _ in range(min(len(own), len(self._recent_fitness))):
+                self._recent_fitness.pop()
+            self._drop_at = None
+            return
+        c = self.cfg.init
+        if scan.stamp_ns < self._next_watch_ns:
+            return
+        self._next_watch_ns = scan.stamp_ns + int(c.watch_s * 1e9)
+        pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
+        if len(pts) < 20:
+            return
+        if self._init is None:
+            self._init = GlobalInitializer(self.grid, c, np.random.default_rng(c.seed))
+        if self._global is None:
+            self._global = GlobalSearch(self._init.field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
+                                        max_positions=c.global_search_max_positions)
+        mine = float(np.median(own[-20:]))
+        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.1) for seed in self._global.search(pts, c.global_search_top))
+                 if r is not None and r.fitness >= mine + c.switch_margin and not _near(r.pose, current, 0.5, 10.0)]
+        self._note_alternatives(found, odom_T)
+
+    def _watch_status(self, stamp_ns: int) -> str:
+        """Why the pose is doubtful off probation ("" if not): the recent matches fit worse than
+        usual (_drop), and whether a tracked pose elsewhere fits better."""
+        own = self._drop(stamp_ns)
+        if not own or self._last_est is None:
+            return ""
+        mine = float(np.median(own[-20:]))
+        why = f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
+        for alt in self._alts:
+            if len(alt["fits"]) >= 5 and float(np.median(alt["fits"])) > mine:
+                d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
+                return f"{why}; a pose {d:.1f} m away fits better ({float(np.median(alt['fits'])):.2f})"
+        return why
 
     def _ambiguous(self) -> str:
         """Why the pose is ambiguous ("" if not): a tracked alternative whose recent matches
@@ -637,7 +717,7 @@ class MapGraph(Estimator):
         if self._alts:
             self._track_alternatives(scan, odom_T, current)
         if current is not None and scan.stamp_ns < self._probation_until_ns:
-            if self._init is not None and self.cfg.init.shadow_filter:
+            if self._init is not None and self.cfg.init.shadow_filter and self._handover != "watch":
                 # the particle filter keeps running through the probation: its clusters feed the
                 # alternatives (office kidnap, varied seed 4: a reacquisition 4.4 m off, the
                 # truth beyond the probe's reach)
@@ -646,7 +726,9 @@ class MapGraph(Estimator):
                     self._hypotheses(scan, odom_T, ext, hand_over=False)
             self._probe(scan, odom_T, current)
             if self._alts:
-                self._switch(scan, current)
+                self._switch(scan, current, self._probation_fit)
+        elif current is not None:
+            self._watch(scan, odom_T, current)
         if self._initialising:
             est = self._initialise(scan, odom_T)
             if self._initialising or est is not None:
@@ -740,6 +822,9 @@ class MapGraph(Estimator):
             self._alts = []
         if stamp_ns < self._probation_until_ns:
             return "degraded", self._probation_why or f"relocalised, confirming for {(self._probation_until_ns - stamp_ns) / 1e9:.1f} s more"
+        doubt = self._watch_status(stamp_ns)
+        if doubt:
+            return "degraded", doubt
         return "ok", ""
 
     def _scan_factor(self, scan: ScanRecord, k: int, guess: gtsam.Pose2, graph, pred_cov: np.ndarray) -> gtsam.Pose2 | None:
@@ -782,6 +867,7 @@ class MapGraph(Estimator):
             return None
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
+            self._accepted += 1
         else:
             self._probation_fit.append(res.fitness)
         self._lost = 0
