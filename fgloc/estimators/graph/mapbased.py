@@ -528,7 +528,11 @@ class MapGraph(Estimator):
             self._global = GlobalSearch(self._init.field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
                                         max_positions=c.global_search_max_positions)
         mine = float(np.median(own[-20:]))
-        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.1) for seed in self._global.search(pts, c.global_search_top))
+        # only poses away from the current one, the best 4, refined on a coarser grid than after
+        # a re-arm: the watch runs while the pose is still tracked (aces: 17 drops; 8 refines at
+        # 0.1 m took 0.43 s a search there, the lattice being 0.65 m apart)
+        seeds = [p for p in self._global.search(pts, c.global_search_top) if not _near(p, current, 1.0, 20.0)][:4]
+        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.2) for seed in seeds)
                  if r is not None and r.fitness >= mine + c.switch_margin and not _near(r.pose, current, 0.5, 10.0)]
         self._note_alternatives(found, odom_T)
 
