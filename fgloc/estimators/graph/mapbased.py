@@ -731,7 +731,7 @@ class MapGraph(Estimator):
             self._probe(scan, odom_T, current)
             if self._alts:
                 self._switch(scan, current, self._probation_fit)
-        elif current is not None:
+        elif current is not None and self._probation_until_ns < 0:  # (a probation ends in _status)
             self._watch(scan, odom_T, current)
         if self._initialising:
             est = self._initialise(scan, odom_T)
