@@ -1,6 +1,7 @@
 # fg (--method fg) without the kidnap recovery that is on by default (MapGraph._hypotheses,
 # _global_hypotheses, _probe, the shadow filter, the switch between tracked poses, the wait
-# while a tracked pose elsewhere fits as well; `fgloc dump-config` lists the init.* settings):
+# while a tracked pose elsewhere fits as well, the watch for poses that fit worse than usual;
+# `fgloc dump-config` lists the init.* settings):
 # after a re-arm the graph waits for the particle filter to converge, or for the wide search
 # around the dead-reckoned pose.
 #

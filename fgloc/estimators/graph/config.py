@@ -122,8 +122,9 @@ class InitConfig(_Section):
     # pose (all off: 77.5 %, 125 confident wrong poses in a twin room), the fixed office trials
     # 10 of 10 (8), the fault suite's kidnapping from a global start 2.7 s (12.1 s); with the
     # whole-map search (global_search_s) and rival_check below: seeds 0-19 100 %, held-out seeds
-    # 20-39 87.5 % (75 % without). On the four real logs they change nothing after a known start
-    # (fg does not re-arm there).
+    # 20-39 87.5 % (75 % without); with the watch (watch_s) too, seeds 0-59 94.2 % (benchmarks/
+    # kidnap.md). On the four real logs they change nothing after a known start (fg does not
+    # re-arm there; the watch marks 0.2-1.2 % more poses degraded).
     # configs/fg_no_kidnap_recovery.yaml turns them off.
     hypotheses: int = 5
     hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
