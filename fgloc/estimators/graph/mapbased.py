@@ -474,8 +474,8 @@ class MapGraph(Estimator):
     def _drop(self, stamp_ns: int) -> list[float] | None:
         """Off probation: the fitness of the matches since the recent ones began to fit worse
         than usual (the median of the last 10 below match.local_fitness_ratio x the median of
-        the last 50 before), None while they do not, and after init.watch_max_s of it (a part
-        of the map that fits worse)."""
+        the fits before them, of the last 50), None while they do not, and after
+        init.watch_max_s of it (a part of the map that fits worse)."""
         c = self.cfg.init
         recent = list(self._recent_fitness)
         ratio = self.cfg.match.local_fitness_ratio
@@ -496,8 +496,8 @@ class MapGraph(Estimator):
 
     def _watch(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray) -> None:
         """Off probation, while the recent matches fit worse than usual (_drop): every
-        init.watch_s a whole-map scan search; its poses > 0.5 m away whose refined match fits
-        init.switch_margin better than the recent matches are tracked, and one that keeps
+        init.watch_s a whole-map scan search; of its best 4 poses > 1 m / 20 deg away, those whose
+        refined match fits init.switch_margin better than the recent matches are tracked, and one that keeps
         fitting better takes over as on probation (_switch). A kidnapping along a corridor can
         leave the old pose fitting well enough to pass every test (office kidnap, varied seed
         59: carried 3.7 m back along the corridor, the old pose went on fitting 0.80 against
