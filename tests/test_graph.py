@@ -225,6 +225,17 @@ def _fg_config(**init):
     return cfg
 
 
+def _recovers(kid, options, set_down: float):
+    """fg (default config) on a kidnapping trial: never status ok and > 0.5 m off, and within
+    0.10 m from 15 s after the set-down on. Returns the result."""
+    r = localize(_log(kid, imu=False), "fg", options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert not np.any((status == "ok") & (err > 0.5))
+    assert np.all(err[t > set_down + 15.0] < 0.10)
+    return r
+
+
 def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
     """Randomised kidnapping of office loop seed 12, trial 12: a room 5 m from the truth fits
     its scans nearly as well. The default hands over to the truth: the whole-map search tracks
@@ -260,11 +271,7 @@ def test_whole_map_search_finds_a_truth_the_particle_filter_missed():
     relocalised within 15 s, no confident wrong pose. Without it (init.global_search_s 0) the
     robot is still lost at the end of the run."""
     kid, options, set_down = _kidnap_trial("office", 16)
-    r = localize(_log(kid, imu=False), "fg", options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert not np.any((status == "ok") & (err > 0.5))
-    assert np.all(err[t > set_down + 15.0] < 0.10)
+    _recovers(kid, options, set_down)
     r = localize(_log(kid, imu=False), "fg", config=_fg_config(global_search_s=0.0), options=options)
     t, err = _errors(kid, r.trajectory)
     assert np.all(err[t > set_down + 20.0] > 1.0)
@@ -278,11 +285,7 @@ def test_no_reacquisition_before_a_whole_map_search_looked_for_rivals():
     Without the veto (init.rival_check false) the graph takes the twin room and is still
     there 15 s after the set-down."""
     kid, options, set_down = _kidnap_trial("office", 36)
-    r = localize(_log(kid, imu=False), "fg", options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert not np.any((status == "ok") & (err > 0.5))
-    assert np.all(err[t > set_down + 15.0] < 0.10)
+    _recovers(kid, options, set_down)
     r = localize(_log(kid, imu=False), "fg", config=_fg_config(rival_check=False), options=options)
     t, err = _errors(kid, r.trajectory)
     assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 4.0)
@@ -295,11 +298,7 @@ def test_a_kidnapping_along_the_corridor_that_keeps_fitting_is_found_by_the_watc
     the truth with a whole-map search and switches there: relocalised within 15 s, never
     confident and wrong. Without it (init.watch_s 0) the graph stays 3.7 m off with status ok."""
     kid, options, set_down = _kidnap_trial("office", 59)
-    r = localize(_log(kid, imu=False), "fg", options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert not np.any((status == "ok") & (err > 0.5))
-    assert np.all(err[t > set_down + 15.0] < 0.10)
+    r = _recovers(kid, options, set_down)
     assert any("a pose 3.7 m away fits better" in why for _, _, why in r.run.status)
     r = localize(_log(kid, imu=False), "fg", config=_fg_config(watch_s=0.0), options=options)
     t, err = _errors(kid, r.trajectory)
