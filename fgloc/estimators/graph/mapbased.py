@@ -501,7 +501,7 @@ class MapGraph(Estimator):
         fitting better takes over as on probation (_switch). A kidnapping along a corridor can
         leave the old pose fitting well enough to pass every test (office kidnap, varied seed
         59: carried 3.7 m back along the corridor, the old pose went on fitting 0.80 against
-        0.97 before, with status ok for 17 s)."""
+        0.97 before, with status ok for 18 s)."""
         own = self._drop(scan.stamp_ns)
         if own is None:
             if self._alts:
