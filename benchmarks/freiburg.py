@@ -4,6 +4,8 @@ defaults) on the map `fgloc map` built from the same log, scored with the relati
     .venv/bin/python benchmarks/freiburg.py [LOG ...]   (default: aces mit-csail intel fr079)
     FREIBURG_RUNS=fg-online .venv/bin/python benchmarks/freiburg.py   (a subset of the runs:
     any of fg-online, fg-batch, mcl, comma-separated; default all three)
+    FREIBURG_FG_CONFIG=configs/fg_no_kidnap_recovery.yaml ...   (fg with that config; from a
+    known start only its watch, init.watch_s, acts on these logs)
 
 Maps are read from /tmp/fgloc-maps/LOG.yaml (written by benchmarks/mapping.py; built here when
 missing). Every method starts at the map frame's origin pose: the odometry pose at the first scan
@@ -25,13 +27,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from mapping import BAGS, DATA, OUT, STATIC_TF  # noqa: E402
 
-from fgloc.api import load_sensor_log, localize  # noqa: E402
+from fgloc.api import load_method_config, load_sensor_log, localize  # noqa: E402
 from fgloc.estimators import MethodOptions  # noqa: E402
 from fgloc.eval import evaluate_relations  # noqa: E402
 from fgloc.io.mapfile import read_map  # noqa: E402
 from fgloc.io.relations import read_relations  # noqa: E402
 from fgloc.types import interpolate_poses, planar_from_matrix  # noqa: E402
 
+FG_CONFIG = os.environ.get("FREIBURG_FG_CONFIG")
 RUNS = tuple(r for r in (("fg-online", "fg", "online"), ("fg-batch", "fg", "batch"), ("mcl", "mcl", None))
              if r[0] in os.environ.get("FREIBURG_RUNS", "fg-online,fg-batch,mcl").split(","))
 
@@ -68,7 +71,9 @@ def main(names: list[str]) -> None:
         grid = read_map(map_path)
         for label, method, mode in RUNS:
             t0 = time.perf_counter()
-            r = localize(log, method, options=MethodOptions(initial_pose=tuple(float(v) for v in start), grid=grid, map_path=map_path, mode=mode))
+            config = load_method_config(method, FG_CONFIG) if method == "fg" and FG_CONFIG else None
+            r = localize(log, method, config=config,
+                         options=MethodOptions(initial_pose=tuple(float(v) for v in start), grid=grid, map_path=map_path, mode=mode))
             wall = time.perf_counter() - t0
             ev = evaluate_relations(relations, r.trajectory)
             stats = r.run.config.get("stats", {})
