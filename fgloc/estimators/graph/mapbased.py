@@ -126,9 +126,23 @@ class MapGraph(Estimator):
             self.graph = gtsam.NonlinearFactorGraph()
             self.values = gtsam.Values()
 
-    def _arm(self) -> None:
+    def _filter(self) -> GlobalInitializer:
+        """The particle filter (built at its first use: a re-arm, a global start, the watch)."""
         if self._init is None:
             self._init = GlobalInitializer(self.grid, self.cfg.init, np.random.default_rng(self.cfg.init.seed))
+        return self._init
+
+    def _whole_map(self) -> GlobalSearch:
+        """The whole-map scan search (built at its first use) on the filter's distance field."""
+        if self._global is None:
+            c = self.cfg.init
+            self._global = GlobalSearch(self._filter().field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
+                                        max_positions=c.global_search_max_positions)
+        return self._global
+
+    def _arm(self) -> None:
+        if self._init is None:
+            self._filter()
         else:
             self._init.reset()
         self._initialising = True
@@ -336,10 +350,8 @@ class MapGraph(Estimator):
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
         if len(pts) < 20:
             return
-        if self._global is None:
-            self._global = GlobalSearch(self._init.field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
-                                        max_positions=c.global_search_max_positions)
-        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.1) for seed in self._global.search(pts, c.global_search_top))
+        search = self._whole_map()
+        found = [r for r in (self._confirm(pts, seed, 2 * search.step_m, 0.1) for seed in search.search(pts, c.global_search_top))
                  if r is not None]
         if not found:
             return
@@ -522,17 +534,13 @@ class MapGraph(Estimator):
         pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
         if len(pts) < 20:
             return
-        if self._init is None:
-            self._init = GlobalInitializer(self.grid, c, np.random.default_rng(c.seed))
-        if self._global is None:
-            self._global = GlobalSearch(self._init.field, step_m=c.global_search_step_m, yaw_step_rad=np.radians(c.global_search_yaw_deg),
-                                        max_positions=c.global_search_max_positions)
+        search = self._whole_map()
         mine = float(np.median(own[-20:]))
         # only poses away from the current one, the best 4, refined on a coarser grid than after
-        # a re-arm: the watch runs while the pose is still tracked (aces: 17 drops; 8 refines at
-        # 0.1 m took 0.43 s a search there, the lattice being 0.65 m apart)
-        seeds = [p for p in self._global.search(pts, c.global_search_top) if not _near(p, current, 1.0, 20.0)][:4]
-        found = [r for r in (self._confirm(pts, seed, 2 * self._global.step_m, 0.2) for seed in seeds)
+        # a re-arm: the watch runs while the pose is still tracked (aces fg-online: 10 searches;
+        # 8 refines at 0.1 m took 0.43 s a search there, the lattice being 0.65 m apart)
+        seeds = [p for p in search.search(pts, c.global_search_top) if not _near(p, current, 1.0, 20.0)][:4]
+        found = [r for r in (self._confirm(pts, seed, 2 * search.step_m, 0.2) for seed in seeds)
                  if r is not None and r.fitness >= mine + c.switch_margin and not _near(r.pose, current, 0.5, 10.0)]
         self._note_alternatives(found, odom_T)
 
