@@ -1,4 +1,5 @@
-"""Distance field: distances to a known wall, gradient against finite differences, origin yaw."""
+"""Distance field: distances to a known wall, gradient against finite differences, origin yaw,
+beams through walls."""
 
 from __future__ import annotations
 
@@ -40,3 +41,26 @@ def test_gradient_matches_finite_differences_with_origin_yaw():
     # the gradient points away from the wall, along the grid's x axis rotated by the yaw
     left = ok & (local[:, 0] < 2.4)
     assert np.all(grad[left] @ np.array([c, s]) < -0.8)
+
+
+def test_a_beam_through_a_wall_is_seen_through_and_one_short_of_it_or_on_it_is_not():
+    """DistanceField.see_through, origin 1.5 m in front of the wall (x 2.525 m, origin yaw 0.3):
+    a return 1 m behind the wall crossed it; one on the wall, one short of it (clutter) and one
+    far beyond max_m do not count; a wall drawn 6 cells thick with the return on its far face is
+    not crossed (a mapper's smear), one 1 m beyond it is."""
+    for yaw in (0.0, 0.3):
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])
+        to_world = lambda local: np.atleast_2d(local) @ rot.T + [1.0, -2.0]  # noqa: E731
+        x_wall = 50.5 * 0.05
+        origin = to_world([x_wall - 1.5, 2.5])[0]
+        ends = to_world([[x_wall + 1.0, 2.5], [x_wall, 2.6], [x_wall - 0.6, 2.0], [x_wall + 1.0, 3.3], [x_wall + 1.0, 2.5]])
+        field = DistanceField(wall_grid(yaw), max_distance_m=1.0)
+        assert field.see_through(origin, ends[:4]).tolist() == [True, False, False, True]
+        assert not field.see_through(origin, ends[4:], max_m=1.0)[0]  # the wall is beyond max_m
+        data = np.zeros((100, 100), dtype=np.int8)
+        data[:, 50:56] = 100
+        thick = DistanceField(OccupancyGrid(data, 0.05, (1.0, -2.0, yaw)), max_distance_m=1.0)
+        far_face = to_world([[x_wall + 0.28, 2.5], [x_wall + 1.3, 2.5]])
+        assert thick.see_through(origin, far_face).tolist() == [False, True]
+    assert DistanceField(wall_grid()).see_through(np.zeros(2), np.zeros((0, 2))).shape == (0,)

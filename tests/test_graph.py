@@ -307,6 +307,21 @@ def test_a_kidnapping_along_the_corridor_that_keeps_fitting_is_found_by_the_watc
     assert np.all(err[late] > 3.0) and np.all(status[late] == "ok")
 
 
+def test_a_room_that_fits_by_seeing_through_walls_loses_to_the_truth():
+    """Randomised kidnapping of office loop seed 38, trial 38: set down in the north-east
+    room, whose unmapped clutter hides its walls, so a room 7 m away fits its scans about as
+    well (0.77 against 0.82) - but with 6-27 % of its beams passing through mapped walls
+    (the truth: < 2 %). Counting those against the fit (init.see_through_weight) relocalises
+    within 15 s, never confident and wrong. Without it (weight 0) the probation in the other
+    room passes and the graph reports it, 7 m off, with status ok."""
+    kid, options, set_down = _kidnap_trial("office", 38)
+    _recovers(kid, options, set_down)
+    r = localize(_log(kid, imu=False), "fg", config=_fg_config(see_through_weight=0.0), options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert np.sum((status == "ok") & (err > 5.0)) > 50
+
+
 def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
     """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
     the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""

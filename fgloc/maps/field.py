@@ -67,6 +67,37 @@ class DistanceField:
         inside, (d,) = self._bilinear(self._grid_coords(np.atleast_2d(xy)), self.distance_grid)
         return np.where(inside, d, self.max_distance_m)
 
+    def see_through(self, origin: np.ndarray, xy: np.ndarray, *, short_m: float = 0.25, open_m: float = 0.3, max_m: float = 12.0) -> np.ndarray:
+        """For each beam from `origin` (2, world) to its return at `xy` (n x 2, world): did it pass
+        through a wall? That is, crossed an occupied cell and then came out into space at least
+        `open_m` from every wall, before its last `short_m` (a mapped wall drawn thick, as a
+        mapper smears it, is not crossed; nothing beyond `max_m` from the origin is looked at).
+        A return the map puts behind a wall contradicts the pose; one short of a wall (an
+        unmapped object) does not. One sample per cell along the beam's major axis, nearest cell."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        out = np.zeros(len(xy), dtype=bool)
+        if not len(xy):
+            return out
+        res = self.grid.resolution
+        o = self._grid_coords(np.asarray(origin, dtype=float)[None, :2])[0]  # continuous (row, col)
+        d = self._grid_coords(xy) - o
+        length = np.hypot(d[:, 0], d[:, 1]) * res
+        frac = np.clip(np.minimum(length - short_m, max_m) / np.maximum(length, 1e-9), 0.0, 1.0)  # of each beam looked at
+        cells = np.max(np.abs(d), axis=1) * frac  # samples per beam, one per cell of its major axis
+        n = int(np.ceil(cells.max()))
+        if n <= 1:
+            return out
+        k = np.arange(1, n + 1, dtype=float)
+        t = k[None, :] / np.maximum(np.max(np.abs(d), axis=1), 1e-9)[:, None]  # n_beams x n, along each beam
+        valid = k[None, :] <= cells[:, None]
+        r = np.rint(o[0] + t * d[:, :1]).astype(np.int64)
+        c = np.rint(o[1] + t * d[:, 1:]).astype(np.int64)
+        h, w = self.distance_grid.shape
+        valid &= (r >= 0) & (c >= 0) & (r < h) & (c < w)
+        dist = np.where(valid, self.distance_grid[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)], -1.0)
+        crossed = np.cumsum(dist == 0.0, axis=1) > 0  # an occupied cell so far
+        return (crossed & (dist >= open_m) & valid).any(axis=1)
+
     def distance_and_gradient(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (n) and its gradient in world x, y (n x 2) at world points (n x 2)."""
         inside, (d, g_row, g_col) = self._bilinear(

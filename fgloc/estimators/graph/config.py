@@ -158,6 +158,12 @@ class InitConfig(_Section):
     # probation (MapGraph._watch; 0: off)
     watch_s: float = 1.0
     watch_max_s: float = 10.0  # ... for at most this long: then the lower fitness is the usual one
+    # where poses are compared to tell a kidnapped robot's place (hypotheses, tracked alternatives,
+    # the probation's own matches), a match's fitness counts less this x the share of its beams
+    # that pass through a mapped wall (DistanceField.see_through): a return behind a wall
+    # contradicts the pose, one short of it (clutter) does not (office kidnap, varied seed 38: the
+    # room 7 m away fitted 0.77 with 6-27 % of its beams through walls, the truth 0.82 with < 2 %)
+    see_through_weight: float = 1.0
     respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
     respread_updates: int = 40  # ... once it has run this many updates
     # poses other than the handed-over one that fitted as well at a hypothesis check are tracked

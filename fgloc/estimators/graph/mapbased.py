@@ -10,6 +10,7 @@ by a scan-to-map match; it is re-armed when matches keep failing on fitness (kid
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import deque
 
@@ -99,6 +100,7 @@ class MapGraph(Estimator):
         self._fast = False  # the robot turns faster than match.fast_rotation_rad_s at this scan
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._accepted = 0  # matches appended to _recent_fitness so far
+        self._beam_origin = np.zeros(2)  # of the current scan's beams in base_link (_scored)
         self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp) when the recent matches began to fit worse than usual (_drop)
         self._next_watch_ns = -1  # the next whole-map search of _watch
         self._local_field = None  # DistanceField of the local search (built at its first use)
@@ -422,7 +424,7 @@ class MapGraph(Estimator):
         for seed in seeds:
             if np.hypot(*(seed[:2] - current[:2])) <= 0.5:
                 continue
-            res = self.matcher.match(pts, seed)
+            res = self._scored(pts, self.matcher.match(pts, seed))
             if not res.degenerate and res.fitness >= mine and np.hypot(*(res.pose[:2] - current[:2])) > 0.5:
                 found.append(res)
         self._note_alternatives(found, odom_T)
@@ -443,7 +445,7 @@ class MapGraph(Estimator):
             res = self.matcher.match(pts, guess)
             ok = res.fitness >= self.cfg.match.min_fitness
             alt.update(pose=res.pose if ok else guess, odom=odom_T, misses=0 if ok else alt["misses"] + 1)
-            alt["fits"].append(res.fitness)
+            alt["fits"].append(self._scored(pts, res).fitness)
             if alt["misses"] < 5 and not (current is not None and _near(alt["pose"], current, 0.5, 10.0)):
                 keep.append(alt)
         self._alts = keep
@@ -607,7 +609,20 @@ class MapGraph(Estimator):
                 continue
             if best is None or res.fitness > best.fitness:
                 best = res
-        return best
+        return self._scored(pts, best)
+
+    def _scored(self, pts: np.ndarray, res):
+        """The match `res` of the scan points `pts` (base_link) with its fitness less
+        init.see_through_weight x the share of the beams that pass through a mapped wall at its
+        pose (DistanceField.see_through): the fitness at which poses are compared while the place
+        is in doubt (hypotheses, alternatives, probation)."""
+        w = self.cfg.init.see_through_weight
+        if res is None or w <= 0 or not len(pts):
+            return res
+        c, s = np.cos(res.pose[2]), np.sin(res.pose[2])
+        R = np.array([[c, -s], [s, c]])
+        through = self._filter().field.see_through(R @ self._beam_origin + res.pose[:2], pts @ R.T + res.pose[:2])
+        return dataclasses.replace(res, fitness=float(res.fitness - w * np.mean(through)))
 
     def _chi2(self, res, g: np.ndarray, pred_cov: np.ndarray) -> float:
         e = np.array([res.pose[0] - g[0], res.pose[1] - g[1], wrap_angle(res.pose[2] - g[2])])
@@ -712,7 +727,7 @@ class MapGraph(Estimator):
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)
         if len(pts) < 20:
             return None
-        return self._local_search(pts, p, m.reacquire_m, np.radians(m.reacquire_deg), 2 * m.local_search_step_m)
+        return self._scored(pts, self._local_search(pts, p, m.reacquire_m, np.radians(m.reacquire_deg), 2 * m.local_search_step_m))
 
     def _dead_reckoned(self, odom_T: np.ndarray) -> np.ndarray | None:
         """The last graph pose before the re-arm carried on by odometry (x, y, yaw); None after
@@ -725,6 +740,7 @@ class MapGraph(Estimator):
 
     def _process(self, scan: ScanRecord) -> Estimate | None:
         odom_T = self._odom.pose_at(scan.stamp_ns)
+        self._beam_origin = self._laser(scan)[:2, 3]  # of this scan's beams in base_link (_scored)
         current = None if self._initialising or self._last_est is None else np.array([self._last_est.x(), self._last_est.y(), self._last_est.theta()])
         if self._alts:
             self._track_alternatives(scan, odom_T, current)
@@ -880,8 +896,8 @@ class MapGraph(Estimator):
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
             self._accepted += 1
-        else:
-            self._probation_fit.append(res.fitness)
+        else:  # compared with the alternatives' (_switch, _ambiguous, _probe)
+            self._probation_fit.append(self._scored(pts, res).fitness)
         self._lost = 0
         self._fit_ref.append(res.fitness)
         if m.odom_outlier and m.gate_chi2 > 0 and chi2 > m.gate_chi2:
