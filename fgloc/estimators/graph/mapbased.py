@@ -101,7 +101,9 @@ class MapGraph(Estimator):
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._accepted = 0  # matches appended to _recent_fitness so far
         self._beam_origin = np.zeros(2)  # of the current scan's beams in base_link (_scored)
-        self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp) when the recent matches began to fit worse than usual (_drop)
+        self._watch_fit: list[float] = []  # fitness (_scored) of the own matches while the watch looks (_drop)
+        self._gap_s = 0.0  # seconds between this key's scan and the last one's
+        self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp, gap s or 0) when the recent matches began to fit worse than usual, or a gap in the scans ended (_drop, _gap)
         self._next_watch_ns = -1  # the next whole-map search of _watch
         self._local_field = None  # DistanceField of the local search (built at its first use)
         self._probation_until_ns = -1  # after a particle-filter hand-over: degraded until then
@@ -486,27 +488,65 @@ class MapGraph(Estimator):
         return True
 
     def _drop(self, stamp_ns: int) -> list[float] | None:
-        """Off probation: the fitness of the matches since the recent ones began to fit worse
-        than usual (the median of the last 10 below match.local_fitness_ratio x the median of
-        the fits before them, of the last 50), None while they do not, and after
-        init.watch_max_s of it (a part of the map that fits worse)."""
+        """Off probation: the fitness of the matches (_watch_fit) since the recent ones began to
+        fit worse than usual (the median of the last 10 below match.local_fitness_ratio x the
+        median of the fits before them, of the last 50), None while they do not, and after
+        init.watch_max_s of it (a part of the map that fits worse) unless a tracked pose
+        elsewhere fits better. After a gap in the scans (_gap) the matches since the gap, until
+        the first search found no pose elsewhere that fits as well (or none still does)."""
         c = self.cfg.init
         recent = list(self._recent_fitness)
         ratio = self.cfg.match.local_fitness_ratio
-        if c.watch_s <= 0 or len(recent) < 30:
+        if c.watch_s <= 0:
             self._drop_at = None
             return None
         if self._drop_at is None:
-            if float(np.median(recent[-10:])) >= ratio * float(np.median(recent)):
+            if len(recent) < 30 or float(np.median(recent[-10:])) >= ratio * float(np.median(recent)):
                 return None
-            self._drop_at = (self._accepted - 10, float(np.median(recent[:-10])), stamp_ns)
-        start, before, since = self._drop_at
-        if (stamp_ns - since) * 1e-9 > c.watch_max_s:
+            self._drop_at = (self._accepted - 10, float(np.median(recent[:-10])), stamp_ns, 0.0)
+            self._watch_fit = recent[-10:]
+        start, before, since, gap = self._drop_at
+        own = list(self._watch_fit)
+        better = bool(own) and self._better_alternative(float(np.median(own[-20:]))) is not None
+        if (stamp_ns - since) * 1e-9 > c.watch_max_s and not better:
+            if gap:
+                self._drop_at = None
             return None  # the new level is the usual one once the last 50 hold only it
-        if float(np.median(recent[-10:])) >= ratio * before:
+        if gap:
+            if self._next_watch_ns > since and not self._alts:  # searched, and nothing elsewhere fits as well
+                self._drop_at = None
+                return None
+        elif float(np.median(recent[-10:])) >= ratio * before and not better:
             self._drop_at = None
             return None
-        return recent[-min(self._accepted - start, len(recent)):]
+        return own
+
+    def _better_alternative(self, mine: float, margin: float = 0.0) -> dict | None:
+        """The tracked pose that fits best, if its recent matches (or, found < 5 scans ago, the
+        match it was found with too) fit better than `mine` - margin; else None."""
+        best, theirs = None, mine - margin
+        for alt in self._alts:
+            fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
+            f = float(np.median(fits))
+            if f > theirs:
+                best, theirs = alt, f
+        return best
+
+    def _gap(self, stamp_ns: int, chi2: float) -> None:
+        """Off probation, the first match after a gap in the scans longer than
+        init.gap_watch_s was accepted (it fits as well as usual) but lies beyond the gate
+        (`chi2`): the robot may have been moved while nothing was recorded, so the watch starts
+        at once, looking for poses elsewhere that fit as well (warehouse kidnap, varied seed 3:
+        set down in the next aisle facing the other way, the old pose fitted 1.00 for 5 s,
+        with status ok; intel: 26 of its 221 gaps > 1 s end beyond the gate)."""
+        c, m = self.cfg.init, self.cfg.match
+        if c.watch_s <= 0 or c.gap_watch_s <= 0 or self._gap_s <= c.gap_watch_s or not chi2 > m.gate_chi2 > 0:
+            return
+        recent = list(self._recent_fitness)
+        self._drop_at = (self._accepted - 1, float(np.median(recent)), stamp_ns, self._gap_s)
+        self._watch_fit = recent[-1:]
+        self._next_watch_ns = -1
+        self._alts, self._leader = [], None
 
     def _watch(self, scan: ScanRecord, odom_T: np.ndarray, current: np.ndarray) -> None:
         """Off probation, while the recent matches fit worse than usual (_drop): every
@@ -515,7 +555,8 @@ class MapGraph(Estimator):
         fitting better takes over as on probation (_switch). A kidnapping along a corridor can
         leave the old pose fitting well enough to pass every test (office kidnap, varied seed
         59: carried 3.7 m back along the corridor, the old pose went on fitting 0.80 against
-        0.97 before, with status ok for 18 s)."""
+        0.97 before, with status ok for 18 s). After a gap in the scans (_gap) the poses that
+        fit within init.ambiguity_margin of the matches since are tracked."""
         own = self._drop(scan.stamp_ns)
         if own is None:
             if self._alts:
@@ -525,12 +566,12 @@ class MapGraph(Estimator):
         if self._alts and self._switch(scan, current, own):
             self._handover = "watch"  # no shadow filter on this probation: the filter was never armed
             # the fits of the pose left are not "usual" ones
-            for _ in range(min(len(own), len(self._recent_fitness))):
+            for _ in range(min(self._accepted - self._drop_at[0], len(self._recent_fitness))):
                 self._recent_fitness.pop()
             self._drop_at = None
             return
         c = self.cfg.init
-        if scan.stamp_ns < self._next_watch_ns:
+        if not own or scan.stamp_ns < self._next_watch_ns:
             return
         self._next_watch_ns = scan.stamp_ns + int(c.watch_s * 1e9)
         pts = scan_points_in_base(scan, self._laser(scan), max_points=self.cfg.match.max_points)
@@ -538,27 +579,32 @@ class MapGraph(Estimator):
             return
         search = self._whole_map()
         mine = float(np.median(own[-20:]))
+        need = mine - c.ambiguity_margin if self._drop_at[3] else mine + c.switch_margin
         # only poses away from the current one, the best 4, refined on a coarser grid than after
         # a re-arm: the watch runs while the pose is still tracked (aces fg-online: 10 searches;
         # 8 refines at 0.1 m took 0.43 s a search there, the lattice being 0.65 m apart)
         seeds = [p for p in search.search(pts, c.global_search_top) if not _near(p, current, 1.0, 20.0)][:4]
         found = [r for r in (self._confirm(pts, seed, 2 * search.step_m, 0.2) for seed in seeds)
-                 if r is not None and r.fitness >= mine + c.switch_margin and not _near(r.pose, current, 0.5, 10.0)]
+                 if r is not None and r.fitness >= need and not _near(r.pose, current, 0.5, 10.0)]
         self._note_alternatives(found, odom_T)
 
     def _watch_status(self, stamp_ns: int) -> str:
         """Why the pose is doubtful off probation ("" if not): the recent matches fit worse than
-        usual (_drop), and whether a tracked pose elsewhere fits better."""
+        usual (_drop), and whether a tracked pose elsewhere fits better; after a gap in the
+        scans, a tracked pose elsewhere that fits as well."""
         own = self._drop(stamp_ns)
         if not own or self._last_est is None:
             return ""
         mine = float(np.median(own[-20:]))
-        why = f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
-        for alt in self._alts:
-            if len(alt["fits"]) >= 5 and float(np.median(alt["fits"])) > mine:
-                d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
-                return f"{why}; a pose {d:.1f} m away fits better ({float(np.median(alt['fits'])):.2f})"
-        return why
+        gap = self._drop_at[3]
+        why = f"no scan for {gap:.1f} s" if gap else f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
+        alt = self._better_alternative(mine, self.cfg.init.ambiguity_margin if gap else 0.0)
+        if alt is None:
+            return "" if gap else why
+        fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
+        theirs = float(np.median(fits))
+        d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
+        return f"{why}; a pose {d:.1f} m away fits {'better' if theirs > mine else 'as well'} ({theirs:.2f} against {mine:.2f})"
 
     def _ambiguous(self) -> str:
         """Why the pose is ambiguous ("" if not): a tracked alternative whose recent matches
@@ -781,6 +827,7 @@ class MapGraph(Estimator):
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
         self._fast = self._last_stamp is not None and abs(delta.theta()) > self.cfg.match.fast_rotation_rad_s * max((scan.stamp_ns - self._last_stamp) * 1e-9, 1e-3)
+        self._gap_s = 0.0 if self._last_stamp is None else (scan.stamp_ns - self._last_stamp) * 1e-9  # since the last key (_gap)
         self._last_stamp = scan.stamp_ns
         self._odom_scale = 1.0
         matched = self._scan_factor(scan, k, guess, graph, pred_cov)
@@ -896,6 +943,10 @@ class MapGraph(Estimator):
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
             self._accepted += 1
+            if self._drop_at is not None:  # compared with the alternatives' (_watch)
+                self._watch_fit.append(self._scored(pts, res).fitness)
+            else:
+                self._gap(scan.stamp_ns, chi2)
         else:  # compared with the alternatives' (_switch, _ambiguous, _probe)
             self._probation_fit.append(self._scored(pts, res).fitness)
         self._lost = 0
