@@ -322,6 +322,22 @@ def test_a_room_that_fits_by_seeing_through_walls_loses_to_the_truth():
     assert np.sum((status == "ok") & (err > 5.0)) > 50
 
 
+def test_a_gap_in_the_scans_that_ends_in_a_jump_makes_the_watch_look_at_once():
+    """Randomised kidnapping of warehouse loop seed 3, trial 3: set down 10 m away in the next
+    aisle facing the other way, where the old pose fits the scans perfectly (1.00) for 5 s. The
+    first match after the 1.1 s gap lies beyond the gate, so the watch searches the map at once
+    (init.gap_watch_s): the truth fits as well, the status says so ("a pose 9.5 m away fits as
+    well") and fg switches there once it fits better; never confident and wrong. Without it
+    (gap_watch_s 0) the old pose is reported with status ok, 10 m off."""
+    kid, options, set_down = _kidnap_trial("warehouse", 3)
+    r = _recovers(kid, options, set_down)
+    assert any("no scan for 1.1 s; a pose" in why and "fits as well" in why for _, _, why in r.run.status)
+    r = localize(_log(kid, imu=False), "fg", config=_fg_config(gap_watch_s=0.0), options=options)
+    t, err = _errors(kid, r.trajectory)
+    status = np.array([s for _, s, _ in r.run.status])
+    assert np.sum((status == "ok") & (err > 5.0)) > 30
+
+
 def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
     """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
     the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""

@@ -101,7 +101,7 @@ class MapGraph(Estimator):
         self._recent_fitness: deque[float] = deque(maxlen=50)  # of the last accepted matches off probation
         self._accepted = 0  # matches appended to _recent_fitness so far
         self._beam_origin = np.zeros(2)  # of the current scan's beams in base_link (_scored)
-        self._watch_fit: list[float] = []  # fitness (_scored) of the own matches while the watch looks (_drop)
+        self._watch_fit: deque[float] = deque(maxlen=20)  # fitness (_scored) of the last own matches while the watch looks (_drop)
         self._gap_s = 0.0  # seconds between this key's scan and the last one's
         self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp, gap s or 0) when the recent matches began to fit worse than usual, or a gap in the scans ended (_drop, _gap)
         self._next_watch_ns = -1  # the next whole-map search of _watch
@@ -504,10 +504,10 @@ class MapGraph(Estimator):
             if len(recent) < 30 or float(np.median(recent[-10:])) >= ratio * float(np.median(recent)):
                 return None
             self._drop_at = (self._accepted - 10, float(np.median(recent[:-10])), stamp_ns, 0.0)
-            self._watch_fit = recent[-10:]
+            self._watch_fit = deque(recent[-10:], maxlen=20)
         start, before, since, gap = self._drop_at
         own = list(self._watch_fit)
-        better = bool(own) and self._better_alternative(float(np.median(own[-20:]))) is not None
+        better = bool(own) and self._better_alternative(float(np.median(own))) is not None
         if (stamp_ns - since) * 1e-9 > c.watch_max_s and not better:
             if gap:
                 self._drop_at = None
@@ -520,6 +520,11 @@ class MapGraph(Estimator):
             self._drop_at = None
             return None
         return own
+
+    def _watching(self, stamp_ns: int) -> bool:
+        """The watch looks (_drop): since a drop or a gap, for init.watch_max_s or while poses
+        elsewhere are tracked."""
+        return self._drop_at is not None and ((stamp_ns - self._drop_at[2]) * 1e-9 <= self.cfg.init.watch_max_s or bool(self._alts))
 
     def _better_alternative(self, mine: float, margin: float = 0.0) -> dict | None:
         """The tracked pose that fits best, if its recent matches (or, found < 5 scans ago, the
@@ -544,7 +549,7 @@ class MapGraph(Estimator):
             return
         recent = list(self._recent_fitness)
         self._drop_at = (self._accepted - 1, float(np.median(recent)), stamp_ns, self._gap_s)
-        self._watch_fit = recent[-1:]
+        self._watch_fit = deque(recent[-1:], maxlen=20)
         self._next_watch_ns = -1
         self._alts, self._leader = [], None
 
@@ -943,7 +948,7 @@ class MapGraph(Estimator):
         if scan.stamp_ns >= self._probation_until_ns:  # the reference of "as good as usual": confirmed poses only
             self._recent_fitness.append(res.fitness)
             self._accepted += 1
-            if self._drop_at is not None:  # compared with the alternatives' (_watch)
+            if self._watching(scan.stamp_ns):  # compared with the alternatives' (_watch)
                 self._watch_fit.append(self._scored(pts, res).fitness)
             else:
                 self._gap(scan.stamp_ns, chi2)
