@@ -269,12 +269,13 @@ def test_whole_map_search_finds_a_truth_the_particle_filter_missed():
     0.94, but the filter's clusters there face the other way (0.84) and die out; the filter
     has not converged 30 s later. The whole-map search finds the truth and gives it particles:
     relocalised within 15 s, no confident wrong pose. Without it (init.global_search_s 0) the
-    robot is still lost at the end of the run."""
+    robot is still lost 15 s after the set-down (the filter's own clusters find the truth 23 s
+    after it; before the see-through score, init.see_through_weight, never)."""
     kid, options, set_down = _kidnap_trial("office", 16)
     _recovers(kid, options, set_down)
     r = localize(_log(kid, imu=False), "fg", config=_fg_config(global_search_s=0.0), options=options)
     t, err = _errors(kid, r.trajectory)
-    assert np.all(err[t > set_down + 20.0] > 1.0)
+    assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 1.0)
 
 
 def test_no_reacquisition_before_a_whole_map_search_looked_for_rivals():
