@@ -1,7 +1,8 @@
 # fg (--method fg) without the kidnap recovery that is on by default (MapGraph._hypotheses,
 # _global_hypotheses, _probe, the shadow filter, the switch between tracked poses, the wait
-# while a tracked pose elsewhere fits as well, the watch for poses that fit worse than usual;
-# `fgloc dump-config` lists the init.* settings):
+# while a tracked pose elsewhere fits as well, the watch for poses that fit worse than usual or
+# after a gap in the scans, the see-through score of the poses compared; `fgloc dump-config`
+# lists the init.* settings):
 # after a re-arm the graph waits for the particle filter to converge, or for the wide search
 # around the dead-reckoned pose.
 #
@@ -16,5 +17,6 @@ graph:
     global_search_s: 0.0
     rival_check: false
     watch_s: 0.0
+    see_through_weight: 0.0
     shadow_filter: false
     probe_m: 0.0

@@ -102,7 +102,8 @@ class MapGraph(Estimator):
         self._accepted = 0  # matches appended to _recent_fitness so far
         self._beam_origin = np.zeros(2)  # of the current scan's beams in base_link (_scored)
         self._watch_fit: deque[float] = deque(maxlen=20)  # fitness (_scored) of the last own matches while the watch looks (_drop)
-        self._gap_s = 0.0  # seconds between this key's scan and the last one's
+        self._gap_s = 0.0  # a gap in the scans > init.gap_watch_s before this scan, until a match after it is accepted (_gap)
+        self._gap_failed = False  # ... and whether a match failed since it
         self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp, gap s or 0) when the recent matches began to fit worse than usual, or a gap in the scans ended (_drop, _gap)
         self._next_watch_ns = -1  # the next whole-map search of _watch
         self._local_field = None  # DistanceField of the local search (built at its first use)
@@ -155,6 +156,7 @@ class MapGraph(Estimator):
         self._poor_since = None  # since when no hypothesis fits (_respread)
         self._alts: list[dict] = []  # other poses that fit well since the re-arm, tracked by matching (ambiguity)
         self._lost = 0
+        self._gap_s = 0.0
         self._fit_ref.clear()
         self._next_global_ns = -1  # the next _global_hypotheses
         self._cluster_fit: tuple[int, float] | None = None  # (stamp, best fitness) of the last matches around the filter's clusters
@@ -538,14 +540,14 @@ class MapGraph(Estimator):
         return best
 
     def _gap(self, stamp_ns: int, chi2: float) -> None:
-        """Off probation, the first match after a gap in the scans longer than
-        init.gap_watch_s was accepted (it fits as well as usual) but lies beyond the gate
-        (`chi2`): the robot may have been moved while nothing was recorded, so the watch starts
-        at once, looking for poses elsewhere that fit as well (warehouse kidnap, varied seed 3:
-        set down in the next aisle facing the other way, the old pose fitted 1.00 for 5 s,
-        with status ok; intel: 26 of its 221 gaps > 1 s end beyond the gate)."""
+        """Off probation, the first accepted match after a gap in the scans longer than
+        init.gap_watch_s lies beyond the gate (`chi2`; it passed by fitting as well as usual), or
+        matches failed before it: the robot may have been moved while nothing was recorded, so
+        the watch starts at once, looking for poses elsewhere that fit as well (warehouse kidnap,
+        varied seed 3: set down in the next aisle facing the other way, the old pose fitted 1.00
+        for 5 s with status ok; intel: 26 of its 221 gaps > 1 s end beyond the gate)."""
         c, m = self.cfg.init, self.cfg.match
-        if c.watch_s <= 0 or c.gap_watch_s <= 0 or self._gap_s <= c.gap_watch_s or not chi2 > m.gate_chi2 > 0:
+        if c.watch_s <= 0 or not self._gap_s or not (self._gap_failed or chi2 > m.gate_chi2 > 0):
             return
         recent = list(self._recent_fitness)
         self._drop_at = (self._accepted - 1, float(np.median(recent)), stamp_ns, self._gap_s)
@@ -604,6 +606,8 @@ class MapGraph(Estimator):
         gap = self._drop_at[3]
         why = f"no scan for {gap:.1f} s" if gap else f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
         alt = self._better_alternative(mine, self.cfg.init.ambiguity_margin if gap else 0.0)
+        if alt is None and gap and self._next_watch_ns <= self._drop_at[2]:
+            return f"{why}; the map is searched for other poses that fit"
         if alt is None:
             return "" if gap else why
         fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
@@ -832,7 +836,9 @@ class MapGraph(Estimator):
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.cfg.odom) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
         self._fast = self._last_stamp is not None and abs(delta.theta()) > self.cfg.match.fast_rotation_rad_s * max((scan.stamp_ns - self._last_stamp) * 1e-9, 1e-3)
-        self._gap_s = 0.0 if self._last_stamp is None else (scan.stamp_ns - self._last_stamp) * 1e-9  # since the last key (_gap)
+        gap_s = 0.0 if self._last_stamp is None else (scan.stamp_ns - self._last_stamp) * 1e-9
+        if gap_s > self.cfg.init.gap_watch_s > 0:
+            self._gap_s, self._gap_failed = gap_s, False
         self._last_stamp = scan.stamp_ns
         self._odom_scale = 1.0
         matched = self._scan_factor(scan, k, guess, graph, pred_cov)
@@ -941,6 +947,7 @@ class MapGraph(Estimator):
             self.stats[f"dropped_{reason}"] += 1
             if reason != "degenerate" and not self._fast:
                 self._lost += 1
+                self._gap_failed = self._gap_failed or self._gap_s > 0
                 self._why = why
                 self._why_reason = reason
             self._record(scan.stamp_ns, res.pose, False, reason, res.fitness, chi2)
@@ -954,6 +961,7 @@ class MapGraph(Estimator):
                 self._gap(scan.stamp_ns, chi2)
         else:  # compared with the alternatives' (_switch, _ambiguous, _probe)
             self._probation_fit.append(self._scored(pts, res).fitness)
+        self._gap_s = 0.0  # the first accepted match after a gap settles it
         self._lost = 0
         self._fit_ref.append(res.fitness)
         if m.odom_outlier and m.gate_chi2 > 0 and chi2 > m.gate_chi2:
