@@ -102,6 +102,7 @@ class MapGraph(Estimator):
         self._accepted = 0  # matches appended to _recent_fitness so far
         self._beam_origin = np.zeros(2)  # of the current scan's beams in base_link (_scored)
         self._watch_fit: deque[float] = deque(maxlen=20)  # fitness (_scored) of the last own matches while the watch looks (_drop)
+        self._drop_floor = 0  # _accepted when the last drop expired: the usual level is measured from there
         self._gap_s = 0.0  # a gap in the scans > init.gap_watch_s before this scan, until a match after it is accepted (_gap)
         self._gap_failed = False  # ... and whether a match failed since it
         self._drop_at: tuple | None = None  # (_accepted, their median fitness before, stamp, gap s or 0) when the recent matches began to fit worse than usual, or a gap in the scans ended (_drop, _gap)
@@ -503,17 +504,21 @@ class MapGraph(Estimator):
             self._drop_at = None
             return None
         if self._drop_at is None:
+            n = min(len(recent), self._accepted - self._drop_floor)  # the fits since the last drop expired
+            recent = recent[-n:] if n > 0 else []
             if len(recent) < 30 or float(np.median(recent[-10:])) >= ratio * float(np.median(recent)):
                 return None
             self._drop_at = (self._accepted - 10, float(np.median(recent[:-10])), stamp_ns, 0.0)
             self._watch_fit = deque(recent[-10:], maxlen=20)
         start, before, since, gap = self._drop_at
         own = list(self._watch_fit)
-        better = bool(own) and self._better_alternative(float(np.median(own))) is not None
+        better = self._outdone()
         if (stamp_ns - since) * 1e-9 > c.watch_max_s and not better:
-            if gap:
-                self._drop_at = None
-            return None  # the new level is the usual one once the last 50 hold only it
+            # the new level is the usual one from here (a drop that never recovered to 0.9x the
+            # old level kept the watch off for the rest of aces, from 50 s on)
+            self._drop_at = None
+            self._drop_floor = self._accepted
+            return None
         if gap:
             if self._next_watch_ns > since and not self._alts:  # searched, and nothing elsewhere fits as well
                 self._drop_at = None
@@ -524,9 +529,15 @@ class MapGraph(Estimator):
         return own
 
     def _watching(self, stamp_ns: int) -> bool:
-        """The watch looks (_drop): since a drop or a gap, for init.watch_max_s or while poses
-        elsewhere are tracked."""
-        return self._drop_at is not None and ((stamp_ns - self._drop_at[2]) * 1e-9 <= self.cfg.init.watch_max_s or bool(self._alts))
+        """The watch looks (_drop): since a drop or a gap, for init.watch_max_s or while a pose
+        elsewhere fits clearly better (_outdone)."""
+        return self._drop_at is not None and ((stamp_ns - self._drop_at[2]) * 1e-9 <= self.cfg.init.watch_max_s or self._outdone())
+
+    def _outdone(self) -> bool:
+        """A tracked pose elsewhere fits init.switch_margin better than the watch's own matches
+        (a lead by noise does not keep the watch going past init.watch_max_s)."""
+        own = list(self._watch_fit)
+        return bool(own) and self._better_alternative(float(np.median(own)), -self.cfg.init.switch_margin) is not None
 
     def _better_alternative(self, mine: float, margin: float = 0.0) -> dict | None:
         """The tracked pose that fits best, if its recent matches (or, found < 5 scans ago, the
@@ -606,10 +617,10 @@ class MapGraph(Estimator):
         gap = self._drop_at[3]
         why = f"no scan for {gap:.1f} s" if gap else f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
         alt = self._better_alternative(mine, self.cfg.init.ambiguity_margin if gap else 0.0)
-        if alt is None and gap and self._next_watch_ns <= self._drop_at[2]:
+        if alt is None and self._next_watch_ns <= self._drop_at[2]:
             return f"{why}; the map is searched for other poses that fit"
-        if alt is None:
-            return "" if gap else why
+        if alt is None:  # searched, and no pose elsewhere fits better: a part of the map that fits worse
+            return ""
         fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
         theirs = float(np.median(fits))
         d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
