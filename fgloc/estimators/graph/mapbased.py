@@ -539,15 +539,15 @@ class MapGraph(Estimator):
         own = list(self._watch_fit)
         return bool(own) and self._better_alternative(float(np.median(own)), -self.cfg.init.switch_margin) is not None
 
-    def _better_alternative(self, mine: float, margin: float = 0.0) -> dict | None:
-        """The tracked pose that fits best, if its recent matches (or, found < 5 scans ago, the
-        match it was found with too) fit better than `mine` - margin; else None."""
-        best, theirs = None, mine - margin
+    def _better_alternative(self, mine: float, margin: float = 0.0) -> tuple[dict, float] | None:
+        """(the tracked pose that fits best, its fitness) if its recent matches (or, found < 5
+        scans ago, the match it was found with too) fit better than `mine` - margin; else None."""
+        best = None
         for alt in self._alts:
             fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
             f = float(np.median(fits))
-            if f > theirs:
-                best, theirs = alt, f
+            if f > mine - margin and (best is None or f > best[1]):
+                best = (alt, f)
         return best
 
     def _gap(self, stamp_ns: int, chi2: float) -> None:
@@ -616,13 +616,12 @@ class MapGraph(Estimator):
         mine = float(np.median(own[-20:]))
         gap = self._drop_at[3]
         why = f"no scan for {gap:.1f} s" if gap else f"scan matches fit worse than usual ({mine:.2f} against {self._drop_at[1]:.2f})"
-        alt = self._better_alternative(mine, self.cfg.init.ambiguity_margin if gap else 0.0)
-        if alt is None and self._next_watch_ns <= self._drop_at[2]:
+        found = self._better_alternative(mine, self.cfg.init.ambiguity_margin if gap else 0.0)
+        if found is None and self._next_watch_ns <= self._drop_at[2]:
             return f"{why}; the map is searched for other poses that fit"
-        if alt is None:  # searched, and no pose elsewhere fits better: a part of the map that fits worse
+        if found is None:  # searched, and no pose elsewhere fits better: a part of the map that fits worse
             return ""
-        fits = list(alt["fits"]) if len(alt["fits"]) >= 5 else [alt["found"], *alt["fits"]]
-        theirs = float(np.median(fits))
+        alt, theirs = found
         d = np.hypot(alt["pose"][0] - self._last_est.x(), alt["pose"][1] - self._last_est.y())
         return f"{why}; a pose {d:.1f} m away fits {'better' if theirs > mine else 'as well'} ({theirs:.2f} against {mine:.2f})"
 
