@@ -83,12 +83,13 @@ class DistanceField:
         d = self._grid_coords(xy) - o
         length = np.hypot(d[:, 0], d[:, 1]) * res
         frac = np.clip(np.minimum(length - short_m, max_m) / np.maximum(length, 1e-9), 0.0, 1.0)  # of each beam looked at
-        cells = np.max(np.abs(d), axis=1) * frac  # samples per beam, one per cell of its major axis
+        major = np.max(np.abs(d), axis=1)  # cells along each beam's major axis
+        cells = major * frac  # samples per beam, one per cell of its major axis
         n = int(np.ceil(cells.max()))
         if n <= 1:
             return out
         k = np.arange(1, n + 1, dtype=float)
-        t = k[None, :] / np.maximum(np.max(np.abs(d), axis=1), 1e-9)[:, None]  # n_beams x n, along each beam
+        t = k[None, :] / np.maximum(major, 1e-9)[:, None]  # n_beams x n, along each beam
         valid = k[None, :] <= cells[:, None]
         r = np.rint(o[0] + t * d[:, :1]).astype(np.int64)
         c = np.rint(o[1] + t * d[:, 1:]).astype(np.int64)

@@ -158,13 +158,13 @@ class InitConfig(_Section):
     # probation (MapGraph._watch; 0: off)
     watch_s: float = 1.0
     watch_max_s: float = 10.0  # ... for at most this long: then the lower fitness is the usual one
-    # a gap in the scans longer than this, after which the first match fits as well as usual but
-    # lies beyond the gate (the robot may have been moved meanwhile), starts the watch at once,
+    # a gap in the scans longer than this, after which the first accepted match lies beyond the
+    # gate or matches failed before it (the robot may have been moved meanwhile), starts the watch at once,
     # looking for poses elsewhere that fit within ambiguity_margin as well (degraded while one
     # does: "no scan for 1.1 s; a pose 10.3 m away fits as well"); 0: off
     gap_watch_s: float = 1.0
     # where poses are compared to tell a kidnapped robot's place (hypotheses, tracked alternatives,
-    # the probation's own matches), a match's fitness counts less this x the share of its beams
+    # the reacquisition, the probation's and the watch's own matches), a match's fitness counts less this x the share of its beams
     # that pass through a mapped wall (DistanceField.see_through): a return behind a wall
     # contradicts the pose, one short of it (clutter) does not (office kidnap, varied seed 38: the
     # room 7 m away fitted 0.77 with 6-27 % of its beams through walls, the truth 0.82 with < 2 %)

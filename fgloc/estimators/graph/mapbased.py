@@ -495,7 +495,7 @@ class MapGraph(Estimator):
         fit worse than usual (the median of the last 10 below match.local_fitness_ratio x the
         median of the fits before them, of the last 50), None while they do not, and after
         init.watch_max_s of it (a part of the map that fits worse) unless a tracked pose
-        elsewhere fits better. After a gap in the scans (_gap) the matches since the gap, until
+        elsewhere fits init.switch_margin better (_outdone). After a gap in the scans (_gap) the matches since the gap, until
         the first search found no pose elsewhere that fits as well (or none still does)."""
         c = self.cfg.init
         recent = list(self._recent_fitness)
