@@ -11,7 +11,7 @@ original log's own parameters (kept in the Radish/GMapping copy,
 radish-gmapping-corrected/freiburg-079-corrected.log.gz) say `robot_frontlaser_offset -0.04`:
 the laser is 4 cm *behind* the robot centre, and the relations are between robot-centre poses
 (both GMapping's poses and ours score best with the centre 0.04-0.08 m ahead of the bag's
-laser-derived base pose, see README). The other three logs have offset 0 in both.
+laser-derived base pose, see benchmarks/mapping.md). The other three logs have offset 0 in both.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Benchmarks: every method on the bundled scenarios (every localization route of every world),
 accuracy and latency side by side with ratios to the baselines, measured in one process.
-Prints markdown tables and writes them to benchmarks/results.md (the table the README quotes).
+Prints markdown tables and writes them to benchmarks/results.md (linked from the README).
 
     .venv/bin/python benchmarks/run.py [--quick] [--seeds 1000-1004] [--methods odom,ekf,mcl,fg-online,fg-batch]
 
