@@ -155,7 +155,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write every run's measurements here")
     args = parser.parse_args()
 
-    from fgloc.eval.report import versions
+    from fgloc.eval.results import versions
     from fgloc.sim.world import WORLD_NAMES
 
     seeds = seeds_of(args.seeds or ("1000" if args.quick else "1000-1004"))

@@ -199,7 +199,10 @@ def compare(
     `method_configs` maps a method name to its parsed config (default: the method's defaults).
     `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile)."""
     from fgloc.eval import evaluate_relations, evaluate_trajectory
+    from fgloc.eval.health import unknown_without_covariance
+    from fgloc.eval.latency import latency_series
     from fgloc.eval.report import write_report
+    from fgloc.eval.results import report_origin_ns
     from fgloc.io.mapfile import read_map
     from fgloc.io.relations import read_relations
     from fgloc.io.tum import read_tum
@@ -216,6 +219,7 @@ def compare(
     )
     out_dir = Path(out_dir)
     estimates, drawn, evaluations, rel_evals, timings, configs, diagnostics = {}, {}, {}, {}, {}, {}, {}
+    statuses, updates = {}, {}
     for method, (name, mode) in labels.items():
         uses_map = modules[method].MAP != "none" and grid is not None
         options = MethodOptions(
@@ -226,6 +230,10 @@ def compare(
         timings[method] = timing_document(result.run)
         configs[method] = result.run.config
         diagnostics[method] = result.run.diagnostics  # particle snapshots, scan matches: drawn in the report
+        # a method without a covariance gets no verdict from the health monitor: its ok is unknown
+        own = result.run.status
+        statuses[method] = own if result.run.trajectory.covariance is not None else unknown_without_covariance(own)
+        updates[method] = (result.run.timing.update_stamps_ns, result.run.timing.update_ms)
         write_localization(result, out_dir / f"{method}.tum", out_dir / f"{method}.timing.json")
         # score what was written, so the report equals `fgloc evaluate` on the same files
         traj = estimates[method] = read_tum(out_dir / f"{method}.tum")
@@ -243,9 +251,11 @@ def compare(
         "input": (input_cfg or InputConfig()).model_dump(mode="json"),
         "input_warnings": sensor_log.warnings,
     }
+    origin_ns = report_origin_ns(gt, drawn)
+    latencies = {m: latency_series(stamps, ms, origin_ns) for m, (stamps, ms) in updates.items()}
     index = write_report(
         out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
         title=f"fgloc comparison: {_recording_name(bag)}", config=config_doc, timings=timings, relations=rel_evals or None,
-        diagnostics=diagnostics,
+        diagnostics=diagnostics, statuses=statuses, latencies=latencies,
     )
     return CompareResult(index, sensor_log)

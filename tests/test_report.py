@@ -199,7 +199,7 @@ def test_trajectory_plot_draws_grid_at_its_origin_and_resolution():
 
 
 def test_scan_matches_in_the_graphs_own_layout():
-    from fgloc.eval.report import scan_matches_of
+    from fgloc.eval.results import scan_matches_of
 
     flat = {"stamp_ns": np.arange(5, dtype=np.int64), "x": np.zeros(5), "y": np.ones(5), "yaw": np.zeros(5),
             "accepted": np.array([1, 1, 0, 1, 0], bool), "reason": np.array(["ok", "ok", "fitness", "ok", "init"]),
@@ -267,6 +267,7 @@ def test_report_health_status_summary_and_figures(tmp_path):
 def test_report_takes_status_csv_beside_the_tum(tmp_path):
     from fgloc.estimators.base import RunResult
     from fgloc.api import write_status
+    from fgloc.io.status import read_statuses_beside
 
     gt, estimates, grid, statuses = _status_case()
     out = tmp_path / "c"
@@ -274,7 +275,9 @@ def test_report_takes_status_csv_beside_the_tum(tmp_path):
     run = RunResult(estimates["ekf"], None, {}, status=statuses["ekf"])
     write_status(run, out / "ekf.status.csv")
     (out / "fg-batch.status.csv").write_text("time,what\n1,ok\n")  # malformed: skipped with a warning
-    write_report(out, groundtruth=gt, estimates=estimates, evaluations=None, grid=grid, title="csv", config={}, timings=None)
+    statuses = read_statuses_beside(out, estimates)
+    write_report(out, groundtruth=gt, estimates=estimates, evaluations=None, grid=grid, title="csv", config={}, timings=None,
+                 statuses=statuses)
     results = json.loads((out / "results.json").read_text())
     assert list(results["health"]["methods"]) == ["ekf"]
     assert results["health"]["methods"]["ekf"]["states"]["lost"]["poses"] == 220
@@ -282,7 +285,7 @@ def test_report_takes_status_csv_beside_the_tum(tmp_path):
 
 
 def test_reason_kind_groups_without_numbers():
-    from fgloc.eval.report import reason_kind
+    from fgloc.eval.health import reason_kind
 
     assert reason_kind("position std 0.13 m > 0.1 m") == "position std"
     assert reason_kind("no scan for 5.1 s") == "no scan for"

@@ -154,6 +154,7 @@ class Estimator(ABC):
 @dataclass(slots=True)
 class Timing:
     update_ms: list[float] = field(default_factory=list)
+    update_stamps_ns: list[int] = field(default_factory=list)  # data stamp of each update (its cycle's record)
     wall_s: float = 0.0
     data_s: float = 0.0
     peak_rss_mb: float = 0.0
@@ -317,6 +318,7 @@ def run_estimator(
         status.extend(monitor.update(e) for e in out)
         if cycle_kind is None or isinstance(record, cycle_kind):
             timing.update_ms.append(pending * 1e3)
+            timing.update_stamps_ns.append(record.stamp_ns)
             pending = 0.0
     tail = estimator.finish()
     estimates.extend(tail)

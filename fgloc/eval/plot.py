@@ -9,24 +9,32 @@ from typing import Mapping
 
 import numpy as np
 
+from fgloc.eval.health import MAX_POSE_INTERVAL_S
 from fgloc.eval.metrics import TrajectoryEvaluation
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import Trajectory
 
 __all__ = [
+    "STATUS_COLOURS",
     "draw_map",
     "figure_png",
     "plot_covariance_ellipses",
     "plot_error_cdf",
     "plot_errors_over_distance",
     "plot_errors_over_time",
+    "plot_latency",
     "plot_particle_snapshot",
     "plot_scan_matches",
+    "plot_status_path",
+    "plot_status_time",
     "plot_trajectories",
 ]
 
 # one colour per method, the same in every figure
 _COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"]
+
+
+STATUS_COLOURS = {"ok": "#2ca02c", "degraded": "#ff7f0e", "lost": "#d62728", "unknown": "#9e9e9e"}
 
 
 def method_colours(names) -> dict[str, str]:
@@ -237,6 +245,81 @@ def plot_scan_matches(ax_map, ax_fitness, matches: Mapping[str, np.ndarray], gri
         ax_fitness.set_xlabel("time [s]")
         ax_fitness.set_ylabel("fitness")
         ax_fitness.grid(alpha=0.3)
+
+
+def plot_status_path(ax, trajectory: Trajectory, levels: np.ndarray, grid, groundtruth) -> None:
+    """The path coloured by status (segment i -> i+1 in the colour of pose i) over the map."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
+    draw_map(ax, grid)
+    if groundtruth is not None and len(groundtruth):
+        ax.plot(groundtruth.xy[:, 0], groundtruth.xy[:, 1], "k--", lw=0.7, zorder=2)
+    xy = trajectory.xy
+    if len(xy) > 1:
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)  # n-1 x 2 x 2
+        gap = np.diff(trajectory.stamps_ns) > MAX_POSE_INTERVAL_S * 1e9  # no pose for a while: thin grey
+        colours = ["#bbbbbb" if g else STATUS_COLOURS.get(str(lv), "#7f7f7f") for lv, g in zip(levels[:-1], gap)]
+        widths = [0.6 if g else 1.0 if lv in ("ok", "unknown") else 2.2 for lv, g in zip(levels[:-1], gap)]
+        ax.add_collection(LineCollection(segments, colors=colours, linewidths=widths, zorder=3))
+    starts = [i for i in range(len(levels)) if levels[i] in ("degraded", "lost") and (i == 0 or levels[i - 1] != levels[i])]
+    for i in starts:  # a marker where each stretch not ok begins
+        ax.plot(xy[i, 0], xy[i, 1], "o", ms=4, mfc="none", mec=STATUS_COLOURS.get(str(levels[i]), "#7f7f7f"), zorder=4)
+    ax.set_aspect("equal")
+    if grid is not None:
+        x0, x1, y0, y1 = grid.extent
+    elif len(xy):
+        (x0, y0), (x1, y1) = xy.min(axis=0) - 1.0, xy.max(axis=0) + 1.0
+    else:
+        x0, x1, y0, y1 = -1.0, 1.0, -1.0, 1.0
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.legend([Line2D([], [], color=c, lw=2) for c in STATUS_COLOURS.values()] + [Line2D([], [], color="k", ls="--", lw=0.7)],
+              list(STATUS_COLOURS) + ["ground truth"], loc="best", fontsize="x-small")
+
+
+def plot_status_time(ax, trajectories: Mapping[str, Trajectory], levels: Mapping[str, np.ndarray], origin_ns: int) -> None:
+    """One bar per method over time, coloured by status; white where the method gave no pose."""
+    from matplotlib.patches import Patch
+
+    names = list(levels)
+    for row, name in enumerate(names):
+        t = (trajectories[name].stamps_ns - origin_ns) / 1e9
+        lv = levels[name]
+        if len(t) < 2:
+            continue
+        dt = np.diff(t)
+        for state, colour in STATUS_COLOURS.items():
+            idx = np.flatnonzero((lv[:-1] == state) & (dt <= MAX_POSE_INTERVAL_S))
+            if len(idx):
+                ax.broken_barh(list(zip(t[idx], dt[idx])), (row - 0.35, 0.7), facecolors=colour, edgecolors="none")
+    ax.set_yticks(range(len(names)))
+    ax.set_yticklabels(names)
+    ax.invert_yaxis()
+    ax.set_xlabel("time [s]")
+    ax.legend([Patch(color=c) for c in STATUS_COLOURS.values()], list(STATUS_COLOURS), loc="lower right",
+              bbox_to_anchor=(1.0, 1.0), fontsize="x-small", ncol=3, frameon=False)
+
+
+def plot_latency(ax, latencies: Mapping, colours: Mapping[str, str]) -> None:
+    """Per-update time over the run, one series per method (`fgloc.eval.latency.LatencySeries`),
+    with its median (dashed) and p99 (dotted) as horizontal lines; log scale when the times span
+    more than two decades."""
+    values = []
+    for name, s in latencies.items():
+        if not len(s.update_ms):
+            continue
+        c = colours.get(name, "#333333")
+        ax.plot(s.t_s, s.update_ms, ".", ms=1.5, color=c, alpha=0.5, label=f"{name}: median {s.median_ms:.3g} / p99 {s.p99_ms:.3g} ms")
+        ax.axhline(s.median_ms, color=c, ls="--", lw=1.0)
+        ax.axhline(s.p99_ms, color=c, ls=":", lw=1.2)
+        values.append(s.update_ms[s.update_ms > 0])
+    positive = np.concatenate(values) if values else np.zeros(0)
+    if len(positive) and positive.max() > 100 * positive.min():
+        ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("time per update [ms]")
+    ax.legend(loc="upper right", fontsize="x-small", markerscale=6)
 
 
 def figure_png(fig) -> bytes:

@@ -1,44 +1,46 @@
 """The comparison report: OUT_DIR/index.html (self-contained, figures embedded as base64 PNG),
-OUT_DIR/summary.md (the same table as markdown) and OUT_DIR/results.json (the evaluations'
-to_dict()). The HTML table and summary.md print the JSON numbers through the same
-`table.display_number`, so they agree to the printed precision.
+OUT_DIR/summary.md (the same table as markdown) and OUT_DIR/results.json. Everything shown is
+computed beforehand into one document (`fgloc.eval.results.report_results`: evaluations,
+agreement, health, latency, diagnostics); this module only prints and draws it. The HTML table
+and summary.md print the JSON numbers through the same `table.display_number`, so they agree to
+the printed precision.
 
-Health status (ok / degraded / lost + reason per pose, RunResult.status or EST.status.csv) is
-summarised per method under `health` in results.json (poses and time in each state, reasons,
-the stretches not ok) and drawn along each path and over time."""
+Health status (ok / degraded / lost / unknown + reason per pose, as RunResult.status holds it;
+`fgloc.io.status.read_statuses_beside` reads the EST.status.csv files) is summarised per method
+under `health` in results.json and drawn along each path and over time; per-update latency
+(`fgloc.eval.latency`) is drawn over the run with its median and p99."""
 
 from __future__ import annotations
 
 import base64
 import html
-import importlib
-import csv
 import json
 import logging
 import math
-import platform
-import re
-from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
-import fgloc
-from fgloc.eval.agreement import pairwise_agreement
+from fgloc.eval.health import STATES, Status, status_levels
+from fgloc.eval.latency import LatencySeries
 from fgloc.eval.metrics import BOUNDS, TrajectoryEvaluation
 from fgloc.eval.plot import (
+    STATUS_COLOURS,
     _pyplot, figure_png, method_colours, plot_covariance_ellipses, plot_error_cdf, plot_errors_over_distance,
     plot_errors_over_time, plot_particle_snapshot, plot_scan_matches, plot_trajectories,
+    plot_latency,
+    plot_status_path,
+    plot_status_time,
 )
 from fgloc.eval.relations import RelationsEvaluation
+from fgloc.eval.results import report_origin_ns, report_results, scan_matches_of
 from fgloc.eval.table import PAPER_COLUMNS, comparison_rows, display_number, format_comparison_table, lookup
 from fgloc.io.atomic import atomic_path
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import Trajectory
 
-__all__ = ["STATUS_COLOURS", "headline", "health_summary", "read_status", "reason_kind", "scan_matches_of", "versions",
-           "write_report"]
+__all__ = ["write_report"]
 
 log = logging.getLogger(__name__)
 
@@ -63,41 +65,6 @@ details { margin: 0.4em 0; } summary { cursor: pointer; font-weight: 600; }
 .wide { overflow-x: auto; max-width: 100%; }
 .grid2 { display: grid; grid-template-columns: 1fr 1fr; gap: 1em; align-items: start; }
 """
-
-
-def versions() -> dict[str, str]:
-    """Versions of fgloc, Python, numpy and gtsam (if importable)."""
-    out = {"fgloc": fgloc.__version__, "python": platform.python_version(), "numpy": np.__version__}
-    for name in ("gtsam", "scipy", "matplotlib"):
-        try:
-            module = importlib.import_module(name)
-            version = getattr(module, "__version__", None)
-            if version is None:  # gtsam's wheel has no __version__: ask the installed distribution
-                from importlib.metadata import PackageNotFoundError, version as dist_version
-
-                try:
-                    version = dist_version(name)
-                except PackageNotFoundError:
-                    version = "unknown"
-            out[name] = str(version)
-        except Exception:  # noqa: BLE001 - an optional module may fail to import in many ways
-            out[name] = "not importable"
-    return out
-
-
-def _json_ready(value: Any) -> Any:
-    """NaN / inf -> None, numpy scalars -> Python, recursively (strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def _timing_cell(value: Any) -> str:
@@ -135,222 +102,6 @@ def _num(results: Mapping[str, Any], path: str, decimals: int, scale: float = 1.
             f"{html.escape(text)}</{tag}>{suffix}")
 
 
-def headline(evaluations: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] | None:
-    """The best method by ATE RMSE and every method's ATE as a multiple of the best one's
-    (from the evaluations' to_dict())."""
-    ate = {name: d["ate_m"]["rmse"] for name, d in evaluations.items() if d["ate_m"]["rmse"] is not None
-           and math.isfinite(d["ate_m"]["rmse"])}
-    if not ate:
-        return None
-    best = min(ate, key=ate.get)
-    ratios = {name: (value / ate[best] if ate[best] > 0 else None) for name, value in ate.items() if name != best}
-    return {"best": best, "ate_rmse_m": ate[best], "ratio_to_best": ratios}
-
-
-def scan_matches_of(diagnostics: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
-    """The factor graph's scan matches as equal-length arrays (stamp_ns, x, y, yaw, accepted,
-    reason, fitness): the diagnostics' own arrays (MapGraph.diagnostics() layout), or under
-    `scan_matches` as a list of records or a dict of arrays, the pose as x / y / yaw or as `pose`
-    (n x 3); None when the method has none."""
-    raw = diagnostics.get("scan_matches")
-    if raw is None and {"x", "y", "accepted"} <= set(diagnostics):  # the graph's own layout: arrays at the top
-        n = len(diagnostics["x"])
-        raw = {k: v for k, v in diagnostics.items() if hasattr(v, "__len__") and not isinstance(v, str) and len(v) == n}
-    if raw is None or not len(raw):
-        return None
-    if isinstance(raw, Mapping):
-        cols = {k: np.asarray(v) for k, v in raw.items()}
-    else:
-        keys = {k for r in raw for k in r}
-        cols = {k: np.asarray([r.get(k) for r in raw]) for k in keys}
-    if "pose" in cols and "x" not in cols:
-        pose = np.asarray(cols.pop("pose"), float).reshape(-1, 3)
-        cols["x"], cols["y"], cols["yaw"] = pose[:, 0], pose[:, 1], pose[:, 2]
-    if not {"x", "y", "accepted"} <= set(cols):
-        log.warning("scan_matches without x / y / accepted: not drawn")
-        return None
-    if "reason" in cols:
-        cols["reason"] = np.asarray(["" if r is None else str(r) for r in cols["reason"]], dtype=object)
-    if "stamp_ns" not in cols:
-        cols["stamp_ns"] = np.arange(len(cols["x"]), dtype=np.int64) * 10**8
-    return cols
-
-
-def _diagnostics_summary(diagnostics: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for name, diag in diagnostics.items():
-        summary: dict[str, Any] = {}
-        if diag.get("particle_snapshots"):
-            summary["particle_snapshots"] = len(diag["particle_snapshots"])
-        matches = scan_matches_of(diag)
-        if matches is not None:
-            ok = np.asarray(matches["accepted"], bool)
-            reasons: dict[str, int] = {}
-            for r in matches.get("reason", np.full(len(ok), "rejected", dtype=object))[~ok]:
-                reasons[str(r) or "unknown"] = reasons.get(str(r) or "unknown", 0) + 1
-            summary["scan_matches"] = {"total": int(len(ok)), "accepted": int(ok.sum()), "rejected": int((~ok).sum()),
-                                       "rejected_by_reason": reasons}
-        if summary:
-            out[name] = summary
-    return out
-
-
-# ---------------------------------------------------------------- health status
-STATUS_COLOURS = {"ok": "#2ca02c", "degraded": "#ff7f0e", "lost": "#d62728"}
-MAX_POSE_INTERVAL_S = 1.0  # a longer interval between two poses counts as "no pose", not as the earlier pose's state
-
-Status = Sequence[tuple[int, str, str]]  # (stamp_ns, status, reason) per pose
-
-
-def read_status(path: str | Path) -> list[tuple[int, str, str]]:
-    """EST.status.csv (`stamp,status,reason`, as fgloc.api.write_status writes it) -> rows;
-    ValueError naming the line for a malformed file."""
-    from fgloc.io.tum import parse_stamp
-
-    path = Path(path)
-    rows = []
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header != ["stamp", "status", "reason"]:
-            raise ValueError(f"{path}: expected the header stamp,status,reason, got {header!r}")
-        for line, fields in enumerate(reader, start=2):
-            if not fields:
-                continue
-            if len(fields) != 3:
-                raise ValueError(f"{path}:{line}: expected 3 fields, got {len(fields)}")
-            rows.append((parse_stamp(fields[0]), fields[1], fields[2]))
-    return rows
-
-
-def reason_kind(reason: str) -> str:
-    """A reason without its numbers and details, to group poses: 'position std 0.13 m > 0.1 m' ->
-    'position std', 'no scan for 5.1 s' -> 'no scan for', 'scan match rejected (match 0.24 m off)'
-    -> 'scan match rejected'; '' -> 'unspecified'."""
-    head = re.split(r"[-+]?\d|\(", reason, maxsplit=1)[0]
-    head = head.strip().rstrip(":=<>(,").strip()
-    return head or (reason.strip() or "unspecified")
-
-
-def health_summary(stamps_ns: np.ndarray, status: Status, origin_ns: int) -> dict[str, Any]:
-    """Per-method summary of the health status: poses, share and time in each state, the
-    reasons of the poses not ok (grouped by `reason_kind`), state changes and the stretches
-    not ok. Each pose holds its state until the next pose; an interval longer than
-    MAX_POSE_INTERVAL_S counts as `no_pose_s` instead. Times in seconds from `origin_ns`."""
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    levels = [s for _, s, _ in status]
-    reasons = [r for _, _, r in status]
-    n = len(levels)
-    interval = np.diff(stamps).astype(float) / 1e9 if n > 1 else np.zeros(0)
-    interval = np.append(interval, 0.0)[:n]  # the last pose holds nothing
-    held = np.where(interval <= MAX_POSE_INTERVAL_S, interval, 0.0)
-    states = {}
-    for state in ("ok", "degraded", "lost"):
-        mine = np.array([lv == state for lv in levels], bool)
-        states[state] = {"poses": int(mine.sum()), "share": float(mine.mean()) if n else None,
-                         "time_s": float(held[mine].sum())}
-    by_reason: dict[tuple[str, str], dict[str, Any]] = {}
-    for lv, why, dt in zip(levels, reasons, held):
-        if lv == "ok":
-            continue
-        entry = by_reason.setdefault((lv, reason_kind(why)), {"status": lv, "reason": reason_kind(why), "poses": 0, "time_s": 0.0})
-        entry["poses"] += 1
-        entry["time_s"] += float(dt)
-    stretches = []
-    i = 0
-    while i < n:
-        if levels[i] == "ok":
-            i += 1
-            continue
-        j = i
-        while j + 1 < n and levels[j + 1] == levels[i]:
-            j += 1
-        end_ns = stamps[j + 1] if j + 1 < n else stamps[j]
-        kinds: dict[str, int] = {}
-        for why in reasons[i:j + 1]:
-            kinds[reason_kind(why)] = kinds.get(reason_kind(why), 0) + 1
-        stretches.append({"status": levels[i], "start_s": float((stamps[i] - origin_ns) / 1e9),
-                          "end_s": float((end_ns - origin_ns) / 1e9), "duration_s": float((end_ns - stamps[i]) / 1e9),
-                          "poses": j - i + 1, "reason": max(kinds, key=kinds.get)})
-        i = j + 1
-    return {
-        "poses": n,
-        "states": states,
-        "no_pose_s": float(interval[interval > MAX_POSE_INTERVAL_S].sum()),
-        "changes": int(sum(a != b for a, b in zip(levels, levels[1:]))),
-        "reasons": sorted(by_reason.values(), key=lambda e: (-e["poses"], e["status"], e["reason"])),
-        "stretches": stretches,
-    }
-
-
-def _status_levels(trajectory: Trajectory, status: Status) -> np.ndarray:
-    """The status of each pose of `trajectory` (by stamp; 'ok' where the status has none)."""
-    by_stamp = {int(t): s for t, s, _ in status}
-    return np.array([by_stamp.get(int(t), "ok") for t in trajectory.stamps_ns], dtype=object)
-
-
-def _aligned_status(trajectory: Trajectory, status: Status) -> list[tuple[int, str, str]]:
-    """The status rows of the trajectory's poses, in its order ('ok' for a pose without one)."""
-    by_stamp = {int(t): (s, r) for t, s, r in status}
-    return [(int(t), *by_stamp.get(int(t), ("ok", ""))) for t in trajectory.stamps_ns]
-
-
-def _plot_status_path(ax, trajectory: Trajectory, levels: np.ndarray, grid, groundtruth) -> None:
-    """The path coloured by status (segment i -> i+1 in the colour of pose i) over the map."""
-    from matplotlib.collections import LineCollection
-    from matplotlib.lines import Line2D
-
-    from fgloc.eval.plot import draw_map
-
-    draw_map(ax, grid)
-    if groundtruth is not None and len(groundtruth):
-        ax.plot(groundtruth.xy[:, 0], groundtruth.xy[:, 1], "k--", lw=0.7, zorder=2)
-    xy = trajectory.xy
-    if len(xy) > 1:
-        segments = np.stack([xy[:-1], xy[1:]], axis=1)  # n-1 x 2 x 2
-        gap = np.diff(trajectory.stamps_ns) > MAX_POSE_INTERVAL_S * 1e9  # no pose for a while: thin grey
-        colours = ["#bbbbbb" if g else STATUS_COLOURS.get(str(lv), "#7f7f7f") for lv, g in zip(levels[:-1], gap)]
-        widths = [0.6 if g else 1.0 if lv == "ok" else 2.2 for lv, g in zip(levels[:-1], gap)]
-        ax.add_collection(LineCollection(segments, colors=colours, linewidths=widths, zorder=3))
-    starts = [i for i in range(len(levels)) if levels[i] != "ok" and (i == 0 or levels[i - 1] != levels[i])]
-    for i in starts:  # a marker where each stretch not ok begins
-        ax.plot(xy[i, 0], xy[i, 1], "o", ms=4, mfc="none", mec=STATUS_COLOURS.get(str(levels[i]), "#7f7f7f"), zorder=4)
-    ax.set_aspect("equal")
-    if grid is not None:
-        x0, x1, y0, y1 = grid.extent
-    elif len(xy):
-        (x0, y0), (x1, y1) = xy.min(axis=0) - 1.0, xy.max(axis=0) + 1.0
-    else:
-        x0, x1, y0, y1 = -1.0, 1.0, -1.0, 1.0
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.legend([Line2D([], [], color=c, lw=2) for c in STATUS_COLOURS.values()] + [Line2D([], [], color="k", ls="--", lw=0.7)],
-              list(STATUS_COLOURS) + ["ground truth"], loc="best", fontsize="x-small")
-
-
-def _plot_status_time(ax, trajectories: Mapping[str, Trajectory], levels: Mapping[str, np.ndarray], origin_ns: int) -> None:
-    """One bar per method over time, coloured by status; white where the method gave no pose."""
-    from matplotlib.patches import Patch
-
-    names = list(levels)
-    for row, name in enumerate(names):
-        t = (trajectories[name].stamps_ns - origin_ns) / 1e9
-        lv = levels[name]
-        if len(t) < 2:
-            continue
-        dt = np.diff(t)
-        for state, colour in STATUS_COLOURS.items():
-            idx = np.flatnonzero((lv[:-1] == state) & (dt <= MAX_POSE_INTERVAL_S))
-            if len(idx):
-                ax.broken_barh(list(zip(t[idx], dt[idx])), (row - 0.35, 0.7), facecolors=colour, edgecolors="none")
-    ax.set_yticks(range(len(names)))
-    ax.set_yticklabels(names)
-    ax.invert_yaxis()
-    ax.set_xlabel("time [s]")
-    ax.legend([Patch(color=c) for c in STATUS_COLOURS.values()], list(STATUS_COLOURS), loc="lower right",
-              bbox_to_anchor=(1.0, 1.0), fontsize="x-small", ncol=3, frameon=False)
-
-
 def _pose_at(trajectory: Trajectory, stamp_ns: int) -> tuple[float, float, float] | None:
     """The trajectory's planar pose nearest to `stamp_ns` (for drawing)."""
     if not len(trajectory):
@@ -360,7 +111,7 @@ def _pose_at(trajectory: Trajectory, stamp_ns: int) -> tuple[float, float, float
     return float(T[0, 3]), float(T[1, 3]), float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses=None, origin_ns=0) -> list[tuple[str, str, bytes]]:
+def _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses=None, origin_ns=0, latencies=None) -> list[tuple[str, str, bytes]]:
     """(section id, caption, PNG) of every figure the data allows."""
     plt = _pyplot()
     colours = method_colours(estimates)
@@ -393,21 +144,25 @@ def _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses=No
         figures.append(("fig-covariance", "Covariance ellipses (x-y, 3-sigma) at intervals along each path", figure_png(fig)))
     with_status = [name for name in estimates if (statuses or {}).get(name) and len(estimates[name])]
     if with_status:
-        levels = {name: _status_levels(estimates[name], statuses[name]) for name in with_status}
+        levels = {name: status_levels(estimates[name], statuses[name]) for name in with_status}
         cols = min(3, len(with_status))
         rows = -(-len(with_status) // cols)
         fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.2 * rows), squeeze=False)
         for ax, name in zip(axes.ravel(), with_status):
-            _plot_status_path(ax, estimates[name], levels[name], grid, groundtruth)
+            plot_status_path(ax, estimates[name], levels[name], grid, groundtruth)
             ax.set_title(f"{name}: health status along the path", fontsize="medium")
             ax.tick_params(labelsize="x-small")
         for ax in axes.ravel()[len(with_status):]:
             ax.axis("off")
-        figures.append(("fig-health-path", "Health status along each path (green ok, orange degraded, red lost, "
+        figures.append(("fig-health-path", "Health status along each path (green ok, orange degraded, red lost, grey unknown, "
                         "thin grey across a time without poses; a circle where a stretch not ok begins)", figure_png(fig)))
         fig, ax = plt.subplots(figsize=(9, 0.6 + 0.45 * len(with_status)))
-        _plot_status_time(ax, estimates, levels, origin_ns)
+        plot_status_time(ax, estimates, levels, origin_ns)
         figures.append(("fig-health-time", "Health status over time (white: no pose)", figure_png(fig)))
+    if latencies:
+        fig, ax = plt.subplots(figsize=(9, 4.2))
+        plot_latency(ax, latencies, colours)
+        figures.append(("fig-latency", "Time per update over the run (dashed: median, dotted: p99)", figure_png(fig)))
     for name, diag in diagnostics.items():
         snapshots = diag.get("particle_snapshots") or []
         if snapshots:
@@ -455,50 +210,27 @@ def write_report(
     relations: Mapping[str, RelationsEvaluation] | None = None,
     diagnostics: Mapping[str, Mapping[str, Any]] | None = None,
     statuses: Mapping[str, Status] | None = None,
+    latencies: Mapping[str, LatencySeries] | None = None,
 ) -> Path:
     """Write index.html, summary.md and results.json into `out_dir`; returns the HTML path.
 
     `diagnostics` maps a method label to its RunResult.diagnostics (MCL particle snapshots,
     the factor graph's scan matches); the covariance ellipses come from the estimates'
-    covariance. `statuses` maps a label to its RunResult.status ((stamp_ns, status, reason) per
-    pose); a label without one there takes OUT_DIR/<label>.status.csv when that file exists
-    (what `fgloc compare` wrote beside the label's TUM). Every number of the HTML is a
-    results.json number (its `data-path`)."""
+    covariance. `statuses` maps a label to its status rows ((stamp_ns, status, reason) per
+    pose: RunResult.status, or `fgloc.io.status.read_statuses_beside`); `latencies` maps a
+    label to its per-update times (`fgloc.eval.latency.latency_series`). Every number of the
+    HTML is a results.json number (its `data-path`)."""
     out_dir = Path(out_dir)
     evaluations = dict(evaluations or {})
     diagnostics = {k: dict(v) for k, v in (diagnostics or {}).items() if v}
     statuses = {k: list(v) for k, v in (statuses or {}).items() if v}
-    for name in estimates:
-        csv_path = out_dir / f"{name}.status.csv"
-        if name not in statuses and csv_path.is_file():
-            try:
-                statuses[name] = read_status(csv_path)
-            except (OSError, ValueError) as err:
-                log.warning("health status not drawn: %s", err)
-    starts = [int(t.stamps_ns[0]) for t in estimates.values() if len(t)]
-    origin_ns = int(groundtruth.stamps_ns[0]) if groundtruth is not None and len(groundtruth) else (min(starts) if starts else 0)
-    health = {name: health_summary(estimates[name].stamps_ns, _aligned_status(estimates[name], statuses[name]), origin_ns)
-              for name in estimates if name in statuses}
-    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
-    env = versions()
-    eval_dicts = {name: ev.to_dict() for name, ev in evaluations.items()}
-    agreement = pairwise_agreement(estimates) if len(estimates) > 1 else {}
-    results = _json_ready({
-        "title": title,
-        "generated": generated,
-        "versions": env,
-        "headline": headline(eval_dicts),
-        "config": dict(config),
-        "evaluations": eval_dicts,
-        "relations": {name: ev.to_dict() for name, ev in (relations or {}).items()},
-        "timings": dict(timings or {}),
-        "agreement": {a: {b: ag.to_dict() for b, ag in row.items()} for a, row in agreement.items()},
-        "estimates": {name: {"poses": len(t), "duration_s": t.duration_s, "path_length_m": t.path_length_m,
-                             "covariance": t.covariance is not None}
-                      for name, t in estimates.items()},
-        "diagnostics": _diagnostics_summary(diagnostics),
-        "health": {"origin_stamp_ns": origin_ns, "methods": health},
-    })
+    latencies = {k: v for k, v in (latencies or {}).items() if len(v.update_ms)}
+    origin_ns = report_origin_ns(groundtruth, estimates)
+    results = report_results(title=title, groundtruth=groundtruth, estimates=estimates, evaluations=evaluations,
+                             relations=relations, config=config, timings=timings, diagnostics=diagnostics,
+                             statuses=statuses, latencies=latencies)
+    health = results["health"]["methods"]
+    generated, env, eval_dicts, agreement = results["generated"], results["versions"], results["evaluations"], results["agreement"]
     names = list(estimates)
     timings = results["timings"]
     head = results["headline"]
@@ -635,8 +367,10 @@ def write_report(
                     + f"<td>{html.escape('; '.join(notes))}</td></tr>")
     headers = ["method", "poses", "duration s", "path m", "covariance"] + (["scored"] if eval_dicts else []) + ["notes"]
     parts.append(_table(headers, rows, "health"))
+    # the unknown state (no covariance, no status of the method's own) only when some method has it
+    shown = [st for st in STATES if st != "unknown" or any("unknown" in h["states"] for h in health.values())]
     if health:
-        parts.append("<h3>Health status (ok / degraded / lost)</h3>")
+        parts.append("<h3>Health status (" + " / ".join(shown) + ")</h3>")
         rows = []
         for name, h in results["health"]["methods"].items():
             base = f"health.methods.{name}"
@@ -647,10 +381,10 @@ def write_report(
                 for i, r in enumerate(h["reasons"]))
             rows.append(f"<tr><td>{html.escape(name)}</td>" + _num(results, f"{base}.poses", 0)
                         + "".join(_num(results, f"{base}.states.{st}.share", 1, 100.0) + _num(results, f"{base}.states.{st}.time_s", 1)
-                                  for st in ("ok", "degraded", "lost"))
+                                  for st in shown)
                         + _num(results, f"{base}.no_pose_s", 1) + _num(results, f"{base}.changes", 0)
                         + f"<td>{reasons}</td></tr>")
-        parts.append(_table(["method", "poses", "ok %", "ok s", "degraded %", "degraded s", "lost %", "lost s", "no pose s",
+        parts.append(_table(["method", "poses"] + [f"{st} {unit}" for st in shown for unit in ("%", "s")] + ["no pose s",
                              "changes", "reasons (poses not ok)"], rows, "status-table"))
         rows = []
         for name, h in results["health"]["methods"].items():
@@ -668,7 +402,8 @@ def write_report(
                          "seconds from the first ground-truth pose, or the first estimate without ground truth):</p>")
             parts.append(_table(["method", "status", "from s", "to s", "duration s", "poses", "reason"], rows, "status-stretches"))
         parts.append('<p class="meta">Status per pose: the method\'s own, or the runner\'s health monitor (xy position std > '
-                     "0.10 m degraded, > 1 m lost; an input gap degrades the poses after it). Each pose holds its state "
+                     "0.10 m degraded, > 1 m lost; an input gap degrades the poses after it); unknown: the method has no "
+                     "covariance and says nothing itself, so an ok would claim what nobody checked. Each pose holds its state "
                      "until the next pose; intervals longer than 1 s count as no pose. Reasons are grouped without their "
                      "numbers; the full reason of each pose is in the method's EST.status.csv.</p>")
     warnings = (config.get("input_warnings") if isinstance(config, Mapping) else None) or []
@@ -691,7 +426,7 @@ def write_report(
 
     # ---------------------------------------------------------------- figures
     parts.append('<h2 id="figures">Figures</h2>')
-    for ident, caption, png in _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses, origin_ns):
+    for ident, caption, png in _figures(groundtruth, estimates, evaluations, grid, diagnostics, statuses, origin_ns, latencies):
         parts.append(f'<h3 id="{html.escape(ident)}">{html.escape(caption)}</h3>{_img(png, caption)}')
 
     # ---------------------------------------------------------------- reproducibility
@@ -719,10 +454,11 @@ def write_report(
     summary.append(format_comparison_table(evaluations, markdown=True) if evaluations else "No ground truth: trajectories only.\n")
     if health:
         summary += ["", "Health status, share of poses (time):", "",
-                    "| method | ok | degraded | lost | changes |", "|---|---:|---:|---:|---:|"]
+                    "| method | " + " | ".join(shown) + " | changes |", "|---|" + "---:|" * (len(shown) + 1)]
         for name, h in results["health"]["methods"].items():
-            cells = [f"{display_number(h['states'][st]['share'], 1, 100.0)} % ({display_number(h['states'][st]['time_s'], 1)} s)"
-                     for st in ("ok", "degraded", "lost")]
+            state = lambda st: h["states"].get(st, {"share": 0.0, "time_s": 0.0})  # noqa: E731
+            cells = [f"{display_number(state(st)['share'], 1, 100.0)} % ({display_number(state(st)['time_s'], 1)} s)"
+                     for st in shown]
             summary.append(f"| {name} | " + " | ".join(cells) + f" | {h['changes']} |")
         summary.append("")
 
