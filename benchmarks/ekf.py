@@ -74,7 +74,7 @@ def main() -> int:
         for seed in range(1000, 1000 + args.seeds):
             sim = simulate_records(world="office", route=route, seed=seed)
             log = SensorLog(source=f"sim:{route}:{seed}", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
-            r = timed_run(log, ekf.load_config(None))
+            r = timed_run(log, ekf.default_config())
             h_ekf = float(np.mean(np.abs(evaluate_trajectory(sim.groundtruth, r["trajectory"], align_start=True).heading_error_deg)))
             h_odo = float(np.mean(np.abs(evaluate_trajectory(sim.groundtruth, api.localize(log, "odom").trajectory, align_start=True).heading_error_deg)))
             print(f"| office {route} {seed} | {r['updates']} | {r['median_update_ms']:.3f} / {r['p99_update_ms']:.3f} | "

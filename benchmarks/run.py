@@ -59,7 +59,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], tmp: Pat
         uses_map = method_module(name).MAP != "none"
         options = MethodOptions(initial_pose=start, grid=grid if uses_map else None,
                                 map_path=sim.map_yaml if uses_map else None, mode=mode)
-        cfg = method_module(name).load_config(config) if config is not None else None
+        cfg = api.load_method_config(name, config) if config is not None else None
         result = api.localize(sensor_log, name, config=cfg, options=options)
         ev = evaluate_trajectory(sim.groundtruth, result.trajectory)
         timing = api.timing_document(result.run)

@@ -62,12 +62,15 @@ def load_sensor_log(
         imu_topic=imu_topic or input_cfg.imu_topic,
         static_tfs=static_tfs_from(input_cfg, static_tf_words),
         require=require,
+        inputs=input_cfg.inputs,
     )
 
 
 def load_method_config(method: str, path: str | Path | None):
     """The method's own config (fgloc YAML, or robot_localization / AMCL parameters)."""
-    return method_module(method).load_config(None if path is None else Path(path))
+    from fgloc.method_config import load_method_config
+
+    return load_method_config(method, path)
 
 
 def localize(
@@ -81,7 +84,10 @@ def localize(
     """Run `method` over the log and return its trajectory and timing (`on_record` sees every
     record before the estimator does: progress display, live output)."""
     module = method_module(method)
-    config = module.load_config(None) if config is None else config
+    if config is None:
+        from fgloc.method_config import default_method_config
+
+        config = default_method_config(method)
     options = options or MethodOptions()
     if options.calibration is not None:  # one place applies `fgloc calibrate`'s result, for every method
         sensor_log = options.calibration.apply(sensor_log)
@@ -89,7 +95,8 @@ def localize(
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
     cycle = ScanRecord if sensor_log.scans else OdomRecord
-    run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record, cycle_kind=cycle)
+    records = sensor_log.records(inputs=getattr(estimator, "reads_inputs", False))
+    run = run_estimator(estimator, records, data_duration_s=duration, on_record=on_record, cycle_kind=cycle)
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log)
 

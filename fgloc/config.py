@@ -18,7 +18,7 @@ from fgloc.io.safeyaml import load_yaml
 from fgloc.maps.config import MappingConfig
 from fgloc.sim.config import SimConfig
 
-__all__ = ["FglocConfig", "InputConfig", "MappingConfig", "OdomConfig", "load_config"]
+__all__ = ["FglocConfig", "InputConfig", "MappingConfig", "OdomConfig", "load_config", "parse_config"]
 
 MAX_CONFIG_BYTES = 1_000_000
 
@@ -32,6 +32,9 @@ class InputConfig(_Section):
     odom_topic: str | None = None  # nav_msgs/Odometry topic; None: /odom, else the only one
     imu_topic: str | None = None  # sensor_msgs/Imu topic; None: /imu, else the only one
     static_tfs: list[list[str | float]] = Field(default_factory=list)  # [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW] each
+    # further topics a method reads (robot_localization's odom1, imu1, pose0, twist0, ...): topic -> kind
+    # (odom, imu, pose, twist); a topic missing from the bag is a warning, its input unused
+    inputs: dict[str, Literal["odom", "imu", "pose", "twist"]] = Field(default_factory=dict)
 
 
 class OdomConfig(_Section):
@@ -49,7 +52,12 @@ class FglocConfig(_Section):
 def load_config(path: str | Path) -> FglocConfig:
     """Read a YAML config (a subset of FglocConfig's sections)."""
     path = Path(path)
-    doc = load_yaml(path, ConfigError, "config", max_bytes=MAX_CONFIG_BYTES)
+    return parse_config(load_yaml(path, ConfigError, "config", max_bytes=MAX_CONFIG_BYTES), path)
+
+
+def parse_config(doc, path: str | Path = "<config>") -> FglocConfig:
+    """A loaded YAML config document (a subset of FglocConfig's sections) -> FglocConfig."""
+    path = Path(path)
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

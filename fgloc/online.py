@@ -190,13 +190,17 @@ def localize_realtime(
     from fgloc.estimators import MethodOptions, method_module
 
     module = method_module(method)
-    config = module.load_config(None) if config is None else config
+    if config is None:
+        from fgloc.method_config import default_method_config
+
+        config = default_method_config(method)
     options = options or MethodOptions()
     if options.calibration is not None:
         sensor_log = options.calibration.apply(sensor_log)
     estimator = module.build(sensor_log, config, options)
     cycle = ScanRecord if sensor_log.scans else OdomRecord
-    report = replay(estimator, sensor_log.records(), rate=rate, on_estimate=on_estimate, cycle_kind=cycle)
+    records = sensor_log.records(inputs=getattr(estimator, "reads_inputs", False))
+    report = replay(estimator, records, rate=rate, on_estimate=on_estimate, cycle_kind=cycle)
     import resource
 
     timing = Timing(update_ms=list(report.update_ms), wall_s=report.wall_s, data_s=report.data_s,

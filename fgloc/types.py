@@ -134,6 +134,7 @@ class OdomRecord:
     twist_covariance: np.ndarray  # 6 x 6
     frame_id: str = "odom"
     child_frame_id: str = "base_link"
+    topic: str = ""  # "" for the log's odometry stream; an extra input's topic (SensorLog.inputs)
 
     @property
     def matrix(self) -> np.ndarray:
@@ -161,6 +162,7 @@ class ImuRecord:
     angular_velocity_covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     linear_acceleration_covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     frame_id: str = "imu_link"
+    topic: str = ""  # "" for the log's IMU stream; an extra input's topic (SensorLog.inputs)
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,10 +230,15 @@ class SensorLog:
     base_frame: str = "base_link"
     topics: dict[str, str] = field(default_factory=dict)  # kind -> topic read
     warnings: dict[str, int] = field(default_factory=dict)
+    # further input topics a method asked for (robot_localization's odom1, imu1, pose0, ...):
+    # topic -> records tagged with that topic, in time order
+    inputs: dict[str, list] = field(default_factory=dict)
 
-    def records(self) -> Iterator[Record]:
-        """All records in time order (odometry before IMU before scans at equal stamps)."""
-        return merge_records(self.odom, self.imu, self.scans)
+    def records(self, *, inputs: bool = False) -> Iterator[Record]:
+        """All records in time order (odometry before IMU before scans at equal stamps); with
+        `inputs`, the further input topics' records too (after the log's own at equal stamps)."""
+        extra = list(self.inputs.values()) if inputs else []
+        return merge_records(self.odom, self.imu, self.scans, *extra)
 
     def extrinsic(self, frame: str) -> np.ndarray:
         """Pose of `frame` in the base frame (identity for the base frame itself)."""

@@ -79,7 +79,11 @@ class LocalizerLogic:
     ) -> None:
         self.module = method_module(method)
         self.method = method
-        self.config = self.module.load_config(None) if config is None else config
+        if config is None:
+            from fgloc.method_config import default_method_config
+
+            config = default_method_config(method)
+        self.config = config
         self.options = options or MethodOptions()
         self.extrinsics = dict(extrinsics or {})
         self.use_imu = use_imu

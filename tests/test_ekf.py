@@ -14,7 +14,8 @@ from conftest import assert_one_line_error, data_file, run_cli
 from fgloc import api
 from fgloc.errors import ConfigError
 from fgloc.estimators import ekf
-from fgloc.estimators.rl_params import load_rl_params, parse_rl_params, planar_defaults
+from fgloc.estimators.rl_params import parse_rl_params, planar_defaults
+from fgloc.method_config import load_method_config, load_rl_params
 
 # RL's expected final position for its bag2 EKF test, and the tolerance (SOURCE.md)
 BAG2_FINAL = np.array([1.0206, 3.4292, 0.7419])
@@ -166,8 +167,9 @@ def test_ros1_namespaced_layout_and_diagonal_covariance():
         ({"odom0": "/odom", "two_d_mode": "yes"}, "two_d_mode"),
         ({"odom0": "/odom", "odom0_config": [True] * 14}, "odom0_config"),
         ({"odom0": "/odom", "process_noise_covariance": [0.1] * 20}, "process_noise_covariance"),
-        ({"odom0": "/odom", "odom1": "/odom2"}, "odom1"),
-        ({"odom0": "/odom", "pose0": "/pose"}, "pose0"),
+        ({"odom0": "/odom", "odom1_config": [True] * 15}, "odom1"),  # settings without the odom1 topic
+        ({"odom0": "/odom", "pose0": "/pose", "pose0_remove_gravitational_acceleration": True}, "pose0_remove"),
+        ({"odom0": "/odom", "twist0": "/twist", "twist0_rejection_threshold": -1.0}, "twist0_rejection_threshold"),
         ({"imu0": "/imu"}, "odom0"),
     ],
 )
@@ -193,7 +195,7 @@ def test_planar_defaults():
 def test_bag2_ends_within_rl_tolerance(tmp_path):
     path = tmp_path / "bag2.yaml"
     path.write_text(bag2_ros2_yaml())
-    cfg = ekf.load_config(path)
+    cfg = load_rl_params(path)
     bag = data_file("robot-localization-testbags", "test2.bag")
     sensor_log = api.load_sensor_log(bag, input_cfg=ekf.config_input(cfg), require=ekf.REQUIRES)
     assert sensor_log.topics["odom"] == "/jackal_velocity_controller/odom"
@@ -253,13 +255,11 @@ def test_cli_bad_config_is_one_line_error(tmp_path):
 def test_dump_config_round_trips_the_defaults(tmp_path):
     from conftest import run_cli
 
-    from fgloc.estimators.ekf import load_config
-
     res = run_cli("dump-config", "--method", "ekf")
     assert res.code == 0, res.stderr
     path = tmp_path / "ekf.yaml"
     path.write_text(res.stdout)
-    back, default = load_config(path).to_dict(), load_config(None).to_dict()
+    back, default = load_method_config("ekf", path).to_dict(), load_method_config("ekf", None).to_dict()
     for key in ("source", "layout"):
         back.pop(key), default.pop(key)
     assert back == default

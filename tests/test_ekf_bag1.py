@@ -8,6 +8,7 @@ import yaml
 from conftest import data_file
 from fgloc import api
 from fgloc.estimators import ekf
+from fgloc.method_config import load_rl_params
 from fgloc.types import rpy_from_matrix
 
 # RL's expected final position for its bag1 EKF test, and the tolerance (SOURCE.md)
@@ -37,7 +38,7 @@ def test_bag1_3d_ends_within_rl_tolerance(tmp_path):
     }
     path = tmp_path / "bag1.yaml"
     path.write_text(yaml.safe_dump({"test_ekf_localization_node_bag1_ekf": {"ros__parameters": params}}))
-    cfg = ekf.load_config(path)
+    cfg = load_rl_params(path)
     bag = data_file("robot-localization-testbags", "test1.bag")
     sensor_log = api.load_sensor_log(bag, input_cfg=ekf.config_input(cfg), require=ekf.REQUIRES)
     assert "imu_link" in sensor_log.extrinsics

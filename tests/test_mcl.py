@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from fgloc.errors import ConfigError
-from fgloc.estimators.amcl_params import AmclParams, load_amcl_params, params_from_mapping
+from fgloc.estimators.amcl_params import AmclParams, params_from_mapping
+from fgloc.method_config import load_amcl_params
 from fgloc.estimators.particles import (
     blocking_field,
     cluster_stats,

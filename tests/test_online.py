@@ -32,7 +32,7 @@ def _log(sim) -> SensorLog:
 def test_replay_at_rate_50_reports_latency(short_run):
     sensor_log = _log(short_run)
     module = method_module("ekf")
-    estimator = module.build(sensor_log, module.load_config(None), MethodOptions())
+    estimator = module.build(sensor_log, module.default_config(), MethodOptions())
     seen = []
     report = replay(estimator, sensor_log.records(), rate=50.0, on_estimate=lambda e, lat: seen.append(lat))
     doc = report.to_dict()

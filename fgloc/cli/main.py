@@ -184,7 +184,9 @@ def localize(
         except ImportError as err:
             raise click.UsageError("--calib is not supported yet (no fgloc.calib)") from err
         calibration = read_calibration(calib)
-    cfg = module.load_config(config)
+    from fgloc.method_config import load_method_config
+
+    cfg = load_method_config(method, config)
     sensor_log = api.load_sensor_log(
         bag,
         input_cfg=module.config_input(cfg),

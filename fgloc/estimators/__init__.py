@@ -5,7 +5,9 @@ A method plugs in at one place: a module listed in `REGISTRY` that defines
     DESCRIPTION: str
     REQUIRES: tuple[str, ...]          # kinds of records it cannot do without: "odom", "imu", "scan"
     MAP: str                           # "none", "optional" or "required"
-    def load_config(path: Path | None) -> object          # its --config format (ConfigError on bad files)
+    def default_config() -> object                        # its config without a file
+    def parse_config(doc, source) -> object               # a loaded --config document -> its typed config
+                                                          # (ConfigError); fgloc.method_config reads the file
     def config_input(cfg) -> InputConfig                  # topics / static transforms its config names
     def build(sensor_log, cfg, options: MethodOptions) -> Estimator
 

@@ -1,6 +1,6 @@
 """AMCL parameters as nav2_amcl names them, read from the parameter files ROS users write.
 
-`load_amcl_params(path)` accepts
+`parse_amcl_params(doc, path)` accepts (the file is read by `fgloc.method_config.load_amcl_params`)
 
 - the ROS 2 layout, `amcl: ros__parameters: {...}` (any node name, or `/**`), as in
   nav2_bringup's `nav2_params.yaml` (a file with several nodes: the `amcl` node is taken);
@@ -27,11 +27,8 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from fgloc.errors import ConfigError, config_error
-from fgloc.io.safeyaml import load_yaml
 
-__all__ = ["AmclInitialPose", "AmclParams", "ROS1_ALIASES", "load_amcl_params", "params_from_mapping"]
-
-MAX_CONFIG_BYTES = 1_000_000
+__all__ = ["AmclInitialPose", "AmclParams", "ROS1_ALIASES", "params_from_mapping", "parse_amcl_params"]
 
 MOTION_MODELS = {
     "nav2_amcl::DifferentialMotionModel": "differential",
@@ -215,12 +212,9 @@ def params_from_mapping(params: dict[str, Any], path: str | Path = "<config>") -
     return cfg
 
 
-def load_amcl_params(path: str | Path | None) -> AmclParams:
-    """Read a nav2 / ROS 1 AMCL parameter file; None gives nav2's defaults."""
-    if path is None:
-        return AmclParams()
+def parse_amcl_params(doc: Any, path: str | Path = "<config>") -> AmclParams:
+    """A loaded nav2 / ROS 1 AMCL parameter file (either layout) -> AmclParams."""
     path = Path(path)
-    doc = load_yaml(path, ConfigError, "AMCL parameter file", max_bytes=MAX_CONFIG_BYTES)
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

@@ -35,7 +35,7 @@ import numpy as np
 
 from fgloc.config import InputConfig
 from fgloc.errors import ConfigError, DataError
-from fgloc.estimators.amcl_params import AmclParams, load_amcl_params
+from fgloc.estimators.amcl_params import AmclParams, parse_amcl_params
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.particles import (
     ClusterStats,
@@ -55,7 +55,7 @@ from fgloc.maps.field import DistanceField
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
-__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "load_config"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "default_config", "parse_config"]
 
 log = logging.getLogger(__name__)
 
@@ -309,9 +309,14 @@ class MonteCarloLocalization(Estimator):
         }
 
 
-def load_config(path: Path | None) -> AmclParams:
-    """A nav2 AMCL parameter file (or ROS 1 amcl names); None: nav2's defaults."""
-    return load_amcl_params(path)
+def default_config() -> AmclParams:
+    """nav2's defaults."""
+    return AmclParams()
+
+
+def parse_config(doc, source) -> AmclParams:
+    """A loaded nav2 AMCL parameter file (or ROS 1 amcl names)."""
+    return parse_amcl_params(doc, source)
 
 
 def config_input(cfg: AmclParams) -> InputConfig:
@@ -352,7 +357,7 @@ def _ekf_motion_poses(sensor_log) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     if not sensor_log.imu:
         log.warning("%s: odom_source ekf without IMU records: the EKF runs on odometry alone", sensor_log.source)
     odom_only = dataclasses.replace(sensor_log, scans=[])
-    estimator = ekf.build(odom_only, ekf.load_config(None), MethodOptions())
+    estimator = ekf.build(odom_only, ekf.default_config(), MethodOptions())
     traj = run_estimator(estimator, odom_only.records()).trajectory
     from fgloc.types import quat_from_matrix
 

@@ -18,7 +18,7 @@ from fgloc.errors import DataError
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar
 
-__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "DeadReckoning", "build", "config_input", "load_config"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "DeadReckoning", "build", "config_input", "default_config", "parse_config"]
 
 DESCRIPTION = "dead reckoning from the wheel odometry alone"
 REQUIRES = ("odom",)
@@ -80,11 +80,18 @@ class DeadReckoning(Estimator):
         }
 
 
-def load_config(path: Path | None):
-    """fgloc's own config file (sections `input`, `odom`, ...)."""
-    from fgloc.config import FglocConfig, load_config as load_fgloc_config
+def default_config():
+    """fgloc's config defaults (sections `input`, `odom`, ...)."""
+    from fgloc.config import FglocConfig
 
-    return load_fgloc_config(path) if path is not None else FglocConfig()
+    return FglocConfig()
+
+
+def parse_config(doc, source):
+    """A loaded fgloc config document (a subset of its sections)."""
+    from fgloc.config import parse_config as parse_fgloc_config
+
+    return parse_fgloc_config(doc, source)
 
 
 def config_input(cfg):

@@ -8,11 +8,19 @@ Two layouts are read:
 - ROS 1: the flat `rosparam` layout (`frequency: 30`, `odom0: /odom`, ...), optionally under
   one node namespace (`ekf_se: {frequency: ...}`).
 
-Parameter names and meanings follow robot_localization's `ekf_node` (params/ekf.yaml). Keys
-robot_localization does not know, and values of the wrong type, are errors (ConfigError naming
-the file and the key). Keys it knows that have no meaning for an offline run (tf publishing,
-diagnostics, queue sizes, control input, lagged smoothing, ...) are accepted and ignored; they
-are listed in `IGNORED_KEYS` / `IGNORED_SENSOR_SUFFIXES`.
+Parameter names and meanings follow robot_localization's `ekf_node` (params/ekf.yaml). As in
+robot_localization, any number of inputs of each type: `odomN` (nav_msgs/Odometry), `imuN`
+(sensor_msgs/Imu), `poseN` (geometry_msgs/PoseWithCovarianceStamped), `twistN`
+(geometry_msgs/TwistWithCovarianceStamped), each with its own config vector, differential /
+relative flags and rejection thresholds. Keys robot_localization does not know, and values of
+the wrong type, are errors: one ConfigError naming the file and listing every bad key at once.
+Keys it knows that have no meaning for an offline run (tf publishing, diagnostics, queue sizes,
+control input, lagged smoothing, ...) are accepted and ignored; they are listed in
+`IGNORED_KEYS` / `IGNORED_SENSOR_SUFFIXES`. Topics are resolved as a node in the root namespace
+resolves them (`example/odom` is `/example/odom`).
+
+Reading the file is the caller's (`fgloc.method_config.load_rl_params`); this module parses the
+loaded document into `RlParams`.
 
 fgloc extension: `static_tfs: [[PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW], ...]` (the
 `--static-tf` words) for bags without /tf_static.
@@ -33,7 +41,6 @@ from typing import Any
 import numpy as np
 
 from fgloc.errors import ConfigError
-from fgloc.io.safeyaml import load_yaml
 
 __all__ = [
     "IGNORED_KEYS",
@@ -41,14 +48,12 @@ __all__ = [
     "RlParams",
     "SensorParams",
     "STATE_NAMES",
-    "load_rl_params",
     "parse_rl_params",
     "planar_defaults",
 ]
 
 log = logging.getLogger(__name__)
 
-MAX_CONFIG_BYTES = 1_000_000
 STATE_SIZE = 15
 STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "vroll", "vpitch", "vyaw", "ax", "ay", "az")
 
@@ -80,15 +85,17 @@ _SENSOR_SUFFIXES = {
     "pose": {"config", "differential", "relative", "rejection_threshold"},
     "twist": {"config", "rejection_threshold"},
 }
+SENSOR_KINDS = ("odom", "imu", "pose", "twist")
 # keys that make a ROS 2 node a filter node (a test node's parameters have none of them)
 _FILTER_MARKERS = _FLOAT_KEYS | _BOOL_KEYS | _STR_KEYS | _MATRIX_KEYS | {"odom0", "imu0", "pose0", "twist0"}
 
 
 @dataclass(slots=True)
 class SensorParams:
-    """One `odomN` / `imuN` input: its topic and what robot_localization does with it."""
+    """One `odomN` / `imuN` / `poseN` / `twistN` input: its topic and what robot_localization
+    does with it."""
 
-    kind: str  # "odom" or "imu"
+    kind: str  # "odom", "imu", "pose" or "twist"
     topic: str
     config: np.ndarray  # 15 bools: which state variables this sensor measures
     differential: bool = False
@@ -97,6 +104,11 @@ class SensorParams:
     twist_rejection_threshold: float = math.inf
     linear_acceleration_rejection_threshold: float = math.inf
     remove_gravitational_acceleration: bool = False  # IMU only
+    index: int = 0  # the N of odomN
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind}{self.index}"
 
     def to_dict(self) -> dict:
         return {
@@ -127,8 +139,7 @@ class RlParams:
     gravitational_acceleration: float = GRAVITY_MPS2
     process_noise_covariance: np.ndarray = field(default_factory=lambda: np.diag(RL_PROCESS_NOISE_DIAGONAL))
     initial_estimate_covariance: np.ndarray = field(default_factory=lambda: RL_INITIAL_COVARIANCE * np.eye(STATE_SIZE))
-    odom: SensorParams | None = None
-    imu: SensorParams | None = None
+    sensors: list[SensorParams] = field(default_factory=list)  # every input, by kind then index
     static_tfs: list[list[str | float]] = field(default_factory=list)
     source: str | None = None  # the file read; None: built-in defaults
     layout: str = "defaults"  # "ros2", "ros1" or "defaults"
@@ -141,6 +152,24 @@ class RlParams:
     @property
     def world(self) -> str:
         return self.world_frame or self.odom_frame
+
+    def of_kind(self, kind: str) -> list[SensorParams]:
+        return [s for s in self.sensors if s.kind == kind]
+
+    @property
+    def odom(self) -> SensorParams | None:
+        """The first odometry input (lowest N): its topic is the bag's odometry stream."""
+        return next(iter(self.of_kind("odom")), None)
+
+    @property
+    def imu(self) -> SensorParams | None:
+        """The first IMU input (lowest N): its topic is the bag's IMU stream."""
+        return next(iter(self.of_kind("imu")), None)
+
+    @property
+    def extra_inputs(self) -> list[SensorParams]:
+        """Every input besides the first odometry and the first IMU (read as tagged records)."""
+        return [s for s in self.sensors if s is not self.odom and s is not self.imu]
 
     def to_dict(self) -> dict:
         return {
@@ -155,8 +184,7 @@ class RlParams:
             "gravitational_acceleration": self.gravitational_acceleration,
             "process_noise_covariance_diagonal": [float(v) for v in np.diag(self.process_noise_covariance)],
             "initial_estimate_covariance_diagonal": [float(v) for v in np.diag(self.initial_estimate_covariance)],
-            "odom0": None if self.odom is None else self.odom.to_dict(),
-            "imu0": None if self.imu is None else self.imu.to_dict(),
+            **{s.name: s.to_dict() for s in self.sensors},
             "static_tfs": self.static_tfs,
             "ignored": self.ignored,
         }
@@ -174,20 +202,13 @@ def planar_defaults() -> RlParams:
     return RlParams(
         frequency=50.0,
         two_d_mode=True,
-        odom=SensorParams("odom", "", _flags("vx", "vy", "vyaw")),
-        imu=SensorParams("imu", "", _flags("vyaw", "ax", "ay"), remove_gravitational_acceleration=True),
+        sensors=[SensorParams("odom", "", _flags("vx", "vy", "vyaw")),
+                 SensorParams("imu", "", _flags("vyaw", "ax", "ay"), remove_gravitational_acceleration=True)],
         layout="defaults",
     )
 
 
 # ---------------------------------------------------------------------------- parsing
-
-
-def load_rl_params(path: str | Path) -> RlParams:
-    """Read a robot_localization parameter file (ROS 2 or ROS 1 layout)."""
-    path = Path(path)
-    doc = load_yaml(path, ConfigError, "robot_localization parameter file", max_bytes=MAX_CONFIG_BYTES)
-    return parse_rl_params(doc, path)
 
 
 def _filter_params(doc: Any, path: Path | str) -> tuple[dict, str]:
@@ -272,73 +293,104 @@ def _config_vector(value: Any, key: str, path) -> np.ndarray:
 
 
 def parse_rl_params(doc: Any, path: str | Path = "<config>") -> RlParams:
-    """RlParams from a loaded YAML document (either layout). Errors name `path` and the key."""
+    """RlParams from a loaded YAML document (either layout). Every bad key is listed in one
+    ConfigError naming `path`."""
     params, layout = _filter_params(doc, path)
     out = RlParams(source=str(path), layout=layout)
+    errors: list[str] = []
     sensors: dict[tuple[str, int], dict[str, Any]] = {}
     for key, value in params.items():
         key = str(key)
-        if key in _FLOAT_KEYS:
-            setattr(out, key, _number(value, key, path))
-        elif key in _BOOL_KEYS:
-            setattr(out, key, _bool(value, key, path))
-        elif key in _STR_KEYS:
-            setattr(out, key, _string(value, key, path).lstrip("/"))
-        elif key in _MATRIX_KEYS:
-            setattr(out, key, _matrix(value, key, path))
-        elif key in IGNORED_KEYS:
-            out.ignored.append(key)
-        elif key == "static_tfs":
-            if not isinstance(value, list) or not all(isinstance(e, list) and len(e) == 8 for e in value):
-                raise ConfigError("static_tfs: expected a list of [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW]", path)
-            out.static_tfs = [[str(w) if i < 2 else _number(w, "static_tfs", path) for i, w in enumerate(e)] for e in value]
-        else:
-            m = _SENSOR_KEY.match(key)
-            if m is None or (m.group(3) is not None and m.group(3) not in _SENSOR_SUFFIXES[m.group(1)] | IGNORED_SENSOR_SUFFIXES):
-                raise ConfigError(f"{key}: unknown key (not a robot_localization ekf_node parameter)", path)
-            kind, index, suffix = m.group(1), int(m.group(2)), m.group(3) or "topic"
-            if suffix in IGNORED_SENSOR_SUFFIXES:
+        try:
+            if key in _FLOAT_KEYS:
+                setattr(out, key, _number(value, key, path))
+            elif key in _BOOL_KEYS:
+                setattr(out, key, _bool(value, key, path))
+            elif key in _STR_KEYS:
+                setattr(out, key, _string(value, key, path).lstrip("/"))
+            elif key in _MATRIX_KEYS:
+                setattr(out, key, _matrix(value, key, path))
+            elif key in IGNORED_KEYS:
                 out.ignored.append(key)
-                continue
-            sensors.setdefault((kind, index), {})[suffix] = (key, value)
-    if out.frequency <= 0:
-        raise ConfigError("frequency: must be > 0", path)
-    if out.sensor_timeout is not None and out.sensor_timeout <= 0:
-        raise ConfigError("sensor_timeout: must be > 0", path)
-    if out.gravitational_acceleration <= 0:
-        raise ConfigError("gravitational_acceleration: must be > 0", path)
-    for (kind, index), entries in sorted(sensors.items()):
+            elif key == "static_tfs":
+                if not isinstance(value, list) or not all(isinstance(e, list) and len(e) == 8 for e in value):
+                    raise ConfigError("static_tfs: expected a list of [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW]", path)
+                out.static_tfs = [[str(w) if i < 2 else _number(w, "static_tfs", path) for i, w in enumerate(e)] for e in value]
+            else:
+                m = _SENSOR_KEY.match(key)
+                if m is None or (m.group(3) is not None and m.group(3) not in _SENSOR_SUFFIXES[m.group(1)] | IGNORED_SENSOR_SUFFIXES):
+                    raise ConfigError(f"{key}: unknown key (not a robot_localization ekf_node parameter)", path)
+                kind, index, suffix = m.group(1), int(m.group(2)), m.group(3) or "topic"
+                if suffix in IGNORED_SENSOR_SUFFIXES:
+                    out.ignored.append(key)
+                    continue
+                sensors.setdefault((kind, index), {})[suffix] = (key, value)
+        except ConfigError as err:
+            errors.append(_bare(err, path))
+    for key, bad in (("frequency", out.frequency <= 0), ("sensor_timeout", out.sensor_timeout is not None and out.sensor_timeout <= 0),
+                     ("gravitational_acceleration", out.gravitational_acceleration <= 0)):
+        if bad:
+            errors.append(f"{key}: must be > 0")
+    for (kind, index), entries in sorted(sensors.items(), key=lambda e: (SENSOR_KINDS.index(e[0][0]), e[0][1])):
         if "topic" not in entries:
             first_key = next(iter(entries.values()))[0]
-            raise ConfigError(f"{first_key}: {kind}{index} settings without the {kind}{index} topic", path)
-        if kind in ("pose", "twist"):
-            raise ConfigError(f"{kind}{index}: {kind} inputs are not supported (fgloc reads nav_msgs/Odometry and sensor_msgs/Imu)", path)
-        if index != 0:
-            raise ConfigError(f"{kind}{index}: only one {kind} input (odom0 / imu0) is supported", path)
-        setattr(out, kind, _sensor(kind, entries, path))
-    if out.odom is None:
-        raise ConfigError("odom0: missing (the EKF needs wheel odometry)", path)
+            errors.append(f"{first_key}: {kind}{index} settings without the {kind}{index} topic")
+            continue
+        try:
+            out.sensors.append(_sensor(kind, index, entries, path, errors))
+        except ConfigError as err:
+            errors.append(_bare(err, path))
+    if not out.of_kind("odom"):
+        errors.append("odom0: missing (the EKF needs wheel odometry)")
+    if errors:
+        raise ConfigError("; ".join(errors), path)
     return out
 
 
-def _sensor(kind: str, entries: dict[str, tuple[str, Any]], path) -> SensorParams:
+def _bare(err: ConfigError, path) -> str:
+    """The message of `err` without the file name the error prefixes (listed once at the end)."""
+    text = str(err)
+    prefix = f"{path}: "
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
+def _resolve_topic(topic: str) -> str:
+    """A topic as a node in the root namespace resolves it: relative names get a leading '/'."""
+    topic = topic.strip()
+    return topic if not topic or topic.startswith("/") else "/" + topic
+
+
+def _sensor(kind: str, index: int, entries: dict[str, tuple[str, Any]], path, errors: list[str]) -> SensorParams:
     key, topic = entries["topic"]
-    s = SensorParams(kind, _string(topic, key, path), np.zeros(STATE_SIZE, dtype=bool))
+    s = SensorParams(kind, _resolve_topic(_string(topic, key, path)), np.zeros(STATE_SIZE, dtype=bool), index=index)
     for suffix, (key, value) in entries.items():
         if suffix == "topic":
             continue
-        if suffix == "config":
-            s.config = _config_vector(value, key, path)
-        elif suffix in ("differential", "relative", "remove_gravitational_acceleration"):
-            setattr(s, suffix, _bool(value, key, path))
-        elif suffix == "rejection_threshold":
-            s.pose_rejection_threshold = _number(value, key, path)
-        else:
-            v = _number(value, key, path)
-            if v <= 0:
-                raise ConfigError(f"{key}: must be > 0", path)
-            setattr(s, suffix, v)
+        try:
+            if suffix == "config":
+                s.config = _config_vector(value, key, path)
+            elif suffix in ("differential", "relative", "remove_gravitational_acceleration"):
+                setattr(s, suffix, _bool(value, key, path))
+            elif suffix == "rejection_threshold":  # poseN / twistN: one threshold, for what the message holds
+                v = _positive(value, key, path)
+                if kind == "twist":
+                    s.twist_rejection_threshold = v
+                else:
+                    s.pose_rejection_threshold = v
+            else:
+                setattr(s, suffix, _positive(value, key, path))
+        except ConfigError as err:
+            errors.append(_bare(err, path))
+    if kind == "twist" and s.config[:6].any():
+        log.info("%s: %s_config selects pose variables; a twist message has none (ignored, as robot_localization does)", path, s.name)
     if s.differential and s.relative:
-        log.warning("%s: %s0_differential and %s0_relative are both true; using differential (as robot_localization does)", path, kind, kind)
+        log.warning("%s: %s_differential and %s_relative are both true; using differential (as robot_localization does)", path, s.name, s.name)
         s.relative = False
     return s
+
+
+def _positive(value: Any, key: str, path) -> float:
+    v = _number(value, key, path)
+    if v <= 0:
+        raise ConfigError(f"{key}: must be > 0", path)
+    return v

@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from fgloc.errors import BagError
 from fgloc.io.frames import StaticTransform
@@ -25,8 +25,11 @@ def read_log(
     imu_topic: str | None = None,
     static_tfs: Sequence[StaticTransform] = (),
     require: Sequence[str] = ("odom",),
+    inputs: Mapping[str, str] | None = None,
 ) -> SensorLog:
-    """Read a ROS1 bag, a ROS2 bag folder (or its .db3 / .mcap file) or a CARMEN log."""
+    """Read a ROS1 bag, a ROS2 bag folder (or its .db3 / .mcap file) or a CARMEN log.
+    `inputs`: further topics (topic -> kind) a method reads besides the log's own streams
+    (bags only; a CARMEN log has one stream of each kind)."""
     path = Path(path)
     if not path.exists():
         raise BagError("file not found", path)
@@ -44,5 +47,6 @@ def read_log(
     from fgloc.io.rosbag import read_bag
 
     return read_bag(
-        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, require=require
+        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, require=require,
+        inputs=inputs,
     )

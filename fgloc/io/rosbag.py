@@ -7,9 +7,10 @@ published there), overridden by transforms the caller gives.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -88,7 +89,46 @@ def scan_from_msg(msg) -> ScanRecord:
     )
 
 
-_CONVERT = {"scan": scan_from_msg, "odom": odom_from_msg, "imu": imu_from_msg}
+def pose_from_msg(msg) -> OdomRecord:
+    """geometry_msgs/PoseWithCovarianceStamped as an OdomRecord of which only the pose counts
+    (pose in header.frame_id; no twist)."""
+    return OdomRecord(
+        stamp_ns=_stamp_ns(msg.header),
+        position=_vec3(msg.pose.pose.position),
+        orientation=_quat(msg.pose.pose.orientation),
+        linear_velocity=np.zeros(3),
+        angular_velocity=np.zeros(3),
+        pose_covariance=np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6),
+        twist_covariance=np.zeros((6, 6)),
+        frame_id=msg.header.frame_id.lstrip("/"),
+        child_frame_id="",
+    )
+
+
+def twist_from_msg(msg) -> OdomRecord:
+    """geometry_msgs/TwistWithCovarianceStamped as an OdomRecord of which only the twist counts
+    (twist in header.frame_id, the sensor's frame)."""
+    return OdomRecord(
+        stamp_ns=_stamp_ns(msg.header),
+        position=np.zeros(3),
+        orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+        linear_velocity=_vec3(msg.twist.twist.linear),
+        angular_velocity=_vec3(msg.twist.twist.angular),
+        pose_covariance=np.zeros((6, 6)),
+        twist_covariance=np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6),
+        frame_id="",
+        child_frame_id=msg.header.frame_id.lstrip("/"),
+    )
+
+
+# message types of the further input topics a method may ask for (SensorLog.inputs)
+INPUT_MSGTYPES = {
+    "odom": "nav_msgs/msg/Odometry",
+    "imu": "sensor_msgs/msg/Imu",
+    "pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
+}
+_CONVERT = {"scan": scan_from_msg, "odom": odom_from_msg, "imu": imu_from_msg, "pose": pose_from_msg, "twist": twist_from_msg}
 _FIELD = {"scan": "scans", "odom": "odom", "imu": "imu"}  # kind -> SensorLog attribute
 
 
@@ -229,11 +269,15 @@ def read_bag(
     static_tfs: Sequence[StaticTransform] = (),
     base_frame: str | None = None,
     require: Sequence[str] = ("odom",),
+    inputs: Mapping[str, str] | None = None,
 ) -> SensorLog:
     """Read odometry, IMU and scans from a ROS1 or ROS2 bag.
 
     `require` lists the kinds ("odom", "imu", "scan") the caller cannot do without; a bag with
-    none of them is an error. `static_tfs` override the bag's transforms.
+    none of them is an error. `static_tfs` override the bag's transforms. `inputs` (topic ->
+    kind of INPUT_MSGTYPES) are further topics read into `SensorLog.inputs`, their records
+    tagged with the topic; one absent from the bag is left out (the method says so), one of
+    another type is an error.
     """
     path = _bag_path(Path(path))
     reader = _open(path)
@@ -248,14 +292,26 @@ def read_bag(
             )
         sensor_log = SensorLog(source=str(path), topics=dict(chosen))
         by_topic = {topic: kind for kind, topic in chosen.items()}
-        conns = [c for c in reader.connections if c.topic in by_topic]
+        extra = {}
+        for topic, kind in (inputs or {}).items():
+            if topic in by_topic or topic not in topics:
+                continue
+            if topics[topic][0] != INPUT_MSGTYPES[kind]:
+                raise BagError(f"topic {topic} holds {topics[topic][0]}, expected {INPUT_MSGTYPES[kind]}", path)
+            extra[topic] = kind
+        conns = [c for c in reader.connections if c.topic in by_topic or c.topic in extra]
         records: dict[str, list] = {kind: [] for kind in chosen}
+        extra_records: dict[str, list] = {topic: [] for topic in extra}
         try:
             for conn, _, raw in reader.messages(connections=conns) if conns else ():
                 if len(raw) > MAX_MESSAGE_BYTES:
                     raise BagError(
                         f"a message on {conn.topic} is {len(raw)} bytes, over the limit of {MAX_MESSAGE_BYTES}", path
                     )
+                if conn.topic in extra:
+                    rec = _CONVERT[extra[conn.topic]](reader.deserialize(raw, conn.msgtype))
+                    extra_records[conn.topic].append(dataclasses.replace(rec, topic=conn.topic))
+                    continue
                 kind = by_topic[conn.topic]
                 records[kind].append(_CONVERT[kind](reader.deserialize(raw, conn.msgtype)))
             static_conns = [c for c in reader.connections if c.topic == "/tf_static" and c.msgtype == TF_TYPE]
@@ -269,6 +325,8 @@ def read_bag(
             raise BagError(f"bag is truncated or corrupt: {_reason(err)}{hint}", path) from err
         for kind, recs in records.items():
             setattr(sensor_log, _FIELD[kind], tidy_stream(recs, chosen[kind], sensor_log))
+        for topic, recs in extra_records.items():
+            sensor_log.inputs[topic] = tidy_stream(recs, topic, sensor_log)
         if not any(getattr(sensor_log, _FIELD[k]) for k in chosen):
             raise BagError(f"topics {', '.join(chosen.values())} hold no usable messages", path)
 
@@ -278,7 +336,8 @@ def read_bag(
             base = base_frame or sensor_log.odom[0].child_frame_id or base
         sensor_log.base_frame = base
         tree = _tree([], bag_static, static_tfs)
-        wanted = {f for f in (_frame(sensor_log.scans), _frame(sensor_log.imu)) if f not in (None, "", base)}
+        extra_imu = [recs for topic, recs in sensor_log.inputs.items() if extra[topic] == "imu"]
+        wanted = {f for f in (_frame(sensor_log.scans), _frame(sensor_log.imu), *map(_frame, extra_imu)) if f not in (None, "", base)}
         if any(tree.lookup(base, f) is None for f in wanted):
             tf_conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
             if tf_conns:
@@ -289,7 +348,8 @@ def read_bag(
                 except Exception as err:
                     raise BagError(f"bag is truncated or corrupt: {_reason(err)}", path) from err
                 tree = _tree(from_tf, bag_static, static_tfs)
-        for kind, frame in (("scan", _frame(sensor_log.scans)), ("imu", _frame(sensor_log.imu))):
+        for kind, frame in (("scan", _frame(sensor_log.scans)), ("imu", _frame(sensor_log.imu)),
+                            *(("imu", _frame(recs)) for recs in extra_imu)):
             if frame is None or frame in ("", base):
                 continue
             T = tree.lookup(base, frame)
