@@ -19,7 +19,7 @@ from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import format_stamp, write_tum
 from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
-__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
+__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "map_bag", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -266,3 +266,51 @@ def compare(
         diagnostics=diagnostics, statuses=statuses, latencies=latencies,
     )
     return CompareResult(index, sensor_log)
+
+
+def map_bag(
+    bag: str | Path,
+    out_yaml: str | Path,
+    *,
+    trajectory_path: str | Path | None = None,
+    config: Any = None,  # fgloc.maps.config.MappingConfig; None: its defaults
+    sensor_log: SensorLog | None = None,
+    show_progress: bool | None = None,
+    static_tf_words: Sequence[Sequence[str]] = (),
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+):
+    """`fgloc map`: read `bag`, build the map (`fgloc.maps.build.build_map`), write it as
+    map_server YAML + PGM (and the trajectory as TUM)."""
+    import sys
+
+    from fgloc.io.mapfile import write_map
+    from fgloc.maps.build import build_map
+
+    if sensor_log is None:
+        sensor_log = load_sensor_log(
+            bag, static_tf_words=static_tf_words, scan_topic=scan_topic, odom_topic=odom_topic, require=("odom", "scan")
+        )
+    if show_progress is None:
+        show_progress = sys.stderr.isatty()
+    if show_progress:
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(
+            TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TextColumn("scans, {task.fields[loops]} loop closures"),
+            TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+        ) as progress:
+            task = progress.add_task("map", total=len(sensor_log.scans), loops=0)
+
+            def tick(done: int, total: int, loops: int) -> None:
+                if done % 20 == 0 or done == total:
+                    progress.update(task, completed=done, loops=loops)
+
+            result = build_map(sensor_log, config, on_progress=tick)
+    else:
+        result = build_map(sensor_log, config)
+    write_map(result.grid, out_yaml)
+    if trajectory_path is not None:
+        write_tum(result.trajectory, trajectory_path)
+    return result

@@ -28,7 +28,7 @@ def map_command(
     Example: fgloc map mit-csail.sort.bag --out maps/mit-csail.yaml --trajectory slam.tum
     """
     from fgloc.config import load_config
-    from fgloc.maps.build import map_bag
+    from fgloc.api import map_bag
 
     map_config = load_config(config).map if config is not None else None
     result = map_bag(

@@ -17,7 +17,6 @@ and TwistWithCovariance messages read as OdomRecords of which only the pose or t
 from __future__ import annotations
 
 import heapq
-import math
 
 import numpy as np
 

@@ -28,7 +28,6 @@ import logging
 import math
 import time
 from collections import deque
-from pathlib import Path
 from typing import Callable
 
 import numpy as np

@@ -10,7 +10,6 @@ map_T_base(t) = initial * odom_T_base(t0)^-1 * odom_T_base(t); without one it st
 from __future__ import annotations
 
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 

@@ -2,16 +2,15 @@
 (ISAM2) with verified loop closures, and the occupancy grid ray cast from the optimised poses.
 
 `build_map(sensor_log)` returns a MappingResult (grid, trajectory at every scan stamp, loop
-closures); `map_bag(bag, out_yaml)` reads a recording, builds and writes the map (and TUM).
+closures). Reading the recording and writing the map are the caller's (`api.map_bag`, the `fgloc map` command):
+this package imports none of the readers and writers (they import `maps.grid.OccupancyGrid`).
 """
 
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -32,7 +31,7 @@ from fgloc.maps.slam.matcher import (
 from fgloc.maps.slam.raycast import occupancy_from_scans
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
-__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement", "map_bag"]
+__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement"]
 
 log = logging.getLogger(__name__)
 
@@ -321,50 +320,3 @@ def map_agreement(built: OccupancyGrid, truth: OccupancyGrid, *, tolerance_cells
     hit = np.zeros(len(rc), bool)
     hit[ok] = near[rc[ok, 0], rc[ok, 1]]
     return float(hit.mean())
-
-
-def map_bag(
-    bag: str | Path,
-    out_yaml: str | Path,
-    *,
-    trajectory_path: str | Path | None = None,
-    config: MappingConfig | None = None,
-    sensor_log: SensorLog | None = None,
-    show_progress: bool | None = None,
-    static_tf_words: Sequence[Sequence[str]] = (),
-    scan_topic: str | None = None,
-    odom_topic: str | None = None,
-) -> MappingResult:
-    """Read `bag`, build the map, write it as map_server YAML + PGM (and the trajectory as TUM)."""
-    from fgloc.io.mapfile import write_map
-    from fgloc.io.tum import write_tum
-
-    if sensor_log is None:
-        from fgloc import api
-
-        sensor_log = api.load_sensor_log(
-            bag, static_tf_words=static_tf_words, scan_topic=scan_topic, odom_topic=odom_topic, require=("odom", "scan")
-        )
-    if show_progress is None:
-        show_progress = sys.stderr.isatty()
-    if show_progress:
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        with Progress(
-            TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TextColumn("scans, {task.fields[loops]} loop closures"),
-            TimeRemainingColumn(), console=Console(stderr=True), transient=True,
-        ) as progress:
-            task = progress.add_task("map", total=len(sensor_log.scans), loops=0)
-
-            def tick(done: int, total: int, loops: int) -> None:
-                if done % 20 == 0 or done == total:
-                    progress.update(task, completed=done, loops=loops)
-
-            result = build_map(sensor_log, config, on_progress=tick)
-    else:
-        result = build_map(sensor_log, config)
-    write_map(result.grid, out_yaml)
-    if trajectory_path is not None:
-        write_tum(result.trajectory, trajectory_path)
-    return result
