@@ -338,3 +338,27 @@ def test_two_odometry_topics_are_both_fused(bag, tmp_path):
     assert set(runs["wheel"].config["inputs"]) == {"odom0"}
     assert runs["both"].config["inputs"]["odom1"]["fused"] > 0.95 * len(sim.odom)
     assert errors["both"] < 0.03 and errors["wheel"] > 5 * errors["both"], errors
+
+
+def test_extra_odometry_without_scans_gives_one_pose_per_own_odometry_stamp(tmp_path):
+    """Without scans the EKF puts out a pose per stamp of the log's own odometry; a second
+    odometry topic (same stamps here) is fused but adds no poses of its own."""
+    import dataclasses
+
+    from fgloc.sim import simulate_records
+    from fgloc.types import SensorLog
+
+    sim = simulate_records(world="office", route="calib-1m", seed=4)
+    second = [dataclasses.replace(r, topic="/odom2") for r in sim.odom]
+    sensor_log = SensorLog(source="sim", odom=sim.odom, imu=sim.imu, extrinsics=sim.extrinsics,
+                           topics={"odom": "/odom", "imu": "/imu"}, inputs={"/odom2": second})
+    path = tmp_path / "two.yaml"
+    path.write_text(yaml.safe_dump({"frequency": 30.0, "two_d_mode": True, "odom0": "/odom",
+                                    "odom0_config": [F] * 6 + [T, T, F, F, F, T] + [F] * 3, "odom1": "odom2",
+                                    "odom1_config": [T, T, F, F, F, T] + [F] * 9}))
+    cfg = load_rl_params(path)
+    assert cfg.sensors[1].topic == "/odom2"  # a relative topic, resolved as RL's node resolves it
+    run = api.localize(sensor_log, "ekf", config=cfg).run
+    assert len(run.trajectory) == len(sim.odom)
+    assert np.all(np.diff(run.trajectory.stamps_ns) > 0)
+    assert run.config["inputs"]["odom1"]["fused"] > 0.9 * len(sim.odom)

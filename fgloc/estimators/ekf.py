@@ -62,8 +62,6 @@ REQUIRES = ("odom",)
 MAP = "none"
 
 
-
-
 class EkfEstimator(Estimator):
     """Streaming EKF: feed odometry / IMU / scans in time order."""
 
@@ -91,7 +89,7 @@ class EkfEstimator(Estimator):
         node.run_until(record.stamp_ns)
         if isinstance(record, OdomRecord):
             node.add_odometry(record)
-            if not self.output_at_scans:
+            if not self.output_at_scans and not record.topic:  # one estimate per stamp of the log's own odometry
                 return self._emit([record.stamp_ns])
         elif isinstance(record, ImuRecord):
             node.add_imu(record)
