@@ -362,3 +362,4 @@ def test_extra_odometry_without_scans_gives_one_pose_per_own_odometry_stamp(tmp_
     assert len(run.trajectory) == len(sim.odom)
     assert np.all(np.diff(run.trajectory.stamps_ns) > 0)
     assert run.config["inputs"]["odom1"]["fused"] > 0.9 * len(sim.odom)
+    assert run.timing.to_dict()["updates"] == len(sim.odom)  # a cycle per own odometry message, not per input message

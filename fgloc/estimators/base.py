@@ -316,7 +316,7 @@ def run_estimator(
         pending += clock() - t0
         estimates.extend(out)
         status.extend(monitor.update(e) for e in out)
-        if cycle_kind is None or isinstance(record, cycle_kind):
+        if cycle_kind is None or (isinstance(record, cycle_kind) and not getattr(record, "topic", "")):  # a further input is no cycle
             timing.update_ms.append(pending * 1e3)
             timing.update_stamps_ns.append(record.stamp_ns)
             pending = 0.0
