@@ -51,9 +51,10 @@ def load_sensor_log(
     scan_topic: str | None = None,
     odom_topic: str | None = None,
     imu_topic: str | None = None,
+    base_frame: str | None = None,
     require: Sequence[str] = ("odom",),
 ) -> SensorLog:
-    """Read a recording; topics given here win over those of the config."""
+    """Read a recording; topics (and the base frame) given here win over those of the config."""
     input_cfg = input_cfg or InputConfig()
     return read_log(
         bag,
@@ -61,6 +62,7 @@ def load_sensor_log(
         odom_topic=odom_topic or input_cfg.odom_topic,
         imu_topic=imu_topic or input_cfg.imu_topic,
         static_tfs=static_tfs_from(input_cfg, static_tf_words),
+        base_frame=base_frame or input_cfg.base_frame,
         require=require,
     )
 
@@ -191,6 +193,7 @@ def compare(
     odom_topic: str | None = None,
     imu_topic: str | None = None,
     allow_map_outside: bool = False,
+    base_frame: str | None = None,
 ) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
     OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing).
@@ -212,7 +215,7 @@ def compare(
     require = sorted({k for module in modules.values() for k in module.REQUIRES})
     sensor_log = load_sensor_log(
         bag, input_cfg=input_cfg, static_tf_words=static_tf_words,
-        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
+        scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, base_frame=base_frame, require=require,
     )
     out_dir = Path(out_dir)
     estimates, drawn, evaluations, rel_evals, timings, configs, diagnostics = {}, {}, {}, {}, {}, {}, {}

@@ -31,6 +31,7 @@ class InputConfig(_Section):
     scan_topic: str | None = None  # sensor_msgs/LaserScan topic; None: /scan, else the only one
     odom_topic: str | None = None  # nav_msgs/Odometry topic; None: /odom, else the only one
     imu_topic: str | None = None  # sensor_msgs/Imu topic; None: /imu, else the only one
+    base_frame: str | None = None  # the robot's base frame; None: the odometry's child frame (from /tf: base_link, else base_footprint)
     static_tfs: list[list[str | float]] = Field(default_factory=list)  # [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW] each
 
 

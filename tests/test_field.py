@@ -64,3 +64,31 @@ def test_a_beam_through_a_wall_is_seen_through_and_one_short_of_it_or_on_it_is_n
         far_face = to_world([[x_wall + 0.28, 2.5], [x_wall + 1.3, 2.5]])
         assert thick.see_through(origin, far_face).tolist() == [False, True]
     assert DistanceField(wall_grid()).see_through(np.zeros(2), np.zeros((0, 2))).shape == (0,)
+
+
+def border_wall_grid(yaw: float = 0.0) -> OccupancyGrid:
+    """A cropped map: free inside, its outer wall the last column of the image."""
+    data = np.zeros((40, 60), dtype=np.int8)
+    data[:, -1] = 100
+    return OccupancyGrid(data, 0.05, (1.0, -2.0, yaw))
+
+
+def test_margin_makes_a_wall_on_the_border_reachable_from_outside():
+    for yaw in (0.0, 0.7):
+        grid = border_wall_grid(yaw)
+        plain = DistanceField(grid, max_distance_m=1.0)
+        padded = DistanceField(grid, max_distance_m=1.0, margin_m=1.0)
+        assert padded.grid.width == 60 + 2 * 20 and padded.grid.height == 40 + 2 * 20
+        c, s = np.cos(yaw), np.sin(yaw)
+        to_world = lambda gx, gy: np.stack([1.0 + c * gx - s * gy, -2.0 + s * gx + c * gy], axis=1)
+        wall_x = 59.5 * 0.05  # the border wall's cell centres, in the grid's axes
+        gy = np.full(4, 1.0)
+        outside = to_world(wall_x + np.array([0.05, 0.2, 0.5, 1.5]), gy)  # beyond the image
+        assert np.all(plain.distance(outside) == 1.0)  # off the image: the cap, a misfit
+        assert np.allclose(padded.distance(outside), [0.05, 0.2, 0.5, 1.0], atol=1e-9)  # the wall, then the cap
+        # inside the image nothing moves: the same distances and gradients
+        inside = to_world(np.array([0.3, 1.0, 2.5, 2.9]), gy)
+        d0, g0 = plain.distance_and_gradient(inside)
+        d1, g1 = padded.distance_and_gradient(inside)
+        assert np.allclose(d0, d1, atol=1e-12) and np.allclose(g0, g1, atol=1e-9)
+        assert np.allclose(padded.grid.cell_to_world([[20, 20]]), grid.cell_to_world([[0, 0]]), atol=1e-12)

@@ -144,6 +144,9 @@ def localize(
     scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
     imu_topic: Optional[str] = typer.Option(None, help="Imu topic (default /imu)."),
+    base_frame: Optional[str] = typer.Option(
+        None, "--base-frame", help="Robot base frame (default: the odometry's child; odometry from /tf odom -> base_link, else base_footprint)."
+    ),
     realtime: bool = typer.Option(False, help="Replay at the recorded rate (online mode)."),
     rate: Optional[float] = typer.Option(None, help="With --realtime: replay R times faster than recorded."),
     timing: Optional[Path] = typer.Option(None, "--timing", help="Write TIMING.json."),
@@ -192,6 +195,7 @@ def localize(
         scan_topic=scan_topic,
         odom_topic=odom_topic,
         imu_topic=imu_topic,
+        base_frame=base_frame,
         require=module.REQUIRES,
     )
     options = MethodOptions(
@@ -275,6 +279,7 @@ def compare(
     scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
     imu_topic: Optional[str] = typer.Option(None, help="Imu topic (default /imu)."),
+    base_frame: Optional[str] = typer.Option(None, "--base-frame", help="Robot base frame (see `fgloc localize --help`)."),
 ) -> None:
     """Run several methods on the same recording and write an HTML comparison report.
 
@@ -305,6 +310,7 @@ def compare(
         initial_pose=initial_pose, global_start=global_, input_cfg=_config(config).input,
         static_tf_words=[words.split() for words in static_tf or ()],
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, allow_map_outside=allow_map_outside,
+        base_frame=base_frame,
     )
     _print_warnings(result.sensor_log)
     index = result.index

@@ -24,6 +24,7 @@ def read_log(
     odom_topic: str | None = None,
     imu_topic: str | None = None,
     static_tfs: Sequence[StaticTransform] = (),
+    base_frame: str | None = None,
     require: Sequence[str] = ("odom",),
 ) -> SensorLog:
     """Read a ROS1 bag, a ROS2 bag folder (or its .db3 / .mcap file) or a CARMEN log."""
@@ -44,5 +45,6 @@ def read_log(
     from fgloc.io.rosbag import read_bag
 
     return read_bag(
-        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, require=require
+        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, base_frame=base_frame,
+        require=require,
     )

@@ -18,7 +18,7 @@ from fgloc.io.frames import StaticTransform, TransformTree
 from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog, matrix_from_xyz_quat
 
-__all__ = ["DEFAULT_TOPICS", "MAX_MESSAGE_BYTES", "MSGTYPES", "read_bag", "bag_topics"]
+__all__ = ["BASE_FRAMES", "DEFAULT_TOPICS", "MAX_MESSAGE_BYTES", "MSGTYPES", "read_bag", "bag_topics"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,9 @@ MSGTYPES = {
 }
 DEFAULT_TOPICS = {"scan": "/scan", "odom": "/odom", "imu": "/imu"}
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+ODOM_FRAME = "odom"  # REP-105: the continuous frame wheel odometry is published in
+BASE_FRAMES = ("base_link", "base_footprint")  # tried in order when no base frame is given
+MOUNTING_TOLERANCE = 1e-3  # a /tf edge that varies less than this (m, ~rad per matrix entry) is a fixed mounting
 MAX_MESSAGE_BYTES = 8_000_000  # a LaserScan of MAX_SCAN_BEAMS ranges and intensities is 0.8 MB
 
 
@@ -197,7 +200,9 @@ def _transforms(reader, connections) -> Iterable[StaticTransform]:
 
 
 def _static_from_tf(reader, connections, odom_edge: tuple[str, str]) -> list[StaticTransform]:
-    """Transforms on /tf that do not change over the bag (the moving odom -> base edge skipped)."""
+    """Transforms on /tf that do not change over the bag (the moving odom -> base edge skipped).
+    A joint republished with jitter far below a planar lidar's resolution (a tilt unit holding
+    its angle) counts as unchanging: its first value is used."""
     first: dict[tuple[str, str], StaticTransform] = {}
     moving: set[tuple[str, str]] = set()
     for tf in _transforms(reader, connections):
@@ -206,7 +211,7 @@ def _static_from_tf(reader, connections, odom_edge: tuple[str, str]) -> list[Sta
             continue
         if key not in first:
             first[key] = tf
-        elif not np.allclose(first[key].matrix, tf.matrix, atol=1e-9):
+        elif not np.allclose(first[key].matrix, tf.matrix, atol=MOUNTING_TOLERANCE):
             moving.add(key)
     return [tf for key, tf in first.items() if key not in moving]
 
@@ -240,7 +245,8 @@ def read_bag(
     try:
         topics = _topic_table(reader)
         chosen = _select_topics(path, topics, {"scan": scan_topic, "odom": odom_topic, "imu": imu_topic})
-        missing = [k for k in require if k not in chosen]
+        tf_odom = _odom_from_tf(reader, path, base_frame) if "odom" not in chosen and odom_topic is None else None
+        missing = [k for k in require if k not in chosen and not (k == "odom" and tf_odom)]
         if missing:
             listing = ", ".join(f"{t} ({mt})" for t, (mt, _) in sorted(topics.items())) or "none"
             raise BagError(
@@ -269,7 +275,11 @@ def read_bag(
             raise BagError(f"bag is truncated or corrupt: {_reason(err)}{hint}", path) from err
         for kind, recs in records.items():
             setattr(sensor_log, _FIELD[kind], tidy_stream(recs, chosen[kind], sensor_log))
-        if not any(getattr(sensor_log, _FIELD[k]) for k in chosen):
+        if tf_odom:
+            label, recs = tf_odom
+            sensor_log.topics["odom"] = label
+            sensor_log.odom = tidy_stream(recs, label, sensor_log)
+        if not any(getattr(sensor_log, _FIELD[k]) for k in chosen) and not sensor_log.odom:
             raise BagError(f"topics {', '.join(chosen.values())} hold no usable messages", path)
 
         odom_frame, base = "odom", base_frame or "base_link"
@@ -307,3 +317,68 @@ def read_bag(
 
 def _frame(records: list) -> str | None:
     return records[0].frame_id if records else None
+
+
+# ---------------------------------------------------------------- odometry from /tf
+def _odom_from_tf(reader, path: Path, base_frame: str | None) -> tuple[str, list[OdomRecord]] | None:
+    """Wheel odometry as the /tf transform odom -> base, for bags without an odometry topic
+    (many robots publish only the tf). The base is `base_frame`, else the first of BASE_FRAMES
+    the odom frame's moving child reaches: the moving edge odom -> child is composed with the
+    constant transform child -> base when they differ (odom -> base_footprint -> base_link).
+    Returns (a label for the source, the records), or None when /tf holds no such edge."""
+    tf_conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
+    if not tf_conns:
+        return None
+    moving: dict[str, list[tuple[int, np.ndarray]]] = {}  # child of odom -> [(stamp_ns, T)]
+    first: dict[tuple[str, str], np.ndarray] = {}  # every other edge: its first value
+    changed: set[tuple[str, str]] = set()  # edges whose value changes (not a mounting)
+    try:
+        for conn, _, raw in reader.messages(connections=tf_conns):
+            if len(raw) > MAX_MESSAGE_BYTES:
+                raise BagError(f"a message on {conn.topic} is {len(raw)} bytes, over the limit of {MAX_MESSAGE_BYTES}", path)
+            for tr in reader.deserialize(raw, conn.msgtype).transforms:
+                parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+                xyz, q = _vec3(tr.transform.translation), _quat(tr.transform.rotation)
+                if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q)) and 0.5 < np.linalg.norm(q) < 2.0):
+                    continue  # a broken transform is not a pose (tidy_stream never sees it)
+                T = matrix_from_xyz_quat(xyz, q)
+                if parent == ODOM_FRAME:
+                    moving.setdefault(child, []).append((_stamp_ns(tr.header), T))
+                elif (parent, child) not in first:
+                    first[(parent, child)] = T
+                elif not np.allclose(first[(parent, child)], T, atol=MOUNTING_TOLERANCE):
+                    changed.add((parent, child))
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f"bag is truncated or corrupt: {_reason(err)}", path) from err
+    if not moving:
+        return None
+    tree = _tree([StaticTransform(p, c, T) for (p, c), T in first.items() if (p, c) not in changed])
+    for base in (base_frame,) if base_frame else BASE_FRAMES:
+        for child, samples in sorted(moving.items(), key=lambda kv: (kv[0] != base, -len(kv[1]))):
+            offset = tree.lookup(child, base)  # base in child; None when not linked by a constant transform
+            if offset is None or len(samples) < 2:
+                continue
+            label = f"/tf ({ODOM_FRAME} -> {child})" if child == base else f"/tf ({ODOM_FRAME} -> {child} -> {base})"
+            log.info("%s: odometry from %s, %d samples", path, label, len(samples))
+            return label, [_odom_record(stamp, T @ offset, base) for stamp, T in samples]
+    if base_frame:
+        raise DataError(
+            f"no odometry topic, and /tf has no {ODOM_FRAME} -> {base_frame} transform (children of {ODOM_FRAME}: "
+            f"{', '.join(sorted(moving))}); choose the robot's base with --base-frame",
+            path,
+        )
+    return None
+
+
+def _odom_record(stamp_ns: int, T: np.ndarray, base: str) -> OdomRecord:
+    """An Odometry record of a tf pose: the pose only (no twist, no covariance), as the
+    Freiburg logs' odometry, so estimators use pose differences."""
+    from scipy.spatial.transform import Rotation
+
+    return OdomRecord(
+        stamp_ns=stamp_ns, position=T[:3, 3].copy(), orientation=Rotation.from_matrix(T[:3, :3]).as_quat(),
+        linear_velocity=np.zeros(3), angular_velocity=np.zeros(3), pose_covariance=np.zeros((6, 6)),
+        twist_covariance=np.zeros((6, 6)), frame_id=ODOM_FRAME, child_frame_id=base,
+    )

@@ -7,19 +7,43 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from fgloc.maps.grid import OccupancyGrid
+from fgloc.maps.grid import UNKNOWN, OccupancyGrid
 
-__all__ = ["DistanceField"]
+__all__ = ["DistanceField", "pad_grid"]
+
+
+def pad_grid(grid: OccupancyGrid, margin_m: float) -> OccupancyGrid:
+    """`grid` with a border of `margin_m` (rounded up to whole cells) of unknown cells on every
+    side, its origin moved out accordingly (along the grid's own axes), so every original cell
+    keeps its place in the world."""
+    pad = int(np.ceil(margin_m / grid.resolution - 1e-9)) if margin_m > 0 else 0
+    if pad == 0:
+        return grid
+    x0, y0, yaw = grid.origin
+    c, s = np.cos(yaw), np.sin(yaw)
+    shift = -pad * grid.resolution
+    origin = (x0 + c * shift - s * shift, y0 + s * shift + c * shift, yaw)
+    data = np.pad(grid.data, pad, mode="constant", constant_values=UNKNOWN)
+    return OccupancyGrid(data, grid.resolution, origin, grid.occupied_thresh, grid.free_thresh)
 
 
 class DistanceField:
     """Euclidean distance (m) from each cell centre to the nearest occupied cell centre, capped at
     `max_distance_m`; bilinear interpolation between cell centres. Points outside the grid read
-    `max_distance_m` with a zero gradient."""
+    `max_distance_m` with a zero gradient.
 
-    def __init__(self, grid: OccupancyGrid, max_distance_m: float = 2.0) -> None:
+    `margin_m` > 0 builds the field over the grid padded with that much unknown space on every
+    side (`pad_grid`; `self.grid` is then the padded grid): a map is often cropped so that its
+    outer walls lie on the image border, and a scan point just beyond the border is a hit on
+    that wall, not a point off the map. With the margin such points read their true distance to
+    the nearest drawn wall (a fit when they are on it); farther out, the cap as before."""
+
+    def __init__(self, grid: OccupancyGrid, max_distance_m: float = 2.0, *, margin_m: float = 0.0) -> None:
         if max_distance_m <= 0:
             raise ValueError("max_distance_m must be positive")
+        if not (np.isfinite(margin_m) and margin_m >= 0):
+            raise ValueError("margin_m must be finite and non-negative")
+        grid = pad_grid(grid, margin_m)
         self.grid = grid
         self.max_distance_m = float(max_distance_m)
         occupied = grid.occupied

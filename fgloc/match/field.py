@@ -212,7 +212,10 @@ class FieldMatcher(ScanMatcher):
         self.sandwich = sandwich
         self.beam_correlation = beam_correlation
         self.floor_sigma = tuple(floor_sigma)
-        self.field = field if field is not None else DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
+        # the field reaches past the map's border by its cap: a point beyond a cropped map's
+        # edge reads its distance to the walls drawn there (DistanceField margin_m)
+        field_max = max(1.0, 2 * max_distance_m)
+        self.field = field if field is not None else DistanceField(grid, max_distance_m=field_max, margin_m=field_max)
         self.iterations = iterations
         self.huber_m = huber_m
         self.max_distance_m = max_distance_m
