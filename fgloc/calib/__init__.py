@@ -7,6 +7,7 @@ from fgloc.calib.model import (
     Calibration,
     ImuCalibration,
     OdometryCalibration,
+    TimingCalibration,
     read_calibration,
     write_calibration,
 )
@@ -19,6 +20,7 @@ __all__ = [
     "CalibrationRun",
     "ImuCalibration",
     "OdometryCalibration",
+    "TimingCalibration",
     "calibrate",
     "calibrate_bag",
     "read_calibration",

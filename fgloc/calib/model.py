@@ -37,6 +37,12 @@ imu (in the IMU's own frame, before any extrinsic)
                       noise from the overlapping Allan deviation (report only; not applied):
                       angle random walk = the -1/2-slope line of the ADEV read at tau = 1 s, bias instability = min ADEV / 0.664.
 
+timing
+  scan_odom_lag_s = the scan stamped s agrees best with the odometry stamped s - lag (a fixed
+                    delay between the two clocks or pipelines, `fgloc calibrate --lag`). Applied
+                    by adding it to every odometry stamp, so the scans keep their stamps (and
+                    every estimator its output stamps).
+
 Every section is optional: a file may hold only the odometry or only the IMU part, and
 `merged` builds one file up from several bags.
 """
@@ -62,6 +68,7 @@ __all__ = [
     "Calibration",
     "ImuCalibration",
     "OdometryCalibration",
+    "TimingCalibration",
     "read_calibration",
     "write_calibration",
 ]
@@ -82,6 +89,8 @@ HEADER = """\
 #   (model a_meas = scale * a_true + bias; one static orientation observes the bias across
 #   gravity only on a level base and scale*g + bias along gravity: the scale is kept, the
 #   residual goes to the bias; accel_observable says which axes were observable)
+# timing.scan_odom_lag_s: the scan stamped s agrees with the odometry stamped s - lag; applied by
+#   adding it to every odometry stamp
 # imu noise (Allan deviation, report only): ARW = the -1/2-slope line of the ADEV at tau = 1 s,
 #   bias instability = min ADEV / 0.664
 """
@@ -128,12 +137,27 @@ class ImuCalibration(_Section):
     static_duration_s: Optional[float] = None
 
 
+class TimingCalibration(_Section):
+    scan_odom_lag_s: float = Field(0.0, ge=-1.0, le=1.0)  # scan stamped s ~ odometry stamped s - lag
+    lag_sigma_s: Optional[float] = None  # 1-sigma of the estimate
+    lag_source: Optional[str] = None  # the run it came from
+    lag_pairs: Optional[int] = None  # registered scan pairs it rests on
+
+    @field_validator("scan_odom_lag_s")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not np.isfinite(v):
+            raise ValueError("must be finite")
+        return v
+
+
 class Calibration(_Section):
     """What `fgloc calibrate` found; `apply` corrects a SensorLog (a new one: inputs untouched)."""
 
     schema_: str = Field(CALIB_SCHEMA, alias="schema")
     odometry: Optional[OdometryCalibration] = None
     imu: Optional[ImuCalibration] = None
+    timing: Optional[TimingCalibration] = None
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -150,11 +174,12 @@ class Calibration(_Section):
         (so a 360 deg bag adds the angular factor to a file that holds the linear one)."""
         odom = _merge_section(self.odometry, newer.odometry)
         imu = newer.imu if newer.imu is not None else self.imu
-        return Calibration(odometry=odom, imu=imu)
+        timing = newer.timing if newer.timing is not None else self.timing
+        return Calibration(odometry=odom, imu=imu, timing=timing)
 
     def to_document(self) -> dict:
         doc: dict = {"schema": CALIB_SCHEMA}
-        for name in ("odometry", "imu"):
+        for name in ("odometry", "imu", "timing"):
             section = getattr(self, name)
             if section is not None:
                 doc[name] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in section.model_dump().items() if v is not None}
@@ -162,8 +187,12 @@ class Calibration(_Section):
 
     # ------------------------------------------------------------------ applying
     def apply(self, sensor_log: SensorLog) -> SensorLog:
-        """A new SensorLog with the odometry rescaled and the IMU bias / scale corrected."""
+        """A new SensorLog with the odometry rescaled (and its stamps shifted by the lag) and the
+        IMU bias / scale corrected."""
         odom = sensor_log.odom if self.odometry is None else correct_odometry(sensor_log.odom, self.odometry)
+        if self.timing is not None and self.timing.scan_odom_lag_s != 0.0:
+            shift = int(round(self.timing.scan_odom_lag_s * 1e9))
+            odom = [dataclasses.replace(r, stamp_ns=r.stamp_ns + shift) for r in odom]
         imu = sensor_log.imu if self.imu is None else correct_imu(sensor_log.imu, self.imu)
         if self.imu is not None and self.imu.frame_id and sensor_log.imu and sensor_log.imu[0].frame_id != self.imu.frame_id:
             log.warning("calibration is for IMU frame %s, the log's IMU is in %s", self.imu.frame_id, sensor_log.imu[0].frame_id)

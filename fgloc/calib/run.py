@@ -5,21 +5,25 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from fgloc.calib import imu as imu_calib
 from fgloc.calib import odometry as odom_calib
-from fgloc.calib.model import Calibration, ImuCalibration, OdometryCalibration, read_calibration, write_calibration
+from fgloc.calib.model import Calibration, ImuCalibration, OdometryCalibration, TimingCalibration, read_calibration, write_calibration
 from fgloc.errors import DataError
 from fgloc.types import SensorLog
+
+if TYPE_CHECKING:
+    from fgloc.calib.lag import LagEstimate
 
 __all__ = ["PROCEDURES", "CalibrationRun", "calibrate", "calibrate_bag", "supported_procedures"]
 
 log = logging.getLogger(__name__)
 
-PROCEDURES = ("imu-static", "odom-1m", "odom-360")
+PROCEDURES = ("imu-static", "odom-1m", "odom-360")  # what a run without flags tries
+LAG = "lag"  # the scan / odometry stamp lag (fgloc.calib.lag): only when asked, from any drive with scans
 
 
 @dataclass(slots=True)
@@ -30,6 +34,7 @@ class CalibrationRun:
     imu: imu_calib.ImuStaticResult | None = None
     linear: odom_calib.LinearRun | None = None
     angular: odom_calib.AngularRun | None = None
+    lag: "LagEstimate | None" = None
     skipped: dict[str, str] = field(default_factory=dict)  # procedure -> why not run
 
 
@@ -65,9 +70,9 @@ def calibrate(
     """Run `procedures` (empty: every one the log supports) and return the calibration.
 
     `two_factor` leaves the straight yaw drift at 0 (the paper's model)."""
-    unknown = [p for p in procedures if p not in PROCEDURES]
+    unknown = [p for p in procedures if p not in PROCEDURES + (LAG,)]
     if unknown:
-        raise ValueError(f"unknown procedures {unknown}; choose from {PROCEDURES}")
+        raise ValueError(f"unknown procedures {unknown}; choose from {PROCEDURES + (LAG,)}")
     skipped: dict[str, str] = {}
     if not procedures:
         support = supported_procedures(
@@ -132,7 +137,23 @@ def calibrate(
             commanded_angle_deg=angle_deg, odometry_angle_deg=round(ang.odometry_angle_deg, 4),
         )
         run.lines.append(f"odom-360: odometry {ang.odometry_angle_deg:.2f} deg for a commanded {angle_deg:g} deg: angular factor {ang.angular_factor:.5f}")
-    run.calibration = Calibration(odometry=OdometryCalibration(**odom_fields) if odom_fields else None, imu=imu_section)
+    timing = None
+    if LAG in procedures:
+        from fgloc.calib.lag import estimate_scan_odom_lag
+
+        est = run.lag = estimate_scan_odom_lag(sensor_log)
+        timing = TimingCalibration(
+            scan_odom_lag_s=round(est.lag_s, 4), lag_sigma_s=round(est.sigma_s, 4) if np.isfinite(est.sigma_s) else None,
+            lag_source=sensor_log.source, lag_pairs=est.pairs,
+        )
+        run.lines.append(
+            f"lag: the scans agree best with the odometry {est.lag_s:+.3f} s (+- {est.sigma_s:.3f}) before their stamps, "
+            f"from {est.pairs} registered scan pairs (disagreement RMS {1000 * est.rms_at_lag_m:.1f} mm there, "
+            f"{1000 * est.rms_at_zero_m:.1f} mm at lag 0)"
+        )
+    run.calibration = Calibration(
+        odometry=OdometryCalibration(**odom_fields) if odom_fields else None, imu=imu_section, timing=timing
+    )
     return run
 
 
@@ -145,6 +166,8 @@ def calibrate_bag(
     static_tf_words: Sequence[Sequence[str]] = (),
     odom_topic: str | None = None,
     imu_topic: str | None = None,
+    scan_topic: str | None = None,
+    base_frame: str | None = None,
     **kwargs,
 ) -> CalibrationRun:
     """Read BAG, calibrate, write OUT (merged into the existing OUT with `update`)."""
@@ -156,8 +179,11 @@ def calibrate_bag(
     if needs and needs <= {"imu-static"}:
         require = ("imu",)
     elif needs and "imu-static" not in needs:
-        require = ("odom",)
-    sensor_log = load_sensor_log(bag, static_tf_words=static_tf_words, odom_topic=odom_topic, imu_topic=imu_topic, require=require)
+        require = ("odom", "scan") if LAG in needs else ("odom",)
+    sensor_log = load_sensor_log(
+        bag, static_tf_words=static_tf_words, odom_topic=odom_topic, imu_topic=imu_topic, scan_topic=scan_topic,
+        base_frame=base_frame, require=require,
+    )
     if not sensor_log.odom and not sensor_log.imu:
         raise DataError("the log has neither odometry nor IMU data", bag)
     run = calibrate(sensor_log, procedures, **kwargs)
