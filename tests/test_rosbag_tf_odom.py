@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from bagtools import S, scan, transforms, write_ros1
-from conftest import data_file
+from conftest import assert_one_line_error, data_file, run_cli
 
 from fgloc.errors import DataError
 from fgloc.io import read_log
@@ -42,6 +42,13 @@ def test_agv_base_frame_given_and_wrong():
     assert log.base_frame == "base_footprint" and len(log.odom) == 638
     with pytest.raises(DataError, match=r"no odom -> base_link transform \(children of odom: base_footprint, map, map_contours_nav\).*--base-frame"):
         read_log(jarvis(), scan_topic=NAV_SCAN, base_frame="base_link")
+
+
+def test_cli_wrong_base_frame_is_one_line_and_no_output(tmp_path):
+    out = tmp_path / "odom.tum"
+    res = run_cli("localize", jarvis(), "--method", "odom", "--scan-topic", NAV_SCAN, "--base-frame", "base_link", "--out", out)
+    assert_one_line_error(res, jarvis())
+    assert "--base-frame" in res.stderr and not out.exists()
 
 
 def test_an_odometry_topic_still_wins_over_tf():
