@@ -32,7 +32,8 @@ def _to3d(points: np.ndarray) -> np.ndarray:
 
 class _Scored(ScanMatcher):
     def __init__(self, grid, *, huber_m: float, max_distance_m: float, covariance_scale: float, min_eigenvalue: float):
-        self.field = DistanceField(grid, max_distance_m=max(1.0, 2 * max_distance_m))
+        field_max = max(1.0, 2 * max_distance_m)  # padded as FieldMatcher's: a cropped map's border walls score
+        self.field = DistanceField(grid, max_distance_m=field_max, margin_m=field_max)
         self._stats = dict(huber_m=huber_m, max_distance_m=max_distance_m, covariance_scale=covariance_scale, min_eigenvalue=min_eigenvalue)
 
     def _score(self, points: np.ndarray, T: np.ndarray, iterations: int) -> MatchResult:
