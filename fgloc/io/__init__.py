@@ -24,6 +24,7 @@ def read_log(
     odom_topic: str | None = None,
     imu_topic: str | None = None,
     static_tfs: Sequence[StaticTransform] = (),
+    base_frame: str | None = None,
     require: Sequence[str] = ("odom",),
     inputs: Mapping[str, str] | None = None,
 ) -> SensorLog:
@@ -47,6 +48,6 @@ def read_log(
     from fgloc.io.rosbag import read_bag
 
     return read_bag(
-        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, require=require,
-        inputs=inputs,
+        path, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, static_tfs=static_tfs, base_frame=base_frame,
+        require=require, inputs=inputs,
     )
