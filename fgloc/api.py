@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -14,8 +16,9 @@ from fgloc.config import FglocConfig, InputConfig
 from fgloc.errors import ConfigError
 from fgloc.estimators import MethodOptions, RunResult, available_methods, method_module, run_estimator
 from fgloc.io import read_log
-from fgloc.io.atomic import atomic_path
+from fgloc.io.atomic import atomic_batch, atomic_path
 from fgloc.io.frames import StaticTransform
+from fgloc.io.outputs import claim_folder, publish_folder
 from fgloc.io.tum import format_stamp, write_tum
 from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
@@ -104,9 +107,11 @@ def timing_document(run: RunResult) -> dict:
     return doc
 
 
-def write_timing(run: RunResult, path: str | Path) -> Path:
+def write_timing(run: RunResult, path: str | Path, *, tum_id: str | None = None) -> Path:
+    """TIMING.json; `tum_id` names the trajectory written with it (fgloc.io.outputs.tum_id)."""
+    doc = timing_document(run) if tum_id is None else {"tum_id": tum_id, **timing_document(run)}
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(timing_document(run), indent=2) + "\n")
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
     return Path(path)
 
 
@@ -129,12 +134,19 @@ def write_status(run: RunResult, path: str | Path) -> Path:
 
 def write_localization(result: LocalizeResult, out: str | Path, timing: str | Path | None = None) -> None:
     """EST.tum (+ EST.cov.csv when the method has a covariance, EST.status.csv with the health
-    status per pose) and TIMING.json."""
-    write_tum(result.trajectory, out)
-    if result.run.status:
-        write_status(result.run, status_path(out))
-    if timing is not None:
-        write_timing(result.run, timing)
+    status per pose) and TIMING.json, all or none of them (an interrupt or error before the end
+    leaves every earlier file as it was). `out` "-": the TUM to standard output, no sidecars."""
+    from fgloc.io.atomic import is_special
+    from fgloc.io.outputs import is_stdout, tum_id
+    from fgloc.io.tum import tum_text
+
+    sidecars = not is_stdout(out) and not is_special(out)  # none beside a pipe or device
+    with atomic_batch():
+        write_tum(result.trajectory, out, write_cov=sidecars)
+        if result.run.status and sidecars:
+            write_status(result.run, status_path(out))
+        if timing is not None:
+            write_timing(result.run, timing, tum_id=tum_id(tum_text(result.trajectory)))
 
 
 MODES = ("batch", "online")
@@ -206,6 +218,8 @@ def compare(
 
     labels = {label: parse_method_label(label) for label in methods}
     modules = {label: method_module(name) for label, (name, _) in labels.items()}
+    out_dir = Path(out_dir)
+    claim_folder(out_dir, "compare")  # empty, missing, or an earlier report: replaced whole
     grid = read_map(map_yaml, allow_outside=allow_map_outside) if map_yaml is not None else None
     gt = read_tum(groundtruth) if groundtruth is not None else None
     rel = read_relations(relations) if relations is not None else None
@@ -214,7 +228,25 @@ def compare(
         bag, input_cfg=input_cfg, static_tf_words=static_tf_words,
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, require=require,
     )
-    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
+    try:
+        _compare_into(tmp, bag, labels, modules, grid, gt, rel, sensor_log, map_yaml, groundtruth, relations,
+                      initial_pose, global_start, input_cfg, method_configs)
+        publish_folder(tmp, out_dir, "compare")
+    except BaseException:  # an error or an interrupt: nothing of this run is left
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return CompareResult(out_dir / "index.html", sensor_log)
+
+
+def _compare_into(out_dir, bag, labels, modules, grid, gt, rel, sensor_log, map_yaml, groundtruth, relations,
+                  initial_pose, global_start, input_cfg, method_configs) -> None:
+    """compare's work, written into `out_dir` (a fresh temporary folder)."""
+    from fgloc.eval import evaluate_relations, evaluate_trajectory
+    from fgloc.eval.report import write_report
+    from fgloc.io.tum import read_tum
+
     estimates, drawn, evaluations, rel_evals, timings, configs, diagnostics = {}, {}, {}, {}, {}, {}, {}
     for method, (name, mode) in labels.items():
         uses_map = modules[method].MAP != "none" and grid is not None
@@ -243,9 +275,9 @@ def compare(
         "input": (input_cfg or InputConfig()).model_dump(mode="json"),
         "input_warnings": sensor_log.warnings,
     }
-    index = write_report(
+    write_report(
         out_dir, groundtruth=gt, estimates=drawn, evaluations=evaluations or None, grid=grid,
         title=f"fgloc comparison: {_recording_name(bag)}", config=config_doc, timings=timings, relations=rel_evals or None,
         diagnostics=diagnostics,
     )
-    return CompareResult(index, sensor_log)
+

@@ -14,6 +14,7 @@ __all__ = [
     "DataError",
     "FglocError",
     "MapError",
+    "OutputError",
     "TrajectoryError",
     "config_error",
 ]
@@ -41,6 +42,10 @@ class ConfigError(FglocError):
 
 class TrajectoryError(FglocError):
     """A TUM, covariance or relations file that cannot be parsed."""
+
+
+class OutputError(FglocError):
+    """An output that cannot be written, or that would overwrite an input or another output."""
 
 
 class DataError(FglocError):

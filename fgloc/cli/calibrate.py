@@ -36,6 +36,9 @@ def calibrate(
               fgloc calibrate out/static/bag --out calib.yaml --update
     """
     from fgloc.calib import calibrate_bag
+    from fgloc.io.outputs import check_outputs
+
+    check_outputs({"input bag": bag}, {"--out": out})
 
     chosen = [p for p, on in (("imu-static", imu_static), ("odom-1m", odom_1m), ("odom-360", odom_360)) if on]
     run = calibrate_bag(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import signal
 import sys
 from enum import Enum
 from pathlib import Path
@@ -93,6 +94,20 @@ def _config(path: Optional[Path]):
     return load_config(path) if path is not None else FglocConfig()
 
 
+def _check_localize_paths(bag, out, timing, map_yaml, config, calib) -> None:
+    """localize's inputs and outputs (fgloc.io.outputs): no output over an input or another."""
+    from fgloc.api import status_path
+    from fgloc.io.outputs import check_outputs, is_stdout, map_image_of
+    from fgloc.io.tum import cov_path_for
+
+    sidecars = not is_stdout(out) and not Path(out).is_dir()
+    check_outputs(
+        {"input bag": bag, "map YAML": map_yaml, "map image": map_image_of(map_yaml), "config": config, "calibration": calib},
+        {"--out": out, "--out's covariance": cov_path_for(out) if sidecars else None,
+         "--out's status": status_path(out) if sidecars else None, "--timing": timing},
+    )
+
+
 def _existing(path: Path, what: str) -> Path:
     if not path.exists():
         raise FglocError(f"{what} not found", path)
@@ -115,6 +130,9 @@ def simulate(
     """
     from fgloc.sim import simulate as run_simulation
 
+    from fgloc.io.outputs import check_outputs
+
+    check_outputs({"config": config}, {}, {"OUT_DIR": out_dir})
     cfg = _config(config)
     result = run_simulation(out_dir, world=world, route=route, seed=seed, storage=storage.value, config=cfg.sim, overwrite=overwrite)
     gt = result.groundtruth
@@ -169,6 +187,7 @@ def localize(
         raise click.UsageError("--rate needs --realtime (it scales the recorded rate)")
     if rate is not None and not rate > 0:
         raise click.UsageError(f"--rate must be positive, got {rate}")
+    _check_localize_paths(bag, out, timing, map_yaml, config, calib)
     grid = None
     if map_yaml is not None:
         if module.MAP == "none":
@@ -220,7 +239,8 @@ def localize(
         api.write_localization(result, out, timing)
     _print_warnings(sensor_log)
     t = result.run.timing.to_dict()
-    print(f"{method}: {len(result.trajectory)} poses -> {out} (median update {t['median_update_ms']:.3f} ms, wall {t['wall_s']:.2f} s)")
+    print(f"{method}: {len(result.trajectory)} poses -> {out} (median update {t['median_update_ms']:.3f} ms, wall {t['wall_s']:.2f} s)",
+          file=sys.stderr if str(out) == "-" else sys.stdout)  # `--out -`: stdout holds the TUM
 
 
 @app.command()
@@ -239,8 +259,10 @@ def evaluate(
     from fgloc.eval.table import format_table
     from fgloc.io.atomic import atomic_path
     from fgloc.io.relations import read_relations
+    from fgloc.io.outputs import check_outputs, is_stdout
     from fgloc.io.tum import read_tum
 
+    check_outputs({"trajectory": paths, "relations file": relations}, {"--json": json_out})
     if relations is not None:
         if len(paths) != 1:
             raise click.UsageError("with --relations give exactly one trajectory: EST.tum")
@@ -251,6 +273,9 @@ def evaluate(
         if len(paths) != 2:
             raise click.UsageError("give two trajectories: GT.tum EST.tum (or --relations FILE EST.tum)")
         evaluation = evaluate_trajectory(read_tum(paths[0]), read_tum(paths[1]), align_start=align_start)
+    if json_out is not None and is_stdout(json_out):  # `--json -`: the JSON alone on stdout
+        print(json.dumps(evaluation.to_dict(), indent=2))
+        return
     print(format_table(evaluation))
     if json_out is not None:
         with atomic_path(json_out) as tmp:
@@ -297,6 +322,10 @@ def compare(
     for path, what in ((map_yaml, "map YAML"), (groundtruth, "ground truth"), (relations, "relations file")):
         if path is not None:
             _existing(path, what)
+    from fgloc.io.outputs import check_outputs, map_image_of
+
+    check_outputs({"input bag": bag, "map YAML": map_yaml, "map image": map_image_of(map_yaml), "ground truth": groundtruth,
+                   "relations file": relations, "config": config}, {}, {"--out": out})
     needs_map = [label for label, (name, _) in labels.items() if method_module(name).MAP == "required"]
     if needs_map and map_yaml is None:
         raise click.UsageError(f"--methods {', '.join(needs_map)} need --map MAP.yaml")
@@ -359,6 +388,35 @@ def build_command():
     return typer.main.get_command(app)
 
 
+class Interrupted(BaseException):
+    """SIGINT / SIGTERM: a BaseException, so that no `except Exception` (nor click's
+    KeyboardInterrupt handling, which returns 130 as if it were a result) swallows it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _interrupts_raise():
+    """SIGINT and SIGTERM raise Interrupted while a command runs (main thread only)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_interrupted(signum, _frame):
+        raise Interrupted(signum)
+
+    old = {sig: signal.signal(sig, raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
 class _OneLine(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         return f"fgloc: {record.levelname.lower()}: {record.getMessage()}"
@@ -376,8 +434,12 @@ def main(argv: list[str] | None = None) -> int:
     root.setLevel(logging.DEBUG if debug else logging.WARNING)
     command = build_command()
     try:
-        args = _join_static_tf(args)
-        command.main(args=args, prog_name="fgloc", standalone_mode=False)
+        with _interrupts_raise():
+            args = _join_static_tf(args)
+            command.main(args=args, prog_name="fgloc", standalone_mode=False)
+    except Interrupted as err:  # outputs are atomic: nothing of the run is left behind
+        print(f"fgloc: interrupted ({signal.Signals(err.signum).name})", file=sys.stderr)
+        return 128 + err.signum
     except typer.Exit as err:
         return int(err.exit_code)
     except getattr(click, "NoArgsIsHelpError", ()) as err:  # bare `fgloc`: show the help

@@ -28,7 +28,11 @@ def map_command(
     Example: fgloc map mit-csail.sort.bag --out maps/mit-csail.yaml --trajectory slam.tum
     """
     from fgloc.config import load_config
+    from fgloc.io.outputs import check_outputs
     from fgloc.maps.build import map_bag
+
+    check_outputs({"input bag": bag, "config": config},
+                  {"--out": out, "--out's image": out.with_suffix(".pgm"), "--trajectory": trajectory})
 
     map_config = load_config(config).map if config is not None else None
     result = map_bag(

@@ -6,15 +6,20 @@ printed as decimal strings, never rounded through float64 (which cannot hold ns 
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import math
+import sys
+from array import array
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from fgloc.errors import TrajectoryError
-from fgloc.io.atomic import atomic_path
-from fgloc.types import Trajectory, matrix_from_xyz_quat, quat_from_matrix
+from fgloc.io.atomic import atomic_path, atomic_remove
+from fgloc.types import Trajectory, quat_from_matrix, rotation_from_quat
 
 __all__ = [
     "cov_path_for",
@@ -23,6 +28,7 @@ __all__ = [
     "parse_stamp",
     "read_covariance",
     "read_tum",
+    "tum_text",
     "write_covariance",
     "write_tum",
 ]
@@ -30,6 +36,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 MAX_STAMP_S = 9_000_000_000  # int64 nanoseconds end at 9.22e9 s (year 2262)
+MAX_POSITION_M = 1e7  # a position beyond 10 000 km is no robot's: a corrupt or hostile value
 MAX_TEXT_BYTES = 512_000_000  # a TUM, covariance or relations file larger than this is refused
 
 
@@ -73,60 +80,122 @@ def data_lines(path: Path) -> list[tuple[int, list[str]]]:
     return rows
 
 
-def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
-    """Read a TUM file; the covariance file beside it (`NAME.cov.csv`) is read too when present.
+def _tum_rows(path: Path, digest) -> Iterator[tuple[int, list[str]]]:
+    """(line number, fields) of a TUM file, streamed line by line (the digest sees every byte)."""
+    try:
+        if path.stat().st_size > MAX_TEXT_BYTES:
+            raise TrajectoryError(f"file is over {MAX_TEXT_BYTES} bytes", path)
+        if not path.is_file():
+            raise TrajectoryError("not a regular file (a folder, FIFO or device)", path)
+        with open(path, "rb") as fh:
+            for number, raw in enumerate(fh, 1):
+                digest.update(raw)
+                line = raw.decode().strip()
+                if line and not line.startswith("#"):
+                    yield number, line.replace(",", " ").split()
+    except FileNotFoundError as err:
+        raise TrajectoryError("file not found", path) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise TrajectoryError(f"cannot read file ({err})", path) from err
 
-    Rows are sorted by stamp; a duplicate stamp keeps its first row (a warning is logged)."""
+
+def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
+    """Read a TUM file; the covariance file beside it (`NAME.cov.csv`) is read too when present
+    and written with this TUM (its id line names the TUM's digest; a covariance of another run
+    is ignored with a warning).
+
+    Rows are sorted by stamp; a duplicate stamp keeps its first row (a warning is logged).
+    The file is streamed: memory is the arrays, about 200 bytes a pose."""
     path = Path(path)
-    stamps, values = [], []
-    for number, fields in data_lines(path):
+    digest = hashlib.sha256()
+    stamps, values = array("q"), array("d")
+    for number, fields in _tum_rows(path, digest):
         if len(fields) != 8:
             raise TrajectoryError(f"line {number}: expected 8 fields (t x y z qx qy qz qw), got {len(fields)}", path)
         try:
-            stamps.append(parse_stamp(fields[0]))
+            stamp = parse_stamp(fields[0])
             row = [float(v) for v in fields[1:]]
         except ValueError as err:
             raise TrajectoryError(f"line {number}: {err}", path) from err
-        if not np.all(np.isfinite(row)):
+        if not all(math.isfinite(v) for v in row):
             raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
-        with np.errstate(over="ignore"):
-            norm = float(np.linalg.norm(row[3:]))
+        if not all(abs(v) <= MAX_POSITION_M for v in row[:3]):
+            raise TrajectoryError(f"line {number}: position beyond {MAX_POSITION_M:g} m", path)
+        norm = math.sqrt(sum(min(abs(v), 1e150) ** 2 for v in row[3:]))
         if not 1e-9 < norm < 1e9:
             raise TrajectoryError(f"line {number}: quaternion is zero or not normalizable (norm {norm:.3g})", path)
-        values.append(row)
+        stamps.append(stamp)
+        values.extend(row)
     if not stamps:
         raise TrajectoryError("no poses in file", path)
-    stamps_ns = np.array(stamps, dtype=np.int64)
+    stamps_ns = np.frombuffer(stamps, dtype=np.int64)
+    values = np.frombuffer(values, dtype=float).reshape(-1, 7)
     order = np.argsort(stamps_ns, kind="stable")
-    stamps_ns, values = stamps_ns[order], np.asarray(values)[order]
+    stamps_ns, values = stamps_ns[order], values[order]
     keep = np.concatenate([[True], np.diff(stamps_ns) > 0])
     if not keep.all():
         log.warning("%s: %d duplicate stamp(s) dropped", path, int((~keep).sum()))
     stamps_ns, values = stamps_ns[keep], values[keep]
-    poses = np.stack([matrix_from_xyz_quat(v[:3], v[3:]) for v in values])
+    poses = _matrices(values)
     cov = None
     cov_file = cov_path_for(path)
     if with_covariance and cov_file.is_file():
-        cov = read_covariance(cov_file, stamps_ns)
+        cov = _matching_covariance(cov_file, digest.hexdigest()[:16], stamps_ns)
     return Trajectory(stamps_ns, poses, cov)
 
 
-def write_tum(trajectory: Trajectory, path: str | Path, *, write_cov: bool = True) -> Path:
-    """Write a TUM file atomically; the covariance, when the trajectory has one, goes to
-    `NAME.cov.csv` beside it."""
-    path = Path(path)
+def _matrices(values: np.ndarray) -> np.ndarray:
+    """n x 7 (x y z qx qy qz qw) -> n x 4 x 4, vectorised."""
+    poses = np.zeros((len(values), 4, 4))
+    poses[:, :3, :3] = rotation_from_quat(values[:, 3:])
+    poses[:, :3, 3] = values[:, :3]
+    poses[:, 3, 3] = 1.0
+    return poses
+
+
+def _matching_covariance(cov_file: Path, tum_digest: str, stamps_ns: np.ndarray) -> np.ndarray | None:
+    """The covariance beside a TUM, when it was written with that TUM (or carries no id)."""
+    from fgloc.io.outputs import sidecar_id
+
+    try:
+        with open(cov_file, "rb") as fh:
+            head = fh.read(4096).decode(errors="replace")
+    except OSError as err:
+        raise TrajectoryError(f"cannot read file ({err})", cov_file) from err
+    written_with = sidecar_id(head)
+    if written_with is not None and written_with != tum_digest:
+        log.warning("%s: covariance written with another trajectory than %s (another run's file); ignored",
+                    cov_file, cov_file.name.replace(".cov.csv", ".tum"))
+        return None
+    return read_covariance(cov_file, stamps_ns)
+
+
+def tum_text(trajectory: Trajectory) -> str:
     quats = quat_from_matrix(trajectory.poses) if len(trajectory) else np.zeros((0, 4))
-    lines = [
+    return "".join(
         f"{format_stamp(t)} {p[0, 3]:.9f} {p[1, 3]:.9f} {p[2, 3]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
         for t, p, q in zip(trajectory.stamps_ns, trajectory.poses, quats)
-    ]
+    )
+
+
+def write_tum(trajectory: Trajectory, path: str | Path, *, write_cov: bool = True) -> Path:
+    """Write a TUM file atomically (`-`: to standard output); the covariance, when the
+    trajectory has one, goes to `NAME.cov.csv` beside it, with the TUM's id."""
+    from fgloc.io.outputs import is_stdout, sidecar_line
+
+    text = tum_text(trajectory)
+    if is_stdout(path):
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return Path(path)
+    path = Path(path)
     with atomic_path(path) as tmp:
-        tmp.write_text("".join(lines))
+        tmp.write_text(text)
     if write_cov:
         if trajectory.covariance is not None:
-            write_covariance(trajectory, cov_path_for(path))
+            write_covariance(trajectory, cov_path_for(path), id_line=sidecar_line(text))
         elif cov_path_for(path).is_file():  # a previous run's covariance would be read with this TUM
-            cov_path_for(path).unlink()
+            atomic_remove(cov_path_for(path))
     return path
 
 
@@ -136,8 +205,9 @@ def cov_path_for(tum_path: str | Path) -> Path:
     return p.with_name(p.stem + ".cov.csv")
 
 
-def write_covariance(trajectory: Trajectory, path: str | Path) -> Path:
-    """`stamp, c00, c01, ..., c55` (6 x 6 of x y z roll pitch yaw, row-major), with a header."""
+def write_covariance(trajectory: Trajectory, path: str | Path, *, id_line: str = "") -> Path:
+    """`stamp, c00, c01, ..., c55` (6 x 6 of x y z roll pitch yaw, row-major), with a header
+    (after `id_line`, the comment naming the TUM it belongs to)."""
     assert trajectory.covariance is not None
     header = "stamp," + ",".join(f"c{i}{j}" for i in range(6) for j in range(6)) + "\n"
     rows = [
@@ -145,7 +215,7 @@ def write_covariance(trajectory: Trajectory, path: str | Path) -> Path:
         for t, c in zip(trajectory.stamps_ns, trajectory.covariance)
     ]
     with atomic_path(path) as tmp:
-        tmp.write_text(header + "".join(rows))
+        tmp.write_text(id_line + header + "".join(rows))
     return Path(path)
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 import fgloc
 from fgloc.errors import ConfigError, FglocError
+from fgloc.io.outputs import claim_folder, publish_folder
 from fgloc.io.mapfile import write_map
 from fgloc.io.tum import write_tum
 from fgloc.sim.config import MountConfig, SimConfig
@@ -360,10 +361,7 @@ def simulate(
     out = Path(out_dir)
     if storage not in ("sqlite3", "mcap"):
         raise FglocError(f"storage must be sqlite3 or mcap, got {storage!r}")
-    if out.exists() and not out.is_dir():
-        raise FglocError("output exists and is not a folder", out)
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise FglocError("output folder exists and is not empty (pass overwrite to replace it)", out)
+    claim_folder(out, "simulate", replace=overwrite, legacy=_earlier_simulation)
     w = get_world(world)
     result = simulate_records(world=w, route=route, seed=seed, config=config)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -374,9 +372,7 @@ def simulate(
         write_tum(result.groundtruth, tmp / "groundtruth.tum")
         (tmp / "truth.json").write_text(json.dumps(result.truth, indent=1) + "\n")
         os.chmod(tmp, 0o755)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        publish_folder(tmp, out, "simulate", marker=False)  # truth.json marks it (_earlier_simulation)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -386,6 +382,23 @@ def simulate(
     result.groundtruth_tum, result.truth_json = out / "groundtruth.tum", out / "truth.json"
     log.info("simulated %s/%s seed %d into %s", world, route, seed, out)
     return result
+
+
+SIM_FILES = {"bag", "map.yaml", "map.pgm", "groundtruth.tum", "truth.json"}
+
+
+def _earlier_simulation(folder: Path) -> bool:
+    """A folder `simulate` wrote before its outputs carried a marker: only its own files, and
+    its truth.json of the simulator's schema."""
+    import json as _json
+
+    names = {p.name for p in folder.iterdir()}
+    if not names <= SIM_FILES or "truth.json" not in names:
+        return False
+    try:
+        return str(_json.loads((folder / "truth.json").read_text()).get("schema", "")).startswith("fgloc.sim.truth/")
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def write_bag(
