@@ -145,6 +145,8 @@ def zstd_bomb_ros2(path: Path, inflated: int = 1_000_000_000) -> Path:
     db = next(bag.glob("*.db3"))
     frame = zstd.compress(b"\0" * 100_000_000)
     con = sqlite3.connect(db)
+    for rowid, data in con.execute("SELECT id, data FROM messages").fetchall():  # message-mode compression
+        con.execute("UPDATE messages SET data = ? WHERE id = ?", (zstd.compress(data), rowid))
     con.execute("UPDATE messages SET data = ? WHERE id = (SELECT min(id) FROM messages)", (frame * (inflated // 100_000_000),))
     con.commit()
     con.close()

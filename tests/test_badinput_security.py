@@ -146,7 +146,7 @@ BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
 
 
 @pytest.mark.parametrize("text, message", [
-    (BOMB, "more than 100 aliases"),
+    (BOMB, "more than"),  # the expanded-node limit (200 000) or the alias limit (100), whichever is hit first
     ("input: " + "[" * 500 + "]" * 500 + "\n", "nested deeper than 64"),
     ("odom: !!python/object/apply:os.system ['true']\n", "not valid YAML"),
     ("input:\n  scan_topic: 3\n", "input.scan_topic"),

@@ -16,6 +16,7 @@ frame, from the first laser line.
 from __future__ import annotations
 
 import gzip
+import io
 import logging
 import math
 import zlib
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fgloc.errors import BagError
+from fgloc.io.safeyaml import regular_file
 from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.io.tum import parse_stamp
 from fgloc.types import OdomRecord, ScanRecord, SensorLog, matrix_from_planar
@@ -33,6 +35,7 @@ __all__ = ["flaser_geometry", "read_carmen"]
 log = logging.getLogger(__name__)
 
 MAX_LINE_CHARS = 2_000_000  # a ROBOTLASER1 line of MAX_SCAN_BEAMS ranges and remissions fits
+MAX_GZIP_RATIO = 100  # a gzip'd log inflating past this many times its size is refused while it inflates
 FLASER_MAX_RANGE_M = 80.0  # readings above this (81.83, 81.91 in the Freiburg logs) are no-returns
 _ZERO6 = np.zeros((6, 6))
 
@@ -58,19 +61,45 @@ def _odom(stamp_ns: int, x: float, y: float, theta: float, tv: float = 0.0, rv: 
     )
 
 
+class _Capped(io.RawIOBase):
+    """A binary stream that raises BagError once more than `cap` bytes were read from it."""
+
+    def __init__(self, raw, cap: int, path: Path) -> None:
+        self._raw, self._cap, self._path, self._count = raw, cap, path, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        n = self._raw.readinto(buffer)
+        self._count += n or 0
+        if self._count > self._cap:
+            raise BagError(f"gzip'd log inflates past {self._cap} bytes ({MAX_GZIP_RATIO}x its size): "
+                           "a compression bomb, not a CARMEN log", self._path)
+        return n
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
 def _open_text(path: Path):
+    """The log as text; a gzip'd log is inflated as it is read, at most MAX_GZIP_RATIO times
+    its compressed size (text logs compress 3-10x; memory follows the inflated size)."""
     with open(path, "rb") as fh:
         magic = fh.read(2)
     if magic == b"\x1f\x8b":
-        return gzip.open(path, "rt", errors="replace")
+        cap = MAX_GZIP_RATIO * path.stat().st_size + 1_000_000
+        return io.TextIOWrapper(io.BufferedReader(_Capped(gzip.open(path, "rb"), cap, path)), errors="replace")
     return open(path, "rt", errors="replace")
 
 
 def read_carmen(path: str | Path) -> SensorLog:
     """Read a CARMEN log into a SensorLog (scans in frame `laser`, odometry odom -> base_link)."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise BagError("log not found", path)
+    regular_file(path, BagError, "log")  # a FIFO or device would block or never end
     scans: list[ScanRecord] = []
     odom_lines: list[OdomRecord] = []
     odom_from_laser: list[OdomRecord] = []

@@ -21,14 +21,16 @@ import numpy as np
 import yaml
 
 from fgloc.errors import MapError
-from fgloc.io.safeyaml import load_yaml
+from fgloc.io.safeyaml import load_yaml, regular_file
 from fgloc.maps.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = ["MAX_MAP_CELLS", "read_map", "read_pgm", "write_map", "write_pgm"]
 
 log = logging.getLogger(__name__)
 
-MAX_MAP_CELLS = 100_000_000  # 10 km^2 at 0.01 m^2 cells; larger maps are refused
+# 25 M cells: 250 m x 250 m at 5 cm (a large warehouse); the estimators build fields of several
+# bytes a cell, so a larger map would cost gigabytes. Checked from the image header, before decoding.
+MAX_MAP_CELLS = 25_000_000
 MAX_YAML_BYTES = 1_000_000
 _MODES = ("trinary", "scale", "raw")
 _REQUIRED = ("image", "resolution", "origin", "occupied_thresh", "free_thresh", "negate")
@@ -82,6 +84,7 @@ def read_pgm(path: Path, *, max_cells: int = MAX_MAP_CELLS) -> np.ndarray:
 
 def _read_image(path: Path, max_cells: int) -> tuple[np.ndarray, np.ndarray | None]:
     """Shades (H x W in [0, 1]) and, for images with alpha, the alpha channel in [0, 1]."""
+    regular_file(path, MapError, "map image")
     try:
         with open(path, "rb") as fh:
             magic = fh.read(2)
@@ -95,15 +98,14 @@ def _read_image(path: Path, max_cells: int) -> tuple[np.ndarray, np.ndarray | No
         Image.MAX_IMAGE_PIXELS = max_cells
         with Image.open(path) as img:
             if img.width * img.height > max_cells:
-                raise MapError(f"map image of {img.width} x {img.height} is over the limit", path)
-            arr = np.asarray(img.convert("RGBA" if "A" in img.getbands() else "RGB"), dtype=float) / 255.0
+                raise MapError(f"map image of {img.width} x {img.height} cells is over the limit of {max_cells}", path)
+            arr = np.asarray(img.convert("RGBA" if "A" in img.getbands() else "RGB"))  # uint8: 3-4 bytes a cell
     except MapError:
         raise
     except Exception as err:  # PIL raises many types for bad files
         raise MapError(f"cannot decode map image ({err})", path) from err
-    if arr.shape[2] == 4:
-        return arr[:, :, :3].mean(axis=2), arr[:, :, 3]
-    return arr.mean(axis=2), None
+    shade = arr[:, :, :3].sum(axis=2, dtype=np.uint16) / 765.0  # mean of the channels / 255
+    return shade, (arr[:, :, 3] / 255.0 if arr.shape[2] == 4 else None)
 
 
 def _field(doc: dict, key: str, kind: type, path: Path):

@@ -14,6 +14,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from fgloc.errors import BagError, DataError
+from fgloc.io.baglimits import check_bag_files, install_caps
 from fgloc.io.frames import StaticTransform, TransformTree
 from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog, matrix_from_xyz_quat
@@ -95,6 +96,7 @@ _FIELD = {"scan": "scans", "odom": "odom", "imu": "imu"}  # kind -> SensorLog at
 def _bag_path(path: Path) -> Path:
     if not path.exists():
         raise BagError("bag not found", path)
+    check_bag_files(path)  # regular files only; metadata.yaml within our YAML limits (fgloc.io.baglimits)
     if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         return path.parent  # a ROS2 bag's storage file: open its folder
     if path.is_dir() and not (path / "metadata.yaml").is_file():
@@ -113,6 +115,7 @@ def _bag_path(path: Path) -> Path:
 def _open(path: Path):
     from rosbags.highlevel import AnyReader
 
+    install_caps()  # decompression capped while it inflates (fgloc.io.baglimits)
     reader = AnyReader([path])
     try:
         reader.open()

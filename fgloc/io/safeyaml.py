@@ -7,6 +7,8 @@ overflow the recursion limit. `load_yaml` refuses both with the caller's error t
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -14,32 +16,68 @@ import yaml
 
 from fgloc.errors import FglocError
 
-__all__ = ["MAX_YAML_ALIASES", "MAX_YAML_BYTES", "MAX_YAML_DEPTH", "load_yaml"]
+__all__ = ["MAX_YAML_ALIASES", "MAX_YAML_BYTES", "MAX_YAML_DEPTH", "MAX_YAML_NODES", "load_yaml", "regular_file"]
 
 MAX_YAML_BYTES = 1_000_000
 MAX_YAML_ALIASES = 100  # `*anchor` references; a parameter file needs a handful at most
 MAX_YAML_DEPTH = 64  # nesting of mappings and sequences
+MAX_YAML_NODES = 200_000  # scalars and collections once aliases are expanded; a parameter file has hundreds
 
 
 def _check_events(text: str) -> None:
+    """Walk the parser's events: aliases, nesting, and the node count of the document as it
+    would be expanded (an alias counts the nodes of what it names, so a small file of nested
+    aliases, which the alias count alone lets through, is refused before anything walks it)."""
     aliases = depth = 0
+    sizes: dict[str, int] = {}  # anchor -> expanded node count
+    stack: list[list] = [[None, 0]]  # [anchor, nodes so far] per open collection
     for event in yaml.parse(text, Loader=yaml.SafeLoader):
         if isinstance(event, yaml.AliasEvent):
             aliases += 1
             if aliases > MAX_YAML_ALIASES:
                 raise ValueError(f"more than {MAX_YAML_ALIASES} aliases")
+            stack[-1][1] += sizes.get(event.anchor, 1)
+        elif isinstance(event, yaml.ScalarEvent):
+            stack[-1][1] += 1
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
         elif isinstance(event, yaml.CollectionStartEvent):
             depth += 1
             if depth > MAX_YAML_DEPTH:
                 raise ValueError(f"nested deeper than {MAX_YAML_DEPTH} levels")
+            stack.append([event.anchor, 1])
         elif isinstance(event, yaml.CollectionEndEvent):
             depth -= 1
+            anchor, size = stack.pop()
+            if anchor is not None:
+                sizes[anchor] = size
+            stack[-1][1] += size
+        else:
+            continue
+        if stack[-1][1] > MAX_YAML_NODES or (len(stack) > 1 and sum(n for _, n in stack) > MAX_YAML_NODES):
+            raise ValueError(f"expands to more than {MAX_YAML_NODES} nodes (aliases of aliases)")
+
+
+def regular_file(path: Path, error: type[FglocError], what: str) -> None:
+    """`error` unless `path` is a regular file (a FIFO or device would block or never end)."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError as err:
+        raise error(f"{what} not found", path) from err
+    except OSError as err:
+        raise error(f"cannot read {what}: {err.strerror}", path) from err
+    if stat.S_ISDIR(mode):
+        raise error(f"{what} is a folder, not a file", path)
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file"
+        raise error(f"{what} is {kind}, not a regular file", path)
 
 
 def load_yaml(path: str | Path, error: type[FglocError], what: str = "YAML file", *, max_bytes: int = MAX_YAML_BYTES) -> Any:
     """The document in `path` (None for an empty file); `error(message, path)` when the file is
     missing, unreadable, over `max_bytes`, not YAML, or over the alias or nesting limits."""
     path = Path(path)
+    regular_file(path, error, what)
     try:
         size = path.stat().st_size
         if size > max_bytes:
