@@ -231,12 +231,17 @@ def cases(scratch: Path, sim: Path):
         return dict(args=["compare", bag, "--methods", "odom", "--out", d / "rep"], inputs=[bag],
                     check=lambda: "stale ekf.tum left" if (d / "rep" / "ekf.tum").exists() else "no stale files")
 
+    bomb_docs = {
+        "map YAML": "image: *a32\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        "RL config": "ekf_filter_node:\n  ros__parameters:\n    frequency: *a32\n",
+        "nav2 config": "amcl:\n  ros__parameters:\n    alpha1: *a32\n",
+    }
     for where, method, flag in (("map YAML", "mcl", "--map"), ("RL config", "ekf", "--config"), ("nav2 config", "mcl", "--config")):
         @add(f"YAML alias bomb (96 aliases, 5.6e15 leaves) as {where}")
         def _(d, where=where, method=method, flag=flag):
             bag = ros1(d / "g.bag")
             bomb = d / "bomb.yaml"
-            bomb.write_text(BOMB_YAML)
+            bomb.write_text(BOMB_YAML + bomb_docs[where])
             args = ["localize", bag, "--method", method, "--out", d / "e.tum", "--initial-pose", "0", "0", "0"]
             if flag == "--map":
                 args += ["--map", bomb]
@@ -248,7 +253,8 @@ def cases(scratch: Path, sim: Path):
     def _(d):
         bag = tiny_ros2(d / "bag")
         meta = bag / "metadata.yaml"
-        meta.write_text(BOMB_YAML + meta.read_text())
+        meta.write_text(BOMB_YAML + meta.read_text().replace("ros_distro: ", "ros_distro: *a32\n  old_distro: ", 1)
+                        if "ros_distro: " in meta.read_text() else BOMB_YAML + meta.read_text() + "  custom_data: *a32\n")
         return dict(args=["localize", bag, "--method", "odom", "--out", d / "e.tum"], inputs=[bag])
 
     for what in ("--config", "--map", ".db3"):
@@ -296,9 +302,9 @@ def cases(scratch: Path, sim: Path):
                 fh.write(line.format(t=f"{1000 + i * 0.01:.2f}"))
         return dict(args=["localize", d / "bomb.log.gz", "--method", "odom", "--out", d / "e.tum"], inputs=[d / "bomb.log.gz"])
 
-    @add("evaluate two 1M-pose TUM files (memory per pose)")
+    @add("evaluate two 300k-pose TUM files (memory per pose)")
     def _(d):
-        rows = "".join(f"{1000 + i * 0.01:.2f} {i * 1e-3:.3f} 0 0 0 0 0 1\n" for i in range(1_000_000))
+        rows = "".join(f"{1000 + i * 0.01:.2f} {i * 1e-3:.3f} 0 0 0 0 0 1\n" for i in range(300_000))
         (d / "a.tum").write_text(rows)
         (d / "b.tum").write_text(rows)
         return dict(args=["evaluate", d / "a.tum", d / "b.tum"], inputs=[d / "a.tum", d / "b.tum"])

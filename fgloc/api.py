@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -13,7 +14,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from fgloc.config import FglocConfig, InputConfig
-from fgloc.errors import ConfigError
+from fgloc.errors import ConfigError, DataError
 from fgloc.estimators import MethodOptions, RunResult, available_methods, method_module, run_estimator
 from fgloc.io import read_log
 from fgloc.io.atomic import atomic_batch, atomic_path
@@ -86,6 +87,7 @@ def localize(
     module = method_module(method)
     config = module.load_config(None) if config is None else config
     options = options or MethodOptions()
+    check_options(options)
     if options.calibration is not None:  # one place applies `fgloc calibrate`'s result, for every method
         sensor_log = options.calibration.apply(sensor_log)
     estimator = module.build(sensor_log, config, options)
@@ -95,6 +97,27 @@ def localize(
     run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record, cycle_kind=cycle)
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log)
+
+
+MAX_POSITION_M = 1e7  # beyond 10 000 km is no robot's position
+
+
+def check_options(options: MethodOptions) -> None:
+    """The numbers a caller gives the estimators, checked before any work: a finite initial pose
+    within MAX_POSITION_M; a map with free cells to localize in."""
+    pose = options.initial_pose
+    if pose is not None:
+        try:
+            values = [float(v) for v in pose]
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"--initial-pose must be three numbers X Y YAW, got {pose!r}") from err
+        if len(values) != 3 or not all(math.isfinite(v) for v in values):
+            raise ConfigError(f"--initial-pose must be three finite numbers X Y YAW, got {' '.join(f'{v:g}' for v in values)}")
+        if max(abs(values[0]), abs(values[1])) > MAX_POSITION_M:
+            raise ConfigError(f"--initial-pose X Y must be within {MAX_POSITION_M:g} m, got {values[0]:g} {values[1]:g}")
+    grid = options.grid
+    if grid is not None and not np.any(grid.free):
+        raise DataError("the map has no free cells (every cell occupied or unknown): nothing to localize in", options.map_path)
 
 
 def timing_document(run: RunResult) -> dict:

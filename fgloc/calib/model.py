@@ -88,7 +88,9 @@ HEADER = """\
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    # allow_inf_nan=False: every number of a calibration must be finite (a NaN bias would
+    # silently turn the IMU off)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
 
 
 Vec3 = tuple[float, float, float]

@@ -139,14 +139,17 @@ def check_bag_files(path: Path) -> None:
     if path.is_dir():
         meta = path / "metadata.yaml"
         if meta.exists() or meta.is_symlink():
-            regular_file(meta, BagError, "bag metadata.yaml")
-            doc = load_yaml(meta, BagError, "bag metadata.yaml")
+            try:
+                regular_file(meta, BagError, "metadata.yaml")
+                doc = load_yaml(meta, BagError, "metadata.yaml")
+            except BagError as err:
+                raise BagError(f"cannot open bag: {str(err).removeprefix(f'{meta}: ')}", path) from err
             info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
             if not isinstance(info, dict):
-                raise BagError("bag metadata.yaml has no rosbag2_bagfile_information mapping", meta)
+                raise BagError("cannot open bag: metadata.yaml has no rosbag2_bagfile_information mapping", path)
             names = info.get("relative_file_paths") or []
             if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-                raise BagError("bag metadata.yaml: relative_file_paths must be a list of file names", meta)
+                raise BagError("cannot open bag: metadata.yaml's relative_file_paths must be a list of file names", path)
         for child in path.iterdir():
             if child.suffix in (".db3", ".mcap", ".zstd"):
                 mode = child.stat().st_mode if child.exists() else stat.S_IFREG

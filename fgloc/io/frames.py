@@ -7,9 +7,47 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgloc.errors import DataError
 from fgloc.types import matrix_from_xyz_rpy
 
-__all__ = ["StaticTransform", "TransformTree"]
+__all__ = ["MAX_EXTRINSIC_M", "StaticTransform", "TransformTree", "check_transform", "resolve_other_frames"]
+
+MAX_EXTRINSIC_M = 1000.0  # a sensor mounted farther than this from the base is a wrong transform
+
+
+def check_transform(parent: str, child: str, xyz, quat, where: str) -> None:
+    """DataError for a transform that is no rigid motion: a quaternion of zero (or too small to
+    normalise) length, or a translation beyond MAX_EXTRINSIC_M (NaN / inf are handled by the
+    caller). A zero quaternion is not the identity: reading it as one mounts the sensor wrongly
+    without a word."""
+    norm = float(np.linalg.norm(np.asarray(quat, dtype=float)))
+    if not norm > 1e-6:
+        raise DataError(f"transform {parent} -> {child} on {where} has a quaternion of length {norm:.3g}: not a rotation")
+    if float(np.max(np.abs(np.asarray(xyz, dtype=float)))) > MAX_EXTRINSIC_M:
+        raise DataError(f"transform {parent} -> {child} on {where} is over {MAX_EXTRINSIC_M:g} m long: not a sensor mount")
+
+
+def resolve_other_frames(sensor_log, tree: "TransformTree", base: str, source: str) -> None:
+    """Scans and IMU messages whose frame differs from their stream's first frame: the
+    extrinsic of each further frame from `tree`; those in a frame `tree` cannot reach are
+    dropped with a warning (never read with an identity or another frame's extrinsic)."""
+    for attr, kind in (("scans", "scan"), ("imu", "IMU")):
+        records = getattr(sensor_log, attr)
+        frames = {r.frame_id for r in records} - {"", base} - set(sensor_log.extrinsics)
+        missing = set()
+        for frame in sorted(frames):
+            T = tree.lookup(base, frame)
+            if T is None:
+                missing.add(frame)
+            else:
+                sensor_log.extrinsics[frame] = T
+        if missing:
+            kept = [r for r in records if r.frame_id not in missing]
+            sensor_log.warn(f"{kind} messages in frame(s) {', '.join(sorted(missing))} dropped: no transform from {base} "
+                            f"(supply it with --static-tf {base} FRAME X Y Z ROLL PITCH YAW)", len(records) - len(kept))
+            setattr(sensor_log, attr, kept)
+            if not kept:
+                raise DataError(f"no {kind} message left: none has a frame with a transform to {base}", source)
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +70,8 @@ class StaticTransform:
             raise ValueError(f"static transform {parent} -> {child}: X Y Z ROLL PITCH YAW must be numbers") from err
         if not np.all(np.isfinite(values)):
             raise ValueError(f"static transform {parent} -> {child}: values must be finite")
+        if max(abs(v) for v in values[:3]) > MAX_EXTRINSIC_M:
+            raise ValueError(f"static transform {parent} -> {child}: X Y Z must be within {MAX_EXTRINSIC_M:g} m")
         return cls(parent, child, matrix_from_xyz_rpy(*values))
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from fgloc.errors import BagError, DataError
 from fgloc.io.baglimits import check_bag_files, install_caps
-from fgloc.io.frames import StaticTransform, TransformTree
+from fgloc.io.frames import StaticTransform, TransformTree, check_transform, resolve_other_frames
 from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog, matrix_from_xyz_quat
 
@@ -195,6 +195,7 @@ def _transforms(reader, connections) -> Iterable[StaticTransform]:
             xyz, q = _vec3(tr.transform.translation), _quat(tr.transform.rotation)
             if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q)) and np.linalg.norm(q) < 1e9):
                 continue
+            check_transform(tr.header.frame_id, tr.child_frame_id, xyz, q, conn.topic)
             T = matrix_from_xyz_quat(xyz, q)
             yield StaticTransform(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"), T)
 
@@ -281,7 +282,7 @@ def read_bag(
             base = base_frame or sensor_log.odom[0].child_frame_id or base
         sensor_log.base_frame = base
         tree = _tree([], bag_static, static_tfs)
-        wanted = {f for f in (_frame(sensor_log.scans), _frame(sensor_log.imu)) if f not in (None, "", base)}
+        wanted = {f for recs in (sensor_log.scans, sensor_log.imu) for f in {r.frame_id for r in recs} if f not in ("", base)}
         if any(tree.lookup(base, f) is None for f in wanted):
             tf_conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
             if tf_conns:
@@ -303,6 +304,7 @@ def read_bag(
                     path,
                 )
             sensor_log.extrinsics[frame] = T
+        resolve_other_frames(sensor_log, tree, base, str(path))
         return sensor_log
     finally:
         reader.close()

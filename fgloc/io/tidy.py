@@ -11,6 +11,7 @@ Repairs, each with one warning line and a count:
 - messages with NaN / inf in a needed number (pose, twist, IMU rates, an IMU orientation that is
   given, scan geometry) or an impossible scan geometry: dropped;
 - NaN / inf covariance entries: read as unknown (variance COV_UNKNOWN, correlation 0);
+- odometry beyond physical bounds (MAX_POSITION_M, MAX_SPEED_M_S, MAX_TURN_RAD_S): dropped;
 - IMU rates or accelerations beyond MAX_GYRO_RAD_S / MAX_ACCEL_M_S2 (a saturated or broken
   sensor; a wheeled indoor robot is far inside them): dropped;
 - out of order (re-sorted), duplicate stamps (first kept);
@@ -41,6 +42,7 @@ __all__ = [
     "MAX_GYRO_RAD_S",
     "MAX_SCAN_BEAMS",
     "finite_record",
+    "within_bounds",
     "reanchor_odometry_resets",
     "sign_unsigned_odometry",
     "tidy_stream",
@@ -50,6 +52,9 @@ MAX_BACKWARD_JUMP_NS = 1_000_000_000  # a stamp this far behind an earlier one o
 MAX_GAP_NS = 600 * 1_000_000_000  # ten minutes without a message of a stream: clock jump (or two runs)
 MAX_GYRO_RAD_S = 20.0  # |angular velocity| per axis beyond this is saturation or a fault
 MAX_ACCEL_M_S2 = 100.0  # |linear acceleration| per axis beyond this (about 10 g) likewise
+MAX_POSITION_M = 1e7  # an odometry position beyond 10 000 km is corrupt
+MAX_SPEED_M_S = 1e3  # odometry twist beyond these is corrupt (a wheeled robot is far inside them)
+MAX_TURN_RAD_S = 1e3
 MAX_SCAN_BEAMS = 100_000  # 2D lidars give at most a few thousand; readers refuse more
 COV_UNKNOWN = 1e9  # variance given to a NaN / inf covariance entry
 RESET_ORIGIN_M = 1e-3  # a pose this close to the origin (and yaw) ...
@@ -85,6 +90,19 @@ def finite_record(record: Record) -> bool:
         and np.isfinite(record.range_min)
         and 0 <= record.range_min < record.range_max
     )
+
+
+def within_bounds(record: Record) -> bool:
+    """False for odometry no robot can report: a position beyond MAX_POSITION_M, a speed beyond
+    MAX_SPEED_M_S or MAX_TURN_RAD_S (a corrupt or hostile message; kept, such a value would turn
+    every later estimate into overflow). IMU limits are the saturation limits (_saturated)."""
+    if isinstance(record, OdomRecord):
+        return bool(
+            np.all(np.abs(record.position) <= MAX_POSITION_M)
+            and np.all(np.abs(record.linear_velocity) <= MAX_SPEED_M_S)
+            and np.all(np.abs(record.angular_velocity) <= MAX_TURN_RAD_S)
+        )
+    return True
 
 
 def _saturated(record: ImuRecord) -> bool:
@@ -207,6 +225,11 @@ def tidy_stream(records: list[Record], label: str, log: SensorLog) -> list[Recor
     usable = [r for r in records if finite_record(r)]
     if len(usable) < len(records):
         log.warn(f"{label}: messages with NaN / inf values dropped", len(records) - len(usable))
+    n = len(usable)
+    usable = [r for r in usable if within_bounds(r)]
+    if len(usable) < n:
+        log.warn(f"{label}: messages with values beyond physical bounds (position over {MAX_POSITION_M:g} m, "
+                 f"speed over {MAX_SPEED_M_S:g} m/s or {MAX_TURN_RAD_S:g} rad/s) dropped", n - len(usable))
     if usable and isinstance(usable[0], ImuRecord):
         n = len(usable)
         usable = [r for r in usable if not _saturated(r)]
