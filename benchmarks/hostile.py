@@ -51,8 +51,10 @@ def _limit():
 def run(code: Path, args, *, cwd=None, interrupt_after=None, sig=signal.SIGINT):
     env = {**os.environ, "PYTHONPATH": str(code)}
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "fgloc.cli.main", *map(str, args)], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_limit)
+    # prlimit (not a preexec_fn): the child is then spawned without a fork of this process,
+    # whose resident size would otherwise count in the child's peak
+    proc = subprocess.Popen(["prlimit", f"--as={MEM_LIMIT}", "--", sys.executable, "-m", "fgloc.cli.main", *map(str, args)],
+                            cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     if interrupt_after is not None:
         time.sleep(interrupt_after)
         if proc.poll() is None:
@@ -392,7 +394,7 @@ def cases(scratch: Path, sim: Path):
             if topic == "/scan" and t > msgs[0][2] + 1_000_000_000:
                 msgs[k] = (topic, mt, t, scan(t, [1.0, 2.0, 3.0, 2.0, 1.0], frame="laser_rear"))
         bag = ros1(d / "g.bag", msgs)
-        return dict(args=["localize", bag, "--method", "mcl", "--map", map_files(d / "map"), "--initial-pose", "0", "0", "0", "--out", d / "e.tum"], inputs=[bag])
+        return dict(args=["localize", bag, "--method", "fg", "--map", map_files(d / "map"), "--initial-pose", "0", "0", "0", "--out", d / "e.tum"], inputs=[bag])
 
     @add("tf_static quaternion (0, 0, 0, 0)")
     def _(d):
@@ -435,7 +437,7 @@ def cases(scratch: Path, sim: Path):
 
 
 def _calib_text() -> str:
-    return "schema: fgloc.calib/1\nimu:\n  gyro_bias_rad_s: [.nan, 0.0, 0.0]\n  accel_scale: .nan\n"
+    return "schema: fgloc.calib/1\nimu:\n  gyro_bias_rad_s: [.nan, 0.0, 0.0]\n"
 
 
 def _tum_sane(path: Path) -> str:
@@ -464,7 +466,7 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "fgloc.cli.main", "simulate", str(sim)], env={**os.environ, "PYTHONPATH": str(CODE)}, check=True)
     rows = []
     for i, (name, setup) in enumerate(cases(scratch, sim)):
-        if args.k and args.k not in name:
+        if args.k and not any(k in name for k in args.k.split("|")):
             continue
         d = scratch / f"case{i:02d}"
         subprocess.run(["rm", "-rf", str(d)])
