@@ -35,7 +35,7 @@ __all__ = ["flaser_geometry", "read_carmen"]
 log = logging.getLogger(__name__)
 
 MAX_LINE_CHARS = 2_000_000  # a ROBOTLASER1 line of MAX_SCAN_BEAMS ranges and remissions fits
-MAX_GZIP_RATIO = 100  # a gzip'd log inflating past this many times its size is refused while it inflates
+MAX_GZIP_RATIO = 30  # a gzip'd log inflating past this many times its size is refused while it inflates
 FLASER_MAX_RANGE_M = 80.0  # readings above this (81.83, 81.91 in the Freiburg logs) are no-returns
 _ZERO6 = np.zeros((6, 6))
 
@@ -85,7 +85,7 @@ class _Capped(io.RawIOBase):
 
 def _open_text(path: Path):
     """The log as text; a gzip'd log is inflated as it is read, at most MAX_GZIP_RATIO times
-    its compressed size (text logs compress 3-10x; memory follows the inflated size)."""
+    its compressed size (text logs compress 3-10x; memory follows the inflated size, about 25 bytes a byte of ODOM lines)."""
     with open(path, "rb") as fh:
         magic = fh.read(2)
     if magic == b"\x1f\x8b":

@@ -92,9 +92,9 @@ def _read_image(path: Path, max_cells: int) -> tuple[np.ndarray, np.ndarray | No
         raise MapError(f"cannot read map image: {err.strerror}", path) from err
     if path.suffix.lower() in (".pgm", ".pnm") or magic in (b"P2", b"P5"):
         return read_pgm(path, max_cells=max_cells), None
-    try:
-        from PIL import Image
+    from PIL import Image
 
+    try:
         Image.MAX_IMAGE_PIXELS = max_cells
         with Image.open(path) as img:
             if img.width * img.height > max_cells:
@@ -102,6 +102,8 @@ def _read_image(path: Path, max_cells: int) -> tuple[np.ndarray, np.ndarray | No
             arr = np.asarray(img.convert("RGBA" if "A" in img.getbands() else "RGB"))  # uint8: 3-4 bytes a cell
     except MapError:
         raise
+    except Image.DecompressionBombError as err:  # PIL's own header check (at twice MAX_IMAGE_PIXELS)
+        raise MapError(f"map image is over the limit of {max_cells} cells ({err.args[0].split('(')[1].split(')')[0]})", path) from err
     except Exception as err:  # PIL raises many types for bad files
         raise MapError(f"cannot decode map image ({err})", path) from err
     shade = arr[:, :, :3].sum(axis=2, dtype=np.uint16) / 765.0  # mean of the channels / 255

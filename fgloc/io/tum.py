@@ -105,7 +105,7 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
     is ignored with a warning).
 
     Rows are sorted by stamp; a duplicate stamp keeps its first row (a warning is logged).
-    The file is streamed: memory is the arrays, about 200 bytes a pose."""
+    The file is streamed: memory is the arrays, about 300 bytes a pose at the peak."""
     path = Path(path)
     digest = hashlib.sha256()
     stamps, values = array("q"), array("d")
@@ -130,12 +130,13 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
         raise TrajectoryError("no poses in file", path)
     stamps_ns = np.frombuffer(stamps, dtype=np.int64)
     values = np.frombuffer(values, dtype=float).reshape(-1, 7)
-    order = np.argsort(stamps_ns, kind="stable")
-    stamps_ns, values = stamps_ns[order], values[order]
-    keep = np.concatenate([[True], np.diff(stamps_ns) > 0])
-    if not keep.all():
-        log.warning("%s: %d duplicate stamp(s) dropped", path, int((~keep).sum()))
-    stamps_ns, values = stamps_ns[keep], values[keep]
+    if not np.all(np.diff(stamps_ns) > 0):  # (no copies for the usual, sorted file)
+        order = np.argsort(stamps_ns, kind="stable")
+        stamps_ns, values = stamps_ns[order], values[order]
+        keep = np.concatenate([[True], np.diff(stamps_ns) > 0])
+        if not keep.all():
+            log.warning("%s: %d duplicate stamp(s) dropped", path, int((~keep).sum()))
+        stamps_ns, values = stamps_ns[keep], values[keep]
     poses = _matrices(values)
     cov = None
     cov_file = cov_path_for(path)
