@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
-import resource
 import signal
 import sqlite3
 import subprocess
@@ -43,39 +42,48 @@ def _digest(paths) -> dict:
     return out
 
 
-def _limit():
-    resource.setrlimit(resource.RLIMIT_AS, (MEM_LIMIT, MEM_LIMIT))
-    os.setsid()
+# The run goes through a small launcher: a process's peak RSS counts the memory of whatever it
+# was forked from (the kernel carries the high-water mark across exec), so fgloc is started by
+# a fresh, small Python that reports the exit status and peak of its own child.
+LAUNCHER = r"""
+import json, os, resource, signal, subprocess, sys
+resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[2]), int(sys.argv[2])))
+child = subprocess.Popen(sys.argv[3:])
+for s in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(s, lambda n, f: child.send_signal(n))
+_, status, usage = os.wait4(child.pid, 0)
+with open(sys.argv[1], "w") as fh:
+    json.dump([os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024], fh)
+"""
 
 
 def run(code: Path, args, *, cwd=None, interrupt_after=None, sig=signal.SIGINT):
+    import json
+    import tempfile
+    import threading
+
     env = {**os.environ, "PYTHONPATH": str(code)}
+    fd, report = tempfile.mkstemp(suffix=".json")
+    os.close(fd)
     t0 = time.monotonic()
-    # prlimit (not a preexec_fn): the child is then spawned without a fork of this process,
-    # whose resident size would otherwise count in the child's peak
-    proc = subprocess.Popen(["prlimit", f"--as={MEM_LIMIT}", "--", sys.executable, "-m", "fgloc.cli.main", *map(str, args)],
-                            cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-c", LAUNCHER, report, str(MEM_LIMIT), sys.executable, "-m", "fgloc.cli.main",
+                             *map(str, args)], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     if interrupt_after is not None:
         time.sleep(interrupt_after)
         if proc.poll() is None:
             proc.send_signal(sig)
-    import threading
-
-    chunks = {"out": [], "err": []}
-    readers = [threading.Thread(target=lambda s=s, k=k: chunks[k].append(s.read())) for k, s in (("out", proc.stdout), ("err", proc.stderr))]
-    for r in readers:
-        r.start()
     timer = threading.Timer(TIMEOUT_S, lambda: os.killpg(proc.pid, signal.SIGKILL))
     timer.start()
-    _, status, usage = os.wait4(proc.pid, 0)
+    out, err = proc.communicate()
     timed_out = not timer.is_alive()
     timer.cancel()
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    for r in readers:
-        r.join()
     wall = time.monotonic() - t0
-    out, err = b"".join(chunks["out"]), b"".join(chunks["err"])
-    return proc.returncode, out.decode(errors="replace"), err.decode(errors="replace"), wall, timed_out, usage.ru_maxrss / 1024
+    try:
+        code_, peak = json.loads(Path(report).read_text())
+    except ValueError:  # the launcher was killed (timeout)
+        code_, peak = -9, float("nan")
+    os.unlink(report)
+    return code_, out.decode(errors="replace"), err.decode(errors="replace"), wall, timed_out, peak
 
 
 # --------------------------------------------------------------------------- crafting

@@ -391,14 +391,14 @@ def plot_study(outcomes: Sequence[MethodOutcome], path: str | Path) -> Path:
 
 def parse_overrides(words: Iterable[str]) -> tuple[tuple[str, Any], ...]:
     """`key=value` words into override pairs, values read as YAML scalars (`500`, `0.1`, `icp`)."""
-    import yaml
+    from fgloc.io.safeyaml import parse_yaml_text
 
     pairs = []
     for word in words:
         key, sep, value = word.partition("=")
         if not sep or not key:
             raise ValueError(f"override {word!r} is not KEY=VALUE")
-        pairs.append((key.strip(), yaml.safe_load(value)))
+        pairs.append((key.strip(), parse_yaml_text(value)))
     return tuple(pairs)
 
 

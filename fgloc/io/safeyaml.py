@@ -16,7 +16,7 @@ import yaml
 
 from fgloc.errors import FglocError
 
-__all__ = ["MAX_YAML_ALIASES", "MAX_YAML_BYTES", "MAX_YAML_DEPTH", "MAX_YAML_NODES", "load_yaml", "regular_file"]
+__all__ = ["MAX_YAML_ALIASES", "MAX_YAML_BYTES", "MAX_YAML_DEPTH", "MAX_YAML_NODES", "load_yaml", "parse_yaml_text", "regular_file"]
 
 MAX_YAML_BYTES = 1_000_000
 MAX_YAML_ALIASES = 100  # `*anchor` references; a parameter file needs a handful at most
@@ -56,6 +56,18 @@ def _check_events(text: str) -> None:
             continue
         if stack[-1][1] > MAX_YAML_NODES or (len(stack) > 1 and sum(n for _, n in stack) > MAX_YAML_NODES):
             raise ValueError(f"expands to more than {MAX_YAML_NODES} nodes (aliases of aliases)")
+
+
+def parse_yaml_text(text: str) -> Any:
+    """A YAML string (a command-line value) under the same limits as a file; ValueError when
+    it is over them or not YAML."""
+    if len(text) > MAX_YAML_BYTES:
+        raise ValueError(f"over {MAX_YAML_BYTES} characters")
+    try:
+        _check_events(text)
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError) as err:
+        raise ValueError(f"not valid YAML: {text[:60]!r}") from err
 
 
 def regular_file(path: Path, error: type[FglocError], what: str) -> None:
