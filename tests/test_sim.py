@@ -292,8 +292,13 @@ def test_simulate_refuses_non_empty_output_and_leaves_nothing_on_failure(tmp_pat
     with pytest.raises(FglocError, match="not empty"):
         simulate(out, route="calib-1m", seed=SEED)
     assert (out / "keep.txt").exists()
-    simulate(out, route="calib-1m", seed=SEED, overwrite=True)
-    assert not (out / "keep.txt").exists() and (out / "truth.json").exists()
+    with pytest.raises(FglocError, match="did not write"):  # overwrite never deletes a user's file (issue 21)
+        simulate(out, route="calib-1m", seed=SEED, overwrite=True)
+    assert (out / "keep.txt").exists()
+    (out / "keep.txt").unlink()
+    simulate(out, route="calib-1m", seed=SEED)
+    simulate(out, route="calib-1m", seed=SEED, overwrite=True)  # an earlier simulation is replaced
+    assert sorted(p.name for p in out.iterdir()) == ["bag", "groundtruth.tum", "map.pgm", "map.yaml", "truth.json"]
 
     import fgloc.sim.scenario as scenario
 

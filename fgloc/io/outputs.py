@@ -172,7 +172,7 @@ def claim_folder(folder: str | Path, command: str, *, replace: bool = True, lega
         return
     ours = _marker_command(folder) == command or (legacy is not None and legacy(folder))
     if not ours:
-        raise OutputError(f"folder exists and holds files that `fgloc {command}` did not write; "
+        raise OutputError(f"folder exists and is not empty: it holds files that `fgloc {command}` did not write; "
                           "remove them or choose another folder", folder)
     if not replace:
         raise OutputError(f"folder holds an earlier `fgloc {command}` output (pass --overwrite to replace it)", folder)
