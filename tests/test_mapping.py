@@ -138,6 +138,8 @@ MIT_BOUND_DEG = 0.45
 def test_cli_writes_map_and_trajectory(tmp_path):
     sim = simulate(tmp_path / "sim", world="office", route="straight", seed=2)  # short: the CLI path only
     out, tum = tmp_path / "maps" / "office.yaml", tmp_path / "slam.tum"
+    assert run_cli("map", sim.bag, "--out", out, "--trajectory", tum).code == 1  # a missing output folder is an error (issue 20)
+    out.parent.mkdir()
     result = run_cli("map", sim.bag, "--out", out, "--trajectory", tum)
     assert result.code == 0, result.stderr
     assert "loop closures" in result.stdout

@@ -21,7 +21,7 @@ from typing import Iterator
 
 from fgloc.errors import OutputError
 
-__all__ = ["atomic_batch", "atomic_path", "atomic_remove", "is_special", "resolve_target"]
+__all__ = ["atomic_batch", "atomic_path", "atomic_remove", "is_special", "resolve_target", "signals_held"]
 
 _local = threading.local()
 
@@ -56,7 +56,7 @@ def _batch() -> list | None:
 
 
 @contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
+def signals_held() -> Iterator[None]:
     """SIGINT / SIGTERM held back while a batch is renamed (they are delivered after)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -139,7 +139,7 @@ def atomic_batch() -> Iterator[None]:
     finally:
         stack.pop()
     try:
-        with _signals_held():
+        with signals_held():
             for kind, tmp, real, special in ops:
                 if kind == "write":
                     _commit(tmp, real, special)

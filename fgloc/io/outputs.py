@@ -101,7 +101,7 @@ def _check_file_output(label: str, path: Path) -> None:
             return  # written through (fgloc.io.atomic)
     parent = real.parent
     if not parent.exists():
-        raise OutputError(f"{label}: folder {parent} does not exist", path)
+        raise OutputError(f"{label}: folder {parent} does not exist (create it first)", path)
     if not parent.is_dir():
         raise OutputError(f"{label}: {parent} is not a folder", path)
     try:  # what a write needs: a file created beside the target (read-only or pseudo file systems fail here)
@@ -186,17 +186,20 @@ def publish_folder(tmp: Path, folder: Path, command: str, *, marker: bool = True
     if marker:
         (tmp / MARKER).write_text(json.dumps({"command": command}) + "\n")
     os.chmod(tmp, 0o777 & ~_umask())
+    from fgloc.io.atomic import signals_held
+
     old = None
-    if folder.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old.", dir=folder.parent))
-        os.rmdir(old)
-        os.replace(folder, old)
-    try:
-        os.replace(tmp, folder)
-    except OSError:
-        if old is not None:
-            os.replace(old, folder)
-        raise
+    with signals_held():  # an interrupt between the two renames would leave neither folder in place
+        if folder.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old.", dir=folder.parent))
+            os.rmdir(old)
+            os.replace(folder, old)
+        try:
+            os.replace(tmp, folder)
+        except OSError:
+            if old is not None:
+                os.replace(old, folder)
+            raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
