@@ -186,12 +186,13 @@ def localize_realtime(
 ):
     """`api.localize` on the recorded schedule: returns (LocalizeResult, ReplayReport). The
     result's timing holds the per-cycle update times, as `localize` measures them."""
-    from fgloc.api import LocalizeResult
+    from fgloc.api import LocalizeResult, check_options
     from fgloc.estimators import MethodOptions, method_module
 
     module = method_module(method)
     config = module.load_config(None) if config is None else config
     options = options or MethodOptions()
+    check_options(options)
     if options.calibration is not None:
         sensor_log = options.calibration.apply(sensor_log)
     estimator = module.build(sensor_log, config, options)
