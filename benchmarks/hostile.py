@@ -302,14 +302,13 @@ def cases(scratch: Path, sim: Path):
         bag = zstd_bomb_ros2(d / "bag")
         return dict(args=["localize", bag, "--method", "odom", "--out", d / "e.tum"], inputs=[bag])
 
-    @add("gzip'd CARMEN log (300 KB) inflating to 300 MB")
+    @add("gzip'd CARMEN log (280 KB) inflating to 280 MB")
     def _(d):
         import gzip
 
-        line = "ODOM 0.0 0.0 0.0 0.0 0.0 0.0 {t} host 0\n"
-        with gzip.open(d / "bomb.log.gz", "wt", compresslevel=9) as fh:
-            for i in range(4_000_000):
-                fh.write(line.format(t=f"{1000 + i * 0.01:.2f}"))
+        with gzip.open(d / "bomb.log.gz", "wb", compresslevel=9) as fh:
+            for _ in range(65):
+                fh.write(b"ODOM 0.0 0.0 0.0 0.0 0.0 0.0 1000.0 host 0\n" * 100_000)
         return dict(args=["localize", d / "bomb.log.gz", "--method", "odom", "--out", d / "e.tum"], inputs=[d / "bomb.log.gz"])
 
     @add("evaluate two 300k-pose TUM files (memory per pose)")

@@ -99,6 +99,55 @@ def _tum_rows(path: Path, digest) -> Iterator[tuple[int, list[str]]]:
         raise TrajectoryError(f"cannot read file ({err})", path) from err
 
 
+_BATCH = 4096  # rows converted at once (numpy parses and checks a batch in C)
+
+
+def _fast_stamp(text: str) -> int:
+    """'976052857.337012' -> ns without Decimal for the usual form; parse_stamp otherwise."""
+    sec, dot, frac = text.partition(".")
+    if sec.isdigit() and len(sec) <= 10 and (not frac or (frac.isdigit() and len(frac) <= 9)):
+        return int(sec) * 1_000_000_000 + (int(frac.ljust(9, "0")) if frac else 0) if int(sec) < MAX_STAMP_S else parse_stamp(text)
+    return parse_stamp(text)
+
+
+def _add_rows(batch: list[tuple[int, list[str]]], stamps: array, values: array, path: Path) -> None:
+    """Check a batch of TUM rows and append them; TrajectoryError naming the first bad line."""
+    if not batch:
+        return
+    for number, fields in batch:
+        if len(fields) != 8:
+            raise TrajectoryError(f"line {number}: expected 8 fields (t x y z qx qy qz qw), got {len(fields)}", path)
+    try:
+        rows = np.array([fields[1:] for _, fields in batch], dtype=float)
+    except ValueError:
+        rows = None
+    if rows is None:  # find the line that is not numbers
+        for number, fields in batch:
+            try:
+                [float(v) for v in fields[1:]]
+            except ValueError as err:
+                raise TrajectoryError(f"line {number}: {err}", path) from err
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = np.isfinite(rows).all(axis=1)
+        near = (np.abs(rows[:, :3]) <= MAX_POSITION_M).all(axis=1)
+        norm = np.linalg.norm(np.clip(rows[:, 3:], -1e150, 1e150), axis=1)
+    bad = ~finite | ~near | ~((norm > 1e-9) & (norm < 1e9))
+    if bad.any():
+        i = int(np.argmax(bad))
+        number = batch[i][0]
+        if not finite[i]:
+            raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
+        if not near[i]:
+            raise TrajectoryError(f"line {number}: position beyond {MAX_POSITION_M:g} m", path)
+        raise TrajectoryError(f"line {number}: quaternion is zero or not normalizable (norm {norm[i]:.3g})", path)
+    for number, fields in batch:
+        try:
+            stamps.append(_fast_stamp(fields[0]))
+        except ValueError as err:
+            raise TrajectoryError(f"line {number}: {err}", path) from err
+    values.frombytes(rows.tobytes())
+
+
 def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
     """Read a TUM file; the covariance file beside it (`NAME.cov.csv`) is read too when present
     and written with this TUM (its id line names the TUM's digest; a covariance of another run
@@ -109,23 +158,13 @@ def read_tum(path: str | Path, *, with_covariance: bool = True) -> Trajectory:
     path = Path(path)
     digest = hashlib.sha256()
     stamps, values = array("q"), array("d")
-    for number, fields in _tum_rows(path, digest):
-        if len(fields) != 8:
-            raise TrajectoryError(f"line {number}: expected 8 fields (t x y z qx qy qz qw), got {len(fields)}", path)
-        try:
-            stamp = parse_stamp(fields[0])
-            row = [float(v) for v in fields[1:]]
-        except ValueError as err:
-            raise TrajectoryError(f"line {number}: {err}", path) from err
-        if not all(math.isfinite(v) for v in row):
-            raise TrajectoryError(f"line {number}: pose holds NaN or inf", path)
-        if not all(abs(v) <= MAX_POSITION_M for v in row[:3]):
-            raise TrajectoryError(f"line {number}: position beyond {MAX_POSITION_M:g} m", path)
-        norm = math.sqrt(sum(min(abs(v), 1e150) ** 2 for v in row[3:]))
-        if not 1e-9 < norm < 1e9:
-            raise TrajectoryError(f"line {number}: quaternion is zero or not normalizable (norm {norm:.3g})", path)
-        stamps.append(stamp)
-        values.extend(row)
+    batch: list[tuple[int, list[str]]] = []
+    for row in _tum_rows(path, digest):
+        batch.append(row)
+        if len(batch) == _BATCH:
+            _add_rows(batch, stamps, values, path)
+            batch = []
+    _add_rows(batch, stamps, values, path)
     if not stamps:
         raise TrajectoryError("no poses in file", path)
     stamps_ns = np.frombuffer(stamps, dtype=np.int64)
