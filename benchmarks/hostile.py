@@ -434,8 +434,8 @@ def cases(scratch: Path, sim: Path):
         env = {**os.environ, "PYTHONPATH": str(CODE)}
         subprocess.run([sys.executable, "-m", "fgloc.cli.main", "localize", str(bag), "--method", "ekf", "--out", str(d / "e.tum")], env=env, check=True, capture_output=True)
         cov = (d / "e.cov.csv").read_bytes()
-        subprocess.run([sys.executable, "-m", "fgloc.cli.main", "localize", str(bag), "--method", "ekf", "--out", str(d / "e.tum"), "--static-tf",
-                        "base_link", "laser", "0.2", "0", "0", "0", "0", "0"], env=env, check=True, capture_output=True)
+        subprocess.run([sys.executable, "-m", "fgloc.cli.main", "localize", str(bag), "--method", "odom", "--out", str(d / "e.tum")],
+                       env=env, check=True, capture_output=True)
         (d / "e.cov.csv").write_bytes(cov)  # the other writer's sidecar won the race
         gt = tum(d / "gt.tum", [(1000 + i * 0.1, 0.1 * i) for i in range(20)])
         return dict(args=["evaluate", gt, d / "e.tum"], inputs=[gt])

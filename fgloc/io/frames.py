@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgloc.errors import DataError
+from fgloc.errors import BagError, DataError
 from fgloc.types import matrix_from_xyz_rpy
 
 __all__ = ["MAX_EXTRINSIC_M", "StaticTransform", "TransformTree", "check_transform", "resolve_other_frames"]
@@ -16,15 +16,15 @@ MAX_EXTRINSIC_M = 1000.0  # a sensor mounted farther than this from the base is 
 
 
 def check_transform(parent: str, child: str, xyz, quat, where: str) -> None:
-    """DataError for a transform that is no rigid motion: a quaternion of zero (or too small to
+    """BagError for a transform that is no rigid motion: a quaternion of zero (or too small to
     normalise) length, or a translation beyond MAX_EXTRINSIC_M (NaN / inf are handled by the
     caller). A zero quaternion is not the identity: reading it as one mounts the sensor wrongly
     without a word."""
     norm = float(np.linalg.norm(np.asarray(quat, dtype=float)))
     if not norm > 1e-6:
-        raise DataError(f"transform {parent} -> {child} on {where} has a quaternion of length {norm:.3g}: not a rotation")
+        raise BagError(f"transform {parent} -> {child} on {where} has a quaternion of length {norm:.3g}: not a rotation")
     if float(np.max(np.abs(np.asarray(xyz, dtype=float)))) > MAX_EXTRINSIC_M:
-        raise DataError(f"transform {parent} -> {child} on {where} is over {MAX_EXTRINSIC_M:g} m long: not a sensor mount")
+        raise BagError(f"transform {parent} -> {child} on {where} is over {MAX_EXTRINSIC_M:g} m long: not a sensor mount")
 
 
 def resolve_other_frames(sensor_log, tree: "TransformTree", base: str, source: str) -> None:

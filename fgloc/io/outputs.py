@@ -109,7 +109,7 @@ def _check_file_output(label: str, path: Path) -> None:
         os.close(fd)
         os.unlink(name)
     except OSError as err:
-        raise OutputError(f"{label} cannot be written: {err.strerror}", path) from err
+        raise OutputError(f"{label} cannot be written (creating a file in {parent} failed: {err.strerror})", path) from err
 
 
 def check_outputs(
