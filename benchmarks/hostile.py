@@ -302,7 +302,7 @@ def cases(scratch: Path, sim: Path):
         bag = zstd_bomb_ros2(d / "bag")
         return dict(args=["localize", bag, "--method", "odom", "--out", d / "e.tum"], inputs=[bag])
 
-    @add("gzip'd CARMEN log (280 KB) inflating to 280 MB")
+    @add("gzip'd CARMEN log (0.8 MB) inflating to 280 MB")
     def _(d):
         import gzip
 

@@ -35,7 +35,7 @@ __all__ = ["flaser_geometry", "read_carmen"]
 log = logging.getLogger(__name__)
 
 MAX_LINE_CHARS = 2_000_000  # a ROBOTLASER1 line of MAX_SCAN_BEAMS ranges and remissions fits
-MAX_GZIP_RATIO = 30  # a gzip'd log inflating past this many times its size is refused while it inflates
+MAX_GZIP_RATIO = 20  # real text logs inflate 4-5x (radish, Freiburg); past this many times is refused while it inflates
 FLASER_MAX_RANGE_M = 80.0  # readings above this (81.83, 81.91 in the Freiburg logs) are no-returns
 _ZERO6 = np.zeros((6, 6))
 
