@@ -188,7 +188,8 @@ def cases(scratch: Path, sim: Path):
     def _(d):
         bag = ros1(d / "g.bag")
         return dict(args=["localize", bag, "--method", "odom", "--out", d / "e.tum", "--timing", d / "e.tum"], inputs=[bag],
-                    check=lambda: "e.tum is TUM" if (d / "e.tum").exists() and not (d / "e.tum").read_text().startswith("{") else "e.tum is JSON or missing")
+                    check=lambda: ("no e.tum written" if not (d / "e.tum").exists() else
+                                   "e.tum holds the timing JSON" if (d / "e.tum").read_text().startswith("{") else "e.tum is TUM"))
 
     @add("--out equal to the --map YAML")
     def _(d):
