@@ -48,9 +48,10 @@ def _digest(paths) -> dict:
 LAUNCHER = r"""
 import json, os, resource, signal, subprocess, sys
 resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[2]), int(sys.argv[2])))
+child = None
+for s in (signal.SIGINT, signal.SIGTERM):  # set before the spawn: the child starts with the default
+    signal.signal(s, lambda n, f: child.send_signal(n))  # dispositions, not this driver's (nohup: ignored)
 child = subprocess.Popen(sys.argv[3:])
-for s in (signal.SIGINT, signal.SIGTERM):
-    signal.signal(s, lambda n, f: child.send_signal(n))
 _, status, usage = os.wait4(child.pid, 0)
 with open(sys.argv[1], "w") as fh:
     json.dump([os.waitstatus_to_exitcode(status), usage.ru_maxrss / 1024], fh)

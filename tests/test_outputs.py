@@ -200,6 +200,26 @@ def test_a_failed_compare_leaves_nothing(tmp_path, bag):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.bag", "map"]
 
 
+@pytest.fixture()
+def interactive_signals():
+    """SIGINT and SIGTERM as an interactive shell leaves them (a background job starts with
+    SIGINT ignored, and fgloc keeps an ignored signal ignored)."""
+    old = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL))}
+    yield
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path, bag):
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # nohup, a background job
+    try:
+        res = cli("localize", bag, "--method", "odom", "--out", tmp_path / "e.tum")
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert res.code == 0 and len(read_tum(tmp_path / "e.tum")) == 20
+
+
 def _interrupt_during_run(monkeypatch, signum, after: int):
     """The estimator loop sends `signum` to this process at its `after`-th record."""
     import fgloc.api as api
@@ -219,7 +239,7 @@ def _interrupt_during_run(monkeypatch, signum, after: int):
 
 
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_an_interrupted_localize_exits_128_plus_signal_and_leaves_nothing(tmp_path, bag, monkeypatch, signum, code):
+def test_an_interrupted_localize_exits_128_plus_signal_and_leaves_nothing(tmp_path, bag, monkeypatch, interactive_signals, signum, code):
     (tmp_path / "e.tum").write_text("old\n")
     _interrupt_during_run(monkeypatch, signum, after=10)
     res = cli("localize", bag, "--method", "ekf", "--out", tmp_path / "e.tum", "--timing", tmp_path / "t.json")
@@ -230,7 +250,7 @@ def test_an_interrupted_localize_exits_128_plus_signal_and_leaves_nothing(tmp_pa
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the run
 
 
-def test_an_interrupted_compare_leaves_nothing(tmp_path, bag, monkeypatch):
+def test_an_interrupted_compare_leaves_nothing(tmp_path, bag, monkeypatch, interactive_signals):
     _interrupt_during_run(monkeypatch, signal.SIGINT, after=30)  # odom has 40 records: ekf is interrupted
     res = cli("compare", bag, "--methods", "odom,ekf", "--out", tmp_path / "rep")
     assert res.code == 130, res.stderr

@@ -399,7 +399,8 @@ class Interrupted(BaseException):
 
 @contextlib.contextmanager
 def _interrupts_raise():
-    """SIGINT and SIGTERM raise Interrupted while a command runs (main thread only)."""
+    """SIGINT and SIGTERM raise Interrupted while a command runs (main thread only). A signal
+    the caller set to be ignored (a background job's SIGINT, nohup) stays ignored."""
     import threading
 
     if threading.current_thread() is not threading.main_thread():
@@ -409,7 +410,8 @@ def _interrupts_raise():
     def raise_interrupted(signum, _frame):
         raise Interrupted(signum)
 
-    old = {sig: signal.signal(sig, raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {sig: signal.signal(sig, raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)
+           if signal.getsignal(sig) is not signal.SIG_IGN}
     try:
         yield
     finally:
