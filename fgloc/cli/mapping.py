@@ -29,6 +29,10 @@ def map_command(
     """
     from fgloc.config import load_config
     from fgloc.api import map_bag
+    from fgloc.io.outputs import check_outputs
+
+    check_outputs({"input bag": bag, "config": config},
+                  {"--out": out, "--out's image": out.with_suffix(".pgm"), "--trajectory": trajectory})
 
     map_config = load_config(config).map if config is not None else None
     result = map_bag(

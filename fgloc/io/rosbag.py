@@ -15,7 +15,8 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from fgloc.errors import BagError, DataError
-from fgloc.io.frames import StaticTransform, TransformTree
+from fgloc.io.baglimits import check_bag_files, install_caps
+from fgloc.io.frames import StaticTransform, TransformTree, check_transform, resolve_other_frames
 from fgloc.io.tidy import MAX_SCAN_BEAMS, tidy_stream
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog, matrix_from_xyz_quat
 
@@ -138,6 +139,7 @@ _FIELD = {"scan": "scans", "odom": "odom", "imu": "imu"}  # kind -> SensorLog at
 def _bag_path(path: Path) -> Path:
     if not path.exists():
         raise BagError("bag not found", path)
+    check_bag_files(path)  # regular files only; metadata.yaml within our YAML limits (fgloc.io.baglimits)
     if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         return path.parent  # a ROS2 bag's storage file: open its folder
     if path.is_dir() and not (path / "metadata.yaml").is_file():
@@ -156,6 +158,7 @@ def _bag_path(path: Path) -> Path:
 def _open(path: Path):
     from rosbags.highlevel import AnyReader
 
+    install_caps()  # decompression capped while it inflates (fgloc.io.baglimits)
     reader = AnyReader([path])
     try:
         reader.open()
@@ -235,6 +238,7 @@ def _transforms(reader, connections) -> Iterable[StaticTransform]:
             xyz, q = _vec3(tr.transform.translation), _quat(tr.transform.rotation)
             if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q)) and np.linalg.norm(q) < 1e9):
                 continue
+            check_transform(tr.header.frame_id, tr.child_frame_id, xyz, q, conn.topic)
             T = matrix_from_xyz_quat(xyz, q)
             yield StaticTransform(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"), T)
 
@@ -347,7 +351,7 @@ def read_bag(
         sensor_log.base_frame = base
         tree = _tree([], bag_static, static_tfs)
         extra_imu = [recs for topic, recs in sensor_log.inputs.items() if extra[topic] == "imu"]
-        wanted = {f for f in (_frame(sensor_log.scans), _frame(sensor_log.imu), *map(_frame, extra_imu)) if f not in (None, "", base)}
+        wanted = {f for recs in (sensor_log.scans, sensor_log.imu, *extra_imu) for f in {r.frame_id for r in recs} if f not in ("", base)}
         if any(tree.lookup(base, f) is None for f in wanted):
             tf_conns = [c for c in reader.connections if c.topic == "/tf" and c.msgtype == TF_TYPE]
             if tf_conns:
@@ -370,6 +374,7 @@ def read_bag(
                     path,
                 )
             sensor_log.extrinsics[frame] = T
+        resolve_other_frames(sensor_log, tree, base, str(path))
         return sensor_log
     finally:
         reader.close()
