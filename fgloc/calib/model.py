@@ -169,7 +169,7 @@ class Calibration(_Section):
             log.warning("calibration is for IMU frame %s, the log's IMU is in %s", self.imu.frame_id, sensor_log.imu[0].frame_id)
         return dataclasses.replace(
             sensor_log, odom=odom, imu=imu, scans=list(sensor_log.scans), extrinsics=dict(sensor_log.extrinsics),
-            topics=dict(sensor_log.topics), warnings=dict(sensor_log.warnings),
+            topics=dict(sensor_log.topics), warnings=sensor_log.warnings,  # shared: warnings of the run reach the caller
         )
 
 

@@ -64,4 +64,14 @@ def build(sensor_log, cfg: FgSettings, options):
             imu_T = sensor_log.extrinsic(frame)
         except KeyError as err:
             raise DataError(f"no extrinsic for IMU frame {frame!r}: give --static-tf base_link {frame} X Y Z ROLL PITCH YAW", sensor_log.source) from err
-    return MaplessGraph(graph_cfg, imu_T=imu_T, initial_pose=initial, mode=mode, output_at_scans=bool(sensor_log.scans))
+    rate = 100.0
+    if imu_T is not None:
+        import numpy as np
+
+        stamps = np.array([r.stamp_ns for r in sensor_log.imu[:1000]], dtype=np.int64)
+        steps = np.diff(stamps)
+        steps = steps[steps > 0]
+        rate = 1e9 / float(np.median(steps)) if len(steps) else 100.0
+    return MaplessGraph(graph_cfg, imu_T=imu_T, initial_pose=initial, mode=mode, output_at_scans=bool(sensor_log.scans),
+                        imu_rate_hz=rate, first_imu=sensor_log.imu[0] if imu_T is not None else None,
+                        calibration=options.calibration, warn=sensor_log.warn)

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fgloc.errors import ConfigError, config_error
 from fgloc.io.safeyaml import load_yaml
 
-__all__ = ["FgConfig", "GraphConfig", "InitConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "InitConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -193,14 +193,50 @@ class InitConfig(_Section):
 
 
 class ImuNoise(_Section):
-    accel_noise_mps2_sqrt_hz: float = 0.004  # white noise density (0.04 m/s^2 per sample at 100 Hz)
-    gyro_noise_rad_s_sqrt_hz: float = 0.00053  # white noise density (0.3 deg/s per sample at 100 Hz)
-    accel_bias_walk: float = 0.002  # m/s^2 / sqrt(s) (above the simulated 0.0005: smaller is numerically indeterminate)
-    gyro_bias_walk: float = 0.0001  # rad/s / sqrt(s)
+    """IMU noise of the mapless graph. White noise densities come, per sensor, from the IMU
+    messages' own covariances when filled (per-sample variance at the IMU rate), else from
+    `--calib` (Allan deviation of `fgloc calibrate`), else from the values below: a
+    conservative consumer MEMS IMU on a driving robot (vibration included), not a datasheet's
+    bench figures. Never below the sample-to-sample scatter the data itself shows
+    (`scatter_floor`): real drivers often claim far less noise than their samples carry."""
+
+    accel_noise_mps2_sqrt_hz: float = 0.02  # white noise density (2 mg/sqrt(Hz): 0.2 m/s^2 per sample at 100 Hz)
+    gyro_noise_rad_s_sqrt_hz: float = 0.001  # white noise density (0.06 deg/s/sqrt(Hz))
+    accel_bias_walk: float = 0.003  # m/s^2 / sqrt(s), bias random walk (no message carries it; from --calib's bias instability when given)
+    gyro_bias_walk: float = 0.0002  # rad/s / sqrt(s)
     integration_sigma: float = 1e-3
     accel_bias_prior: float = 0.1  # m/s^2, sigma of the initial accelerometer bias
     gyro_bias_prior: float = 0.01  # rad/s, sigma of the initial gyro bias
     gravity_mps2: float = 9.80665
+    use_message_covariance: bool = True  # take the densities from the messages' covariances when filled
+    scatter_floor: bool = True  # densities at least the scatter of consecutive samples (robust, per axis)
+    # the IMU's own orientation (sensor_msgs/Imu.orientation, when orientation_covariance[0] != -1)
+    # as factors with the message's covariance: roll, pitch, yaw each on or off (as RL's
+    # imu0_config). Yaw is absolute (the IMU's reference, e.g. magnetic north, becomes the
+    # output frame's heading) unless --initial-pose is given or orientation_relative is set:
+    # then it counts from the IMU's first reading
+    orientation: tuple[bool, bool, bool] = (True, True, True)
+    orientation_relative: bool = False
+    orientation_sigma_rad: tuple[float, float, float] = (0.02, 0.02, 0.1)  # roll, pitch, yaw when the message leaves a variance 0 (unknown)
+    orientation_huber: float = 1.345  # robust kernel of the orientation factors (whitened; a disturbed magnetometer)
+
+
+class ImuCheck(_Section):
+    """Sanity of the IMU against physics and the odometry, per window of IMU data: a sensor
+    that fails a check in `fault_windows` consecutive windows is dropped with a warning and the
+    graph goes on with odometry for it (never a diverged track)."""
+
+    window_s: float = 1.0  # length of a check window
+    fault_windows: int = 2  # consecutive failing windows before the sensor is dropped
+    gravity_tolerance: float = 0.15  # |mean specific force| within this fraction of gravity (m/s^2 units)
+    max_tilt_deg: float = 30.0  # mean specific force within this of base_link +z (IMU frame, sign)
+    static_tilt_warn_deg: float = 5.0  # standing still: a warning (extrinsic or slope) beyond this
+    gyro_odom_tolerance: float = 0.3  # gyro yaw vs odometry yaw over a window: relative disagreement
+    gyro_odom_min_turn_rad: float = 0.15  # ... checked when the odometry turns at least this much in the window
+    # a gyro that disagrees with the odometry is kept when the IMU's own orientation (an
+    # independent reference, e.g. a magnetometer) agrees with the gyro within gyro_odom_tolerance:
+    # then it is the odometry's rotation that is wrong (skid-steer slip); it is ignored instead
+    referee_orientation: bool = True
 
 
 class GraphConfig(_Section):
@@ -213,6 +249,16 @@ class GraphConfig(_Section):
     init: InitConfig = Field(default_factory=InitConfig)
     use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
     imu: ImuNoise = Field(default_factory=ImuNoise)
+    imu_check: ImuCheck = Field(default_factory=ImuCheck)
+    # mapless: planar (z, roll, pitch held near 0 by a prior) or 3D. auto: 3D when the IMU's own
+    # roll and pitch enter the graph (an absolute tilt reference; without one a slope cannot be
+    # told from an accelerometer bias, so the indoor flat floor is assumed)
+    two_d_mode: Union[Literal["auto"], bool] = "auto"
+    # mapless: odometry increments from the twist (integrated, linear between messages, as an EKF takes
+    # it) or from pose differences; auto: the twist when the message fills its covariance
+    # (a real twist), else pose differences (logs with only the pose filled)
+    odom_source: Literal["auto", "pose", "twist"] = "auto"
+    odom_covariance: bool = True  # mapless: translation sigmas from the twist covariance when filled (per-message white noise)
     # mapless with IMU: the gyro leads the heading; odometry yaw is nearly ignored while turning
     # (it over-reports rotation by ~15 % on a skid-steer car) but holds "no rotation" tightly on
     # straights and at standstill, which makes the gyro bias observable (office loop seed 0:

@@ -17,6 +17,7 @@ __all__ = [
     "odom_between_pose2",
     "odom_between_pose3",
     "odom_sigmas",
+    "orientation_factor",
     "planar_prior",
     "pose_prior_pose2",
     "pose2_from_matrix",
@@ -95,18 +96,49 @@ def planar_prior(key: int, pose: gtsam.Pose3, z_sigma: float, tilt_sigma: float)
     return gtsam.PriorFactorPose3(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 
-def imu_params(noise: ImuNoise, body_T_imu: np.ndarray) -> gtsam.PreintegrationCombinedParams:
+def imu_params(noise: ImuNoise, body_T_imu: np.ndarray, densities=None) -> gtsam.PreintegrationCombinedParams:
     """Combined-IMU preintegration parameters: gravity along -z of the navigation frame (the IMU
-    reads +g up at rest), noise densities, the IMU's pose in base_link."""
+    reads +g up at rest), noise densities (`densities`, an ImuDensities, per axis; else the
+    config's), the IMU's pose in base_link."""
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity_mps2)
-    p.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_mps2_sqrt_hz**2)
-    p.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_rad_s_sqrt_hz**2)
+    if densities is None:
+        gyro, accel = np.full(3, noise.gyro_noise_rad_s_sqrt_hz), np.full(3, noise.accel_noise_mps2_sqrt_hz)
+        gyro_walk, accel_walk = noise.gyro_bias_walk, noise.accel_bias_walk
+    else:
+        gyro, accel = np.asarray(densities.gyro, float), np.asarray(densities.accel, float)
+        gyro_walk, accel_walk = densities.gyro_walk, densities.accel_walk
+    p.setAccelerometerCovariance(np.diag(np.square(accel)))
+    p.setGyroscopeCovariance(np.diag(np.square(gyro)))
     p.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
-    p.setBiasAccCovariance(np.eye(3) * noise.accel_bias_walk**2)
-    p.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_walk**2)
+    p.setBiasAccCovariance(np.eye(3) * accel_walk**2)
+    p.setBiasOmegaCovariance(np.eye(3) * gyro_walk**2)
     if not np.allclose(body_T_imu, np.eye(4)):
         p.setBodyPSensor(gtsam.Pose3(np.asarray(body_T_imu, dtype=float)))
     return p
+
+
+OFF_SIGMA_RAD = 1e3  # an axis turned off in an orientation factor
+
+
+def orientation_factor(key: int, R_world_base: np.ndarray, sigmas_rpy: np.ndarray, axes: tuple[bool, bool, bool],
+                       huber_k: float) -> gtsam.NonlinearFactor | None:
+    """The IMU's own orientation (base_link in the world) as a factor on a Pose3 key, with the
+    message's roll / pitch / yaw sigmas (read as the body rotation axes, right for the small
+    tilts of a ground robot), a Huber kernel, and axes turned off as the user says. Roll and
+    pitch without yaw become an attitude (gravity direction) factor. None when all are off."""
+    roll, pitch, yaw = axes
+    if not (roll or pitch or yaw):
+        return None
+    R = np.asarray(R_world_base, dtype=float)
+    sig = np.where(np.asarray(axes), np.asarray(sigmas_rpy, dtype=float), OFF_SIGMA_RAD)
+    if roll and pitch and not yaw:
+        base = gtsam.noiseModel.Isotropic.Sigma(2, float(np.sqrt(sig[0] * sig[1])))
+        model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+        up_in_base = gtsam.Unit3(R.T @ np.array([0.0, 0.0, 1.0]))
+        return gtsam.AttitudeFactorPose3(key, gtsam.Unit3(np.array([0.0, 0.0, 1.0])), model, up_in_base)
+    base = gtsam.noiseModel.Diagonal.Sigmas(sig)
+    model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+    return gtsam.PoseRotationPrior3D(key, gtsam.Rot3(R), model)
 
 
 def cov3_world(pose: gtsam.Pose2, cov_body: np.ndarray) -> np.ndarray:
