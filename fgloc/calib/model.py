@@ -33,6 +33,9 @@ imu (in the IMU's own frame, before any extrinsic)
                       the three bias axes were observable ("level": all three under the
                       level-base assumption; "along_gravity": only the component along the
                       measured gravity direction, the rest is written as 0).
+  gyro_matrix         3 x 3 row-major, scale factors and axis misalignment (`fgloc.calib.gyro`,
+                      the paper's optimisation): omega' = gyro_matrix @ (omega - gyro_bias).
+                      gyro_scale / gyro_misalignment_deg report it per axis.
   gyro_arw_rad_sqrt_s, gyro_bias_instability_rad_s, accel_vrw_mps_sqrt_s
                       noise from the overlapping Allan deviation (report only; not applied):
                       angle random walk = the -1/2-slope line of the ADEV read at tau = 1 s, bias instability = min ADEV / 0.664.
@@ -78,7 +81,8 @@ HEADER = """\
 # odometry.straight_yaw_drift_rad_per_m = odometry heading change per odometry metre on a true
 #   straight (wheel asymmetry, not in the paper; 0 = the paper's two-factor model):
 #   dtheta' = angular_factor * (dtheta - drift * ds); increments re-integrated from the first pose
-# imu (IMU frame): omega' = omega - gyro_bias; a' = (a - accel_bias) / accel_scale
+# imu (IMU frame): omega' = gyro_matrix @ (omega - gyro_bias) (gyro_matrix: scale factors and
+#   axis misalignment, identity when absent); a' = (a - accel_bias) / accel_scale
 #   (model a_meas = scale * a_true + bias; one static orientation observes the bias across
 #   gravity only on a level base and scale*g + bias along gravity: the scale is kept, the
 #   residual goes to the bias; accel_observable says which axes were observable)
@@ -116,6 +120,10 @@ class OdometryCalibration(_Section):
 class ImuCalibration(_Section):
     frame_id: Optional[str] = None  # the IMU frame the numbers are in
     gyro_bias_rad_s: Vec3 = (0.0, 0.0, 0.0)
+    gyro_matrix: Optional[tuple[float, float, float, float, float, float, float, float, float]] = None  # 3 x 3 row-major
+    gyro_scale: Optional[Vec3] = None  # report: column norms of gyro_matrix
+    gyro_misalignment_deg: Optional[Vec3] = None  # report: each corrected axis's angle from the nominal one
+    gyro_source: Optional[str] = None
     accel_bias_mps2: Vec3 = (0.0, 0.0, 0.0)
     accel_scale: float = Field(1.0, gt=0.0)
     accel_observable: Literal["level", "along_gravity", "norm_fit", "none"] = "none"
@@ -224,13 +232,14 @@ def correct_odometry(records: list[OdomRecord], cal: OdometryCalibration) -> lis
 
 
 def correct_imu(records: list[ImuRecord], cal: ImuCalibration) -> list[ImuRecord]:
-    """omega - gyro_bias and (a - accel_bias) / accel_scale, as new records."""
+    """gyro_matrix @ (omega - gyro_bias) and (a - accel_bias) / accel_scale, as new records."""
     bg = np.asarray(cal.gyro_bias_rad_s, dtype=float)
     ba = np.asarray(cal.accel_bias_mps2, dtype=float)
+    C = np.eye(3) if cal.gyro_matrix is None else np.asarray(cal.gyro_matrix, dtype=float).reshape(3, 3)
     return [
         dataclasses.replace(
             r,
-            angular_velocity=np.asarray(r.angular_velocity, dtype=float) - bg,
+            angular_velocity=C @ (np.asarray(r.angular_velocity, dtype=float) - bg),
             linear_acceleration=(np.asarray(r.linear_acceleration, dtype=float) - ba) / cal.accel_scale,
         )
         for r in records

@@ -19,7 +19,7 @@ __all__ = ["PROCEDURES", "CalibrationRun", "calibrate", "calibrate_bag", "suppor
 
 log = logging.getLogger(__name__)
 
-PROCEDURES = ("imu-static", "odom-1m", "odom-360")
+PROCEDURES = ("imu-static", "odom-1m", "odom-360", "gyro-scale")
 
 
 @dataclass(slots=True)
@@ -37,7 +37,7 @@ def supported_procedures(
     sensor_log: SensorLog, *, distance_m: float = 1.0, angle_deg: float = 360.0, min_static_s: float = 10.0, static_from_imu_only: bool = False
 ) -> dict[str, str | None]:
     """Procedure -> None if the log supports it, else the reason it does not."""
-    out: dict[str, str | None] = {}
+    out: dict[str, str | None] = {"gyro-scale": "only when asked (--gyro-scale): it needs the IMU tilted into several orientations"}
     try:
         imu_calib.find_static_window(sensor_log, min_duration_s=min_static_s, use_odometry=not static_from_imu_only)
         out["imu-static"] = None
@@ -80,6 +80,8 @@ def calibrate(
                 "the log supports no calibration procedure (" + "; ".join(f"{p}: {w}" for p, w in skipped.items()) + ")",
                 sensor_log.source,
             )
+    if "gyro-scale" in procedures and len(sensor_log.imu) < 10:
+        raise DataError("gyro-scale needs IMU data", sensor_log.source)
     if "odom-1m" in procedures and "odom-360" in procedures:
         raise DataError("one run cannot be both the 1 m straight and the 360 deg turn; give one procedure per bag", sensor_log.source)
     run = CalibrationRun(Calibration(), list(procedures), skipped=skipped)
@@ -113,6 +115,20 @@ def calibrate(
             f"  accel mean [{', '.join(f'{v:+.4f}' for v in res.accel_mean_mps2)}] m/s^2 (|mean| {np.linalg.norm(res.accel_mean_mps2):.4f}),"
             f" bias [{', '.join(f'{v:+.4f}' for v in res.accel_bias_mps2)}] m/s^2, scale {res.accel_scale:g} ({res.accel_observable})",
         ] + [f"  note: {n}" for n in res.notes]
+    if "gyro-scale" in procedures:
+        from fgloc.calib.gyro import fit_gyro_matrix
+
+        bias = np.asarray(imu_section.gyro_bias_rad_s) if imu_section is not None else None
+        fit = fit_gyro_matrix(sensor_log.imu, bias)
+        base = imu_section.model_dump() if imu_section is not None else {"frame_id": sensor_log.imu[0].frame_id}
+        base.update(gyro_matrix=tuple(float(v) for v in fit.matrix.ravel()), gyro_scale=tuple(float(v) for v in fit.scale),
+                    gyro_misalignment_deg=tuple(float(v) for v in fit.misalignment_deg), gyro_source=sensor_log.source)
+        imu_section = ImuCalibration(**base)
+        run.lines += [
+            f"gyro-scale: {fit.turns} turns between static orientations; gravity misfit {fit.residual_before_deg:.3f} -> {fit.residual_deg:.3f} deg rms",
+            f"  scale [{', '.join(f'{v:.5f}' for v in fit.scale)}], misalignment [{', '.join(f'{v:.3f}' for v in fit.misalignment_deg)}] deg,"
+            f" excitation [{', '.join(f'{v:.1f}' for v in fit.excitation_rad)}] rad per axis",
+        ]
     if "odom-1m" in procedures:
         lin = run.linear = odom_calib.linear_factor_from_run(sensor_log, distance_m)
         odom_fields.update(
@@ -153,9 +169,9 @@ def calibrate_bag(
     previous = read_calibration(out) if update and Path(out).exists() else None
     needs = set(procedures)
     require: tuple[str, ...] = ()
-    if needs and needs <= {"imu-static"}:
+    if needs and needs <= {"imu-static", "gyro-scale"}:
         require = ("imu",)
-    elif needs and "imu-static" not in needs:
+    elif needs and not needs & {"imu-static", "gyro-scale"}:
         require = ("odom",)
     sensor_log = load_sensor_log(bag, static_tf_words=static_tf_words, odom_topic=odom_topic, imu_topic=imu_topic, require=require)
     if not sensor_log.odom and not sensor_log.imu:

@@ -19,6 +19,7 @@ def calibrate(
     imu_static: bool = typer.Option(False, "--imu-static", help="IMU from a static period: gyro bias + Allan noise, accelerometer bias."),
     odom_1m: bool = typer.Option(False, "--odom-1m", help="Linear factor (and straight yaw drift) from a commanded straight."),
     odom_360: bool = typer.Option(False, "--odom-360", help="Angular factor from a commanded turn in place."),
+    gyro_scale: bool = typer.Option(False, "--gyro-scale", help="Gyro scale factors and axis misalignment from static orientations with turns between (the IMU tilted, e.g. by hand)."),
     distance: float = typer.Option(1.0, "--distance", min=1e-3, help="True (commanded) distance of the straight, metres."),
     angle: float = typer.Option(360.0, "--angle", min=1e-3, help="True (commanded) angle of the turn, degrees."),
     update: bool = typer.Option(False, "--update", help="Merge into an existing CALIB.yaml (the parts found here replace those there)."),
@@ -37,7 +38,7 @@ def calibrate(
     """
     from fgloc.calib import calibrate_bag
 
-    chosen = [p for p, on in (("imu-static", imu_static), ("odom-1m", odom_1m), ("odom-360", odom_360)) if on]
+    chosen = [p for p, on in (("imu-static", imu_static), ("odom-1m", odom_1m), ("odom-360", odom_360), ("gyro-scale", gyro_scale)) if on]
     run = calibrate_bag(
         bag, out, chosen, update=update, static_tf_words=[w.split() for w in static_tf or ()],
         odom_topic=odom_topic, imu_topic=imu_topic, distance_m=distance, angle_deg=angle, two_factor=two_factor,
