@@ -87,6 +87,8 @@ class MaplessGraph(Estimator):
         self._bias = gtsam.imuBias.ConstantBias()
         self._stamps: list[int] = []
         self._n_restarts = 0
+        self._last_cov: np.ndarray | None = None
+        self._between: list[tuple[int, int, object]] = []  # batch: (stamp, keyframe, pose relative to it) between keyframes
         self.planar2 = not self.use_imu  # no IMU: the Pose2 chain
         if self.use_imu:
             self.imu_T = np.asarray(imu_T, dtype=float)
@@ -149,8 +151,8 @@ class MaplessGraph(Estimator):
 
     def finish(self) -> list[Estimate]:
         out = []
-        if len(self._odom):
-            while self._pending and self._odom.covers(self._pending[0]):
+        if len(self._odom):  # the rest, past the last odometry (or IMU) message: extrapolated, as odometry would be
+            while self._pending:
                 est = self._process(self._pending.popleft())
                 if est is not None:
                     out.append(est)
@@ -245,6 +247,9 @@ class MaplessGraph(Estimator):
 
     def _process(self, stamp: int) -> Estimate | None:
         odom_T = self._odom.pose_at(stamp)
+        if (not self.output_at_scans and self._last_stamp is not None
+                and stamp - self._last_stamp < 1e9 / self.cfg.keyframe_rate_hz):
+            return self._propagate(stamp, odom_T)
         k = self._k + 1
         graph: list = []
         values: list = []
@@ -255,6 +260,26 @@ class MaplessGraph(Estimator):
         self._k, self._last_odom, self._last_stamp = k, odom_T, stamp
         self._stamps.append(stamp)
         return est
+
+    def _propagate(self, stamp: int, odom_T: np.ndarray) -> Estimate | None:
+        """An odometry stamp between keyframes: the last keyframe carried on by the odometry's
+        translation and the gyro's rotation (the odometry's without an IMU), as a filter
+        propagates between updates; in batch mode composed onto the solved keyframe later."""
+        d = np.linalg.inv(self._last_odom) @ odom_T
+        if self.planar2:
+            rel = pose2_from_matrix(d)
+        else:
+            oyaw = _yaw(d[:3, :3])
+            self._integrate_imu(stamp)  # continues into the next keyframe's preintegration
+            dt = (stamp - self._last_stamp) * 1e-9
+            yaw = self._gyro_yaw - float(self._Rz @ self._bias.gyroscope()) * dt if self._imu_on and self.monitor.gyro_ok else oyaw
+            rel = gtsam.Pose3(gtsam.Rot3.Yaw(yaw), _rz(0.5 * (yaw - oyaw)) @ d[:3, 3])
+        if self.mode == "batch":
+            self._between.append((stamp, self._k, rel))
+            return None
+        T = self._pose.compose(rel)
+        M = matrix_from_planar(T.x(), T.y(), T.theta()) if self.planar2 else T.matrix()
+        return Estimate(stamp, M, self._last_cov)
 
     def _commit(self, k: int, stamp: int, factors: list, values: list) -> None:
         """factors: (kind, factor); values: (kind, key, value)."""
@@ -311,7 +336,8 @@ class MaplessGraph(Estimator):
         est = self.smoother.calculateEstimatePose2(X(k))
         cov = self.smoother.marginalCovariance(X(k))
         self._pose = est
-        return Estimate(stamp, matrix_from_planar(est.x(), est.y(), est.theta()), cov6_from_pose2(est, cov))
+        self._last_cov = cov6_from_pose2(est, cov)
+        return Estimate(stamp, matrix_from_planar(est.x(), est.y(), est.theta()), self._last_cov)
 
     def _process_pose3(self, k: int, stamp: int, odom_T: np.ndarray, graph: list, values: list) -> Estimate | None:
         cfg = self.cfg
@@ -377,7 +403,8 @@ class MaplessGraph(Estimator):
             self._vel = np.asarray(vel)
         self._pose = est
         self._history.append((stamp, est.matrix(), odom_T))
-        return Estimate(stamp, est.matrix(), cov6_from_pose3(est, cov))
+        self._last_cov = cov6_from_pose3(est, cov)
+        return Estimate(stamp, est.matrix(), self._last_cov)
 
     def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool) -> gtsam.BetweenFactorPose3:
         """Wheel-odometry between-factor (tangent roll pitch yaw, x y z). Translation sigmas from
@@ -513,15 +540,23 @@ class MaplessGraph(Estimator):
         except RuntimeError as err:
             self._warn_once(f"mapless graph: the batch solve failed ({str(err).strip().splitlines()[0]}): odometry-propagated poses put out")
             result, marginals = values, None
-        out = []
+        out, covs, poses = [], {}, {}
         for k, stamp in enumerate(self._stamps):
             if self.planar2:
                 p = result.atPose2(X(k))
                 cov = cov6_from_pose2(p, marginals.marginalCovariance(X(k))) if marginals else None
-                out.append(Estimate(stamp, matrix_from_planar(p.x(), p.y(), p.theta()), cov))
+                M = matrix_from_planar(p.x(), p.y(), p.theta())
             else:
                 p = result.atPose3(X(k))
-                out.append(Estimate(stamp, p.matrix(), cov6_from_pose3(p, marginals.marginalCovariance(X(k))) if marginals else None))
+                cov = cov6_from_pose3(p, marginals.marginalCovariance(X(k))) if marginals else None
+                M = p.matrix()
+            poses[k], covs[k] = p, cov
+            out.append(Estimate(stamp, M, cov))
+        for stamp, k, rel in self._between:
+            T = poses[k].compose(rel)
+            M = matrix_from_planar(T.x(), T.y(), T.theta()) if self.planar2 else T.matrix()
+            out.append(Estimate(stamp, M, covs[k]))
+        out.sort(key=lambda e: e.stamp_ns)
         return out
 
     def config_in_effect(self) -> dict:
