@@ -203,7 +203,7 @@ class ImuNoise(_Section):
     accel_noise_mps2_sqrt_hz: float = 0.02  # white noise density (2 mg/sqrt(Hz): 0.2 m/s^2 per sample at 100 Hz)
     gyro_noise_rad_s_sqrt_hz: float = 0.001  # white noise density (0.06 deg/s/sqrt(Hz))
     accel_bias_walk: float = 0.003  # m/s^2 / sqrt(s), bias random walk (no message carries it; from --calib's bias instability when given)
-    gyro_bias_walk: float = 0.0002  # rad/s / sqrt(s)
+    gyro_bias_walk: float = 0.0001  # rad/s / sqrt(s) (a consumer MEMS gyro: ~1e-5..1e-4)
     integration_sigma: float = 1e-3
     accel_bias_prior: float = 0.1  # m/s^2, sigma of the initial accelerometer bias
     gyro_bias_prior: float = 0.01  # rad/s, sigma of the initial gyro bias
