@@ -90,8 +90,8 @@ def test_mapless_beats_dead_reckoning(office):
     dr = evaluate_trajectory(sim.groundtruth, localize(_log(sim), "odom").trajectory, align_start=True)
     r = localize(_log(sim), "fg")
     fg = evaluate_trajectory(sim.groundtruth, r.trajectory, align_start=True)
-    # measured on seed 0: odometry 4.40 m, EKF 1.71 m, fg (odometry + IMU + self-calibration)
-    # 0.185 m, final drift 0.31 % of the 57 m (1.5 % / 0.41 m without the calibration)
+    # measured on seed 0: odometry 4.40 m, EKF 1.71 m, fg (odometry twist + IMU + self-calibration)
+    # 0.105 m, final drift 0.39 % of the 57 m
     assert fg.ate.rmse < 0.06 * dr.ate.rmse
     assert fg.position_error_m[-1] < 0.01 * sim.truth["path_length_m"]
     # the odometry self-calibration converges near the truth: measured angular scale 0.8702

@@ -28,7 +28,7 @@ def _odom_length(sensor_log) -> float:
         # measured 0.0252 m (path 84.19 m, odometry 84.18 m); the IMU's absolute yaw carries the
         # heading (the Jackal's odometry reports 7x the gyro's rotation: warned, its yaw unused)
         ("test2.bag", "/jackal_velocity_controller/odom", [], (1.0206, 3.4292, 0.7419), 0.1383),
-        # measured 0.322 m (path 359.14 m, odometry 358.80 m), 3D (the IMU's roll / pitch)
+        # measured 0.327 m (path 359.14 m, odometry 358.80 m), 3D (the IMU's roll / pitch)
         ("test1.bag", "/husky_velocity_controller/odom", [IMU_TF_BAG1], (-40.0454, -76.9988, -2.6974), 1.0452),
     ],
 )
