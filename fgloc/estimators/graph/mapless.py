@@ -38,7 +38,7 @@ from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
     cov6_from_pose2, cov6_from_pose3, imu_params, odom_between_pose2, odom_sigmas, orientation_factor, planar_prior,
-    pose2_from_matrix, pose3_from_matrix,
+    pose2_from_matrix,
 )
 from fgloc.estimators.graph.imu_check import ImuMonitor, densities_from, orientation_sigmas
 from fgloc.estimators.graph.keys import B, V, X
