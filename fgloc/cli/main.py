@@ -41,6 +41,12 @@ class Storage(str, Enum):
     mcap = "mcap"
 
 
+class Sensors(str, Enum):
+    ideal = "ideal"
+    default = "default"
+    harsh = "harsh"
+
+
 class Mode(str, Enum):
     batch = "batch"
     online = "online"
@@ -108,18 +114,22 @@ def simulate(
     storage: Storage = typer.Option(Storage.sqlite3, help="ROS2 bag storage plugin."),
     config: Optional[Path] = typer.Option(None, help="fgloc config YAML; its `sim` section sets the robot."),
     overwrite: bool = typer.Option(False, help="Replace an existing OUT_DIR."),
+    sensors: Sensors = typer.Option(
+        Sensors.default, help="Sensor profile: ideal (noise-free), default (the paper's car), harsh (sweeping lidar, "
+        "late stamps, coarse encoders, slip bursts, radius error, extra clutter); the config's `sim` fields win."),
 ) -> None:
     """Simulate the paper's car in a bundled world and write a ROS2 bag with ground truth.
 
-    Example: fgloc simulate out/office-loop --world office --route loop --seed 0
+    Example: fgloc simulate out/office-loop --world office --route loop --seed 0 [--sensors harsh]
     """
     from fgloc.sim import simulate as run_simulation
 
     cfg = _config(config)
-    result = run_simulation(out_dir, world=world, route=route, seed=seed, storage=storage.value, config=cfg.sim, overwrite=overwrite)
+    result = run_simulation(out_dir, world=world, route=route, seed=seed, storage=storage.value, config=cfg.sim,
+                            overwrite=overwrite, sensors=sensors.value)
     gt = result.groundtruth
     print(
-        f"wrote {out_dir}: {world}/{route} seed {seed}, {gt.duration_s:.1f} s, {gt.path_length_m:.1f} m; "
+        f"wrote {out_dir}: {world}/{route} seed {seed}, sensors {result.truth['sensors']}, {gt.duration_s:.1f} s, {gt.path_length_m:.1f} m; "
         f"{len(result.odom)} odometry, {len(result.imu)} IMU, {len(result.scans)} scan messages"
     )
 

@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "AccelConfig",
+    "ClutterConfig",
     "ControllerConfig",
     "EncoderConfig",
     "GyroConfig",
@@ -39,6 +40,7 @@ class WheelConfig(_Section):
     nominal_radius_m: float = Field(0.0325, gt=0)  # wheel radius the odometry integrates with
     left_error: float = 0.004  # true left radius = nominal * (1 + left_error)
     right_error: float = -0.002  # true right radius = nominal * (1 + right_error)
+    error_spread: float = Field(0.0, ge=0, le=0.2)  # plus a per-run error uniform in +-this per wheel, from the seed
 
 
 class TrackConfig(_Section):
@@ -48,6 +50,9 @@ class TrackConfig(_Section):
 
 class SlipConfig(_Section):
     sigma: float = Field(0.01, ge=0)  # multiplicative wheel-rotation noise, per wheel per physics step
+    burst_rate_hz: float = Field(0.0, ge=0)  # slip bursts (a wheel spins or skids) start at this mean rate (Poisson)
+    burst_duration_s: float = Field(0.5, gt=0)  # mean burst length (exponential, at least one physics step)
+    burst_extra: float = Field(0.15, ge=0, le=1)  # a burst's wheel turns (1 + u) x its ground distance, |u| uniform in [this / 2, this], either sign
 
 
 class OdometryConfig(_Section):
@@ -57,6 +62,8 @@ class OdometryConfig(_Section):
     twist_covariance_diagonal: list[float] = [1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2]  # vx vy vz wx wy wz
     frame_id: str = "odom"  # parent frame of the odometry pose
     child_frame_id: str = "base_link"  # frame of the twist
+    stamp_lag_s: float = Field(0.0, ge=0, le=0.5)  # each message is stamped this much after the counts were read
+    stamp_jitter_s: float = Field(0.0, ge=0, le=0.02)  # plus Gaussian jitter of this std (clipped to +-3 std)
 
 
 class GyroConfig(_Section):
@@ -87,6 +94,14 @@ class LidarConfig(_Section):
     dropout: float = Field(0.03, ge=0, le=1)  # share of beams reported as inf at random
     frame_id: str = "laser"  # frame of the scans
     phase_s: float = Field(0.035, ge=0)  # first scan this long after the start (multiple of a physics step)
+    sweep: bool = False  # each beam cast from the pose at its own time (time_increment = 1 / rate / beams); else all at the stamp
+    stamp_lag_s: float = Field(0.0, ge=0, le=0.5)  # the scan stamp is this much after its first beam
+    stamp_jitter_s: float = Field(0.0, ge=0, le=0.02)  # plus Gaussian jitter of this std (clipped to +-3 std)
+
+
+class ClutterConfig(_Section):
+    extra: int = Field(0, ge=0, le=200)  # unmapped objects (boxes, bins, legs) added per run at random, from the seed
+    clearance_m: float = Field(0.35, ge=0.15)  # an added object keeps this far from the robot's true path
 
 
 class MountConfig(_Section):
@@ -132,5 +147,6 @@ class SimConfig(_Section):
     imu: ImuConfig = ImuConfig()
     lidar: LidarConfig = LidarConfig()
     mounting: MountingConfig = MountingConfig()
+    clutter: ClutterConfig = ClutterConfig()
     controller: ControllerConfig = ControllerConfig()
     physics: PhysicsConfig = PhysicsConfig()

@@ -243,10 +243,13 @@ class Encoders:
         self.slip_sigma = slip_sigma
         self.rng = rng
 
-    def counts(self, ds_left: np.ndarray, ds_right: np.ndarray) -> np.ndarray:
-        """K ground displacements per wheel -> (K + 1) x 2 cumulative counts (left, right)."""
+    def counts(self, ds_left: np.ndarray, ds_right: np.ndarray, burst: np.ndarray | None = None) -> np.ndarray:
+        """K ground displacements per wheel -> (K + 1) x 2 cumulative counts (left, right).
+        `burst` (K x 2) multiplies each wheel's rotation on top of the noise (slip bursts)."""
         ds = np.stack([ds_left, ds_right], axis=1)  # K x 2
         slip = 1.0 + self.slip_sigma * self.rng.standard_normal(ds.shape)
+        if burst is not None:
+            slip = slip * burst
         angle = np.concatenate([np.zeros((1, 2)), np.cumsum(ds / self.radius * slip, axis=0)])  # rad
         return np.floor(angle * self.counts_per_rev / (2.0 * np.pi) + 1e-9).astype(np.int64)
 

@@ -19,6 +19,8 @@ from fgloc.errors import ConfigError, FglocError
 from fgloc.io.mapfile import write_map
 from fgloc.io.tum import write_tum
 from fgloc.sim.config import MountConfig, SimConfig
+from fgloc.sim.effects import add_clutter, arc_poses, slip_bursts, stamp_offsets_ns, wheel_error_draw
+from fgloc.sim.profiles import profile_config
 from fgloc.sim.robot import Encoders, Motion, RouteController, SkidSteerCar, integrate_odometry
 from fgloc.sim.sensors import ImuModel, LidarModel
 from fgloc.sim.world import World, get_world, world_map
@@ -84,13 +86,14 @@ def make_controller(cfg: SimConfig) -> RouteController:
     )
 
 
-def _true_radii(cfg: SimConfig) -> tuple[float, float]:
+def _true_radii(cfg: SimConfig, extra: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+    """True wheel radii: nominal (1 + configured error + this run's drawn error `extra`)."""
     r = cfg.wheels.nominal_radius_m
-    return r * (1.0 + cfg.wheels.left_error), r * (1.0 + cfg.wheels.right_error)
+    return r * (1.0 + cfg.wheels.left_error + extra[0]), r * (1.0 + cfg.wheels.right_error + extra[1])
 
 
-def make_encoders(cfg: SimConfig, rng: np.random.Generator) -> Encoders:
-    left, right = _true_radii(cfg)
+def make_encoders(cfg: SimConfig, rng: np.random.Generator, extra_error: tuple[float, float] = (0.0, 0.0)) -> Encoders:
+    left, right = _true_radii(cfg, extra_error)
     return Encoders(
         counts_per_rev=cfg.encoders.counts_per_rev,
         radius_left_m=left,
@@ -147,9 +150,15 @@ def _f32(x: float) -> float:
 
 
 # ---------------------------------------------------------------- the simulation
-def simulate_records(*, world: str | World = "office", route: str = "loop", seed: int = 0, config: SimConfig | None = None) -> SimResult:
-    """Simulate without writing anything: records, ground truth and the truth document."""
-    cfg = config if config is not None else SimConfig()
+def simulate_records(
+    *, world: str | World = "office", route: str = "loop", seed: int = 0, config: SimConfig | None = None,
+    sensors: str | None = None,
+) -> SimResult:
+    """Simulate without writing anything: records, ground truth and the truth document.
+
+    `sensors` picks a sensor profile (fgloc.sim.profiles: ideal, default, harsh); the fields
+    `config` sets explicitly win over the profile's. None: `config` as it is (default car)."""
+    cfg, profile = profile_config(sensors, config)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise FglocError(f"seed must be a non-negative integer, got {seed!r}")
     w = get_world(world) if isinstance(world, str) else world
@@ -166,16 +175,29 @@ def simulate_records(*, world: str | World = "office", route: str = "loop", seed
     scan_phase = int(round(cfg.lidar.phase_s / dt))
     t0 = int(cfg.physics.start_stamp_ns)
 
-    slip_ss, gyro_ss, accel_ss, lidar_ss, bias_ss = np.random.SeedSequence(int(seed)).spawn(5)
+    root = np.random.SeedSequence(int(seed))
+    slip_ss, gyro_ss, accel_ss, lidar_ss, bias_ss = root.spawn(5)
+    # the harsher effects' streams come after, so the default car's numbers never change
+    burst_ss, wheel_ss, odom_stamp_ss, scan_stamp_ss, clutter_ss = root.spawn(5)
     motion: Motion = make_controller(cfg).run(r)
     K = motion.steps
     stamps = t0 + dt_ns * np.arange(K + 1, dtype=np.int64)  # physics grid
+    wheel_extra = tuple(float(e) for e in wheel_error_draw(cfg.wheels.error_spread, np.random.default_rng(wheel_ss)))
+    bursts: list[dict] = []
+    burst = None
+    if cfg.slip.burst_rate_hz > 0:
+        burst, bursts = slip_bursts(K, dt, rate_hz=cfg.slip.burst_rate_hz, mean_duration_s=cfg.slip.burst_duration_s,
+                                    extra=cfg.slip.burst_extra, rng=np.random.default_rng(burst_ss))
+    clutter_added: list[dict] = []
+    if cfg.clutter.extra > 0:
+        w, clutter_added = add_clutter(w, motion.poses[:, :2], count=cfg.clutter.extra, clearance_m=cfg.clutter.clearance_m,
+                                       rng=np.random.default_rng(clutter_ss))
 
     # --- wheels, encoders, odometry
     car = SkidSteerCar(effective_half_track_m=cfg.track.effective_factor * cfg.track.nominal_half_track_m)
     vl, vr = car.wheel_ground_speeds(motion.v, motion.w)
-    encoders = make_encoders(cfg, np.random.default_rng(slip_ss))
-    counts = encoders.counts(vl * dt, vr * dt)  # (K+1) x 2
+    encoders = make_encoders(cfg, np.random.default_rng(slip_ss), wheel_extra)
+    counts = encoders.counts(vl * dt, vr * dt, burst)  # (K+1) x 2
     odom_idx = np.arange(0, K + 1, every_odom)
     odom_poses, odom_delta = integrate_odometry(
         counts[odom_idx],
@@ -185,6 +207,10 @@ def simulate_records(*, world: str | World = "office", route: str = "loop", seed
         model=cfg.odometry.model,
     )
     T_odom = every_odom * dt
+    odom_stamps = stamps[odom_idx]  # counts read on the physics grid, stamped late / with jitter if so configured
+    if cfg.odometry.stamp_lag_s > 0 or cfg.odometry.stamp_jitter_s > 0:
+        odom_stamps = odom_stamps + stamp_offsets_ns(len(odom_idx), lag_s=cfg.odometry.stamp_lag_s, jitter_s=cfg.odometry.stamp_jitter_s,
+                                                     period_s=T_odom, rng=np.random.default_rng(odom_stamp_ss))
     pose_cov = np.diag(np.asarray(cfg.odometry.pose_covariance_diagonal, float))
     twist_cov = np.diag(np.asarray(cfg.odometry.twist_covariance_diagonal, float))
     odom: list[OdomRecord] = []
@@ -193,7 +219,7 @@ def simulate_records(*, world: str | World = "office", route: str = "loop", seed
         v, om = (odom_delta[i - 1] / T_odom) if i > 0 else (0.0, 0.0)
         odom.append(
             OdomRecord(
-                stamp_ns=int(stamps[k]),
+                stamp_ns=int(odom_stamps[i]),
                 position=np.array([x, y, 0.0]),
                 orientation=np.array([0.0, 0.0, np.sin(th / 2), np.cos(th / 2)]),
                 linear_velocity=np.array([float(v), 0.0, 0.0]),
@@ -251,20 +277,32 @@ def simulate_records(*, world: str | World = "office", route: str = "loop", seed
     lidar = make_lidar(cfg, np.random.default_rng(lidar_ss))
     segments, circles = w.segments, w.circles
     scans: list[ScanRecord] = []
-    for k in range(scan_phase, K + 1, every_scan):
-        x, y, th = motion.poses[k]
+    scan_ks = np.arange(scan_phase, K + 1, every_scan)
+    scan_stamps = stamps[scan_ks]  # the first beam's time, stamped late / with jitter if so configured
+    if cfg.lidar.stamp_lag_s > 0 or cfg.lidar.stamp_jitter_s > 0:
+        scan_stamps = scan_stamps + stamp_offsets_ns(len(scan_ks), lag_s=cfg.lidar.stamp_lag_s, jitter_s=cfg.lidar.stamp_jitter_s,
+                                                     period_s=every_scan * dt, rng=np.random.default_rng(scan_stamp_ss))
+    # a sweeping lidar: beam i is measured i * time_increment after the first (ROS LaserScan)
+    beam_dt = 1.0 / cfg.lidar.rate_hz / cfg.lidar.beams if cfg.lidar.sweep else 0.0
+    beam_offsets = beam_dt * np.arange(cfg.lidar.beams)
+    for i_scan, k in enumerate(scan_ks):
+        if cfg.lidar.sweep:
+            x, y, th = arc_poses(motion, int(k), beam_offsets).T  # B each
+        else:
+            x, y, th = motion.poses[k]
         c, s = np.cos(th), np.sin(th)
         laser_pose = np.array([x + c * lx - s * ly, y + s * lx + c * ly, th + lyaw])
+        ranges = lidar.measure_sweep(laser_pose.T, segments, circles) if cfg.lidar.sweep else lidar.measure(laser_pose, segments, circles)
         scans.append(
             ScanRecord(
-                stamp_ns=int(stamps[k]),
+                stamp_ns=int(scan_stamps[i_scan]),
                 angle_min=lidar.angle_min,
                 angle_increment=lidar.angle_increment,
                 range_min=_f32(lidar.range_min),
                 range_max=_f32(lidar.range_max),
-                ranges=lidar.measure(laser_pose, segments, circles),
+                ranges=ranges,
                 frame_id=cfg.lidar.frame_id,
-                time_increment=0.0,
+                time_increment=_f32(beam_dt),
                 scan_time=_f32(1.0 / cfg.lidar.rate_hz),
             )
         )
@@ -272,12 +310,21 @@ def simulate_records(*, world: str | World = "office", route: str = "loop", seed
     gt_idx = np.arange(0, K + 1, every_gt)
     groundtruth = Trajectory.from_planar(stamps[gt_idx], motion.poses[gt_idx])
     extrinsics = {cfg.lidar.frame_id: T_laser, cfg.imu.frame_id: T_imu}
-    truth = _truth_document(cfg, w, r.name, int(seed), stamps, imu_idx, bg, ba, imu_model, extrinsics, motion)
+    truth = _truth_document(cfg, w, r.name, int(seed), stamps, imu_idx, bg, ba, imu_model, extrinsics, motion, wheel_extra)
+    truth["sensors"] = profile
+    truth["slip"]["bursts"] = bursts
+    truth["stamps"] = {
+        kind: {"lag_s": sec.stamp_lag_s, "jitter_s": sec.stamp_jitter_s,
+               "meaning": "stamp = true sample time (a scan: its first beam) + lag + jitter"}
+        for kind, sec in (("odometry", cfg.odometry), ("lidar", cfg.lidar))
+    }
+    truth["lidar"].update({"sweep": cfg.lidar.sweep, "time_increment_s": beam_dt})
+    truth["clutter_added"] = clutter_added
     return SimResult(odom, imu, scans, groundtruth, truth, extrinsics)
 
 
-def _truth_document(cfg, w, route, seed, stamps, imu_idx, bg, ba, imu_model, extrinsics, motion) -> dict:
-    rl, rr = _true_radii(cfg)
+def _truth_document(cfg, w, route, seed, stamps, imu_idx, bg, ba, imu_model, extrinsics, motion, wheel_extra=(0.0, 0.0)) -> dict:
+    rl, rr = _true_radii(cfg, wheel_extra)
     rn = cfg.wheels.nominal_radius_m
     c = cfg.track.nominal_half_track_m
     b = cfg.track.effective_factor * c
@@ -313,7 +360,7 @@ def _truth_document(cfg, w, route, seed, stamps, imu_idx, bg, ba, imu_model, ext
                      "lidar": cfg.lidar.rate_hz, "groundtruth": cfg.physics.groundtruth_rate_hz},
         "encoders": {"counts_per_rev": cfg.encoders.counts_per_rev},
         "wheels": {"nominal_radius_m": rn, "left_radius_m": rl, "right_radius_m": rr,
-                   "left_error": cfg.wheels.left_error, "right_error": cfg.wheels.right_error},
+                   "left_error": cfg.wheels.left_error + wheel_extra[0], "right_error": cfg.wheels.right_error + wheel_extra[1]},
         "track": {"nominal_half_track_m": c, "effective_half_track_m": b, "effective_factor": cfg.track.effective_factor},
         "slip": {"sigma": cfg.slip.sigma, "applies_per": "wheel per physics step"},
         "odometry": {"model": cfg.odometry.model, "integrated_with": "nominal radius and half-track",
@@ -351,6 +398,7 @@ def simulate(
     storage: str = "sqlite3",
     config: SimConfig | None = None,
     overwrite: bool = False,
+    sensors: str | None = None,
 ) -> SimResult:
     """Simulate one run and write OUT_DIR/{bag/, map.yaml, map.pgm, groundtruth.tum, truth.json}.
 
@@ -365,7 +413,7 @@ def simulate(
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise FglocError("output folder exists and is not empty (pass overwrite to replace it)", out)
     w = get_world(world)
-    result = simulate_records(world=w, route=route, seed=seed, config=config)
+    result = simulate_records(world=w, route=route, seed=seed, config=config, sensors=sensors)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
@@ -477,6 +525,8 @@ def write_bag(
              "tf": "tf2_msgs/msg/TFMessage", "imu": "sensor_msgs/msg/Imu", "scan": "sensor_msgs/msg/LaserScan"}
     msgtypes = {names[kind]: msgtype for kind, msgtype in kinds.items() if names[kind] is not None}
     with Writer(path, version=9, storage_plugin=plugin) as writer:
+        if result.truth.get("sensors", "default") != "default":  # the default car's bags stay as they were
+            writer.set_custom_data("fgloc.sim.sensors", str(result.truth["sensors"]))
         conns = {}
         for topic, msgtype in msgtypes.items():
             qos = [latched] if topic == names["tf_static"] else []

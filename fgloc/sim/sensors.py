@@ -8,7 +8,7 @@ import logging
 
 import numpy as np
 
-__all__ = ["ImuModel", "LidarModel", "cast_rays"]
+__all__ = ["ImuModel", "LidarModel", "cast_rays", "cast_rays_from"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +35,35 @@ def cast_rays(
         b = d @ oc.T  # B x C, d . (o - c)
         cc = (oc * oc).sum(axis=1) - circles[:, 2] ** 2  # C
         disc = b * b - cc[None, :]
+        with np.errstate(invalid="ignore"):
+            t = -b - np.sqrt(disc)
+        hit = (disc >= 0.0) & (t > 1e-9)
+        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
+    return best
+
+
+def cast_rays_from(
+    origins: np.ndarray, angles: np.ndarray, segments: np.ndarray, circles: np.ndarray
+) -> np.ndarray:
+    """As `cast_rays`, but every ray has its own origin (B x 2): the beams of a sweeping lidar
+    on a moving robot. B."""
+    d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # B x 2, unit
+    best = np.full(len(angles), np.inf)
+    if len(segments):
+        p = segments[None, :, :2] - origins[:, None, :]  # B x S x 2
+        e = segments[:, 2:] - segments[:, :2]  # S x 2
+        denom = d[:, :1] * e[None, :, 1] - d[:, 1:] * e[None, :, 0]  # B x S
+        pe = p[:, :, 0] * e[None, :, 1] - p[:, :, 1] * e[None, :, 0]  # B x S
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = pe / denom
+            u = (p[:, :, 0] * d[:, 1:] - p[:, :, 1] * d[:, :1]) / denom
+        hit = (t > 1e-9) & (u >= 0.0) & (u <= 1.0) & (denom != 0.0)
+        best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
+    if len(circles):
+        oc = origins[:, None, :] - circles[None, :, :2]  # B x C x 2
+        b = (d[:, None, :] * oc).sum(axis=2)  # B x C
+        cc = (oc * oc).sum(axis=2) - circles[None, :, 2] ** 2
+        disc = b * b - cc
         with np.errstate(invalid="ignore"):
             t = -b - np.sqrt(disc)
         hit = (disc >= 0.0) & (t > 1e-9)
@@ -76,7 +105,16 @@ class LidarModel:
 
     def measure(self, laser_pose: np.ndarray, segments: np.ndarray, circles: np.ndarray) -> np.ndarray:
         """One noisy scan, B float32."""
-        r = self.true_ranges(laser_pose, segments, circles)
+        return self._noisy(self.true_ranges(laser_pose, segments, circles))
+
+    def measure_sweep(self, laser_poses: np.ndarray, segments: np.ndarray, circles: np.ndarray) -> np.ndarray:
+        """One noisy scan whose beam i is cast from `laser_poses[i]` (B x 3: the laser's planar
+        pose at that beam's time), B float32."""
+        r = cast_rays_from(np.asarray(laser_poses[:, :2], float), laser_poses[:, 2] + self.angles, segments, circles)
+        return self._noisy(r)
+
+    def _noisy(self, r: np.ndarray) -> np.ndarray:
+        """Noise std const + rel * range, dropouts, range limits; B float32."""
         noise = self.rng.standard_normal(self.beams)
         drop = self.rng.random(self.beams) < self.dropout
         finite = np.isfinite(r)

@@ -342,10 +342,15 @@ EXTRA_WORLD_NAMES = tuple(_EXTRA_WORLDS)  # fault-suite worlds: bundled and simu
 
 
 def get_world(name: str) -> World:
-    """The bundled world `name` (office, warehouse, apartment; corridor for the fault suite)."""
+    """The bundled world `name` (office, warehouse, apartment; corridor for the fault suite), or
+    `floor-<N>`: an office floor generated from layout seed N (fgloc.sim.procedural)."""
     make = _WORLDS.get(name) or _EXTRA_WORLDS.get(name)
+    if make is None and name.startswith("floor-") and name[6:].isdigit():
+        from fgloc.sim.procedural import procedural_world
+
+        return procedural_world(int(name[6:]))
     if make is None:
-        raise FglocError(f"unknown world {name!r}; worlds: {', '.join(WORLD_NAMES + EXTRA_WORLD_NAMES)}")
+        raise FglocError(f"unknown world {name!r}; worlds: {', '.join(WORLD_NAMES + EXTRA_WORLD_NAMES)}, floor-<N>")
     return make()
 
 
