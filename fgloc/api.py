@@ -19,7 +19,8 @@ from fgloc.io.frames import StaticTransform
 from fgloc.io.tum import format_stamp, write_tum
 from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
-__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
+__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "parse_method_label", "load_sensor_log", "localize",
+           "prepare_log", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -83,8 +84,7 @@ def localize(
     module = method_module(method)
     config = module.load_config(None) if config is None else config
     options = options or MethodOptions()
-    if options.calibration is not None:  # one place applies `fgloc calibrate`'s result, for every method
-        sensor_log = options.calibration.apply(sensor_log)
+    sensor_log = prepare_log(sensor_log, module, config, options)
     estimator = module.build(sensor_log, config, options)
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
@@ -92,6 +92,20 @@ def localize(
     run = run_estimator(estimator, sensor_log.records(), data_duration_s=duration, on_record=on_record, cycle_kind=cycle)
     run.config.update({"source": sensor_log.source, "topics": sensor_log.topics})
     return LocalizeResult(run, sensor_log)
+
+
+def prepare_log(sensor_log: SensorLog, module, config: Any, options: MethodOptions) -> SensorLog:
+    """The one preprocessing every method gets before it is built: `fgloc calibrate`'s result
+    applied, then the scans deskewed with the (calibrated) odometry where they have a
+    time_increment, unless options.deskew or the config's input.deskew is off."""
+    if options.calibration is not None:
+        sensor_log = options.calibration.apply(sensor_log)
+    input_cfg = module.config_input(config)
+    if options.deskew and getattr(input_cfg, "deskew", True):
+        from fgloc.deskew import deskew_log
+
+        sensor_log, _ = deskew_log(sensor_log)
+    return sensor_log
 
 
 def timing_document(run: RunResult) -> dict:

@@ -32,6 +32,7 @@ class InputConfig(_Section):
     odom_topic: str | None = None  # nav_msgs/Odometry topic; None: /odom, else the only one
     imu_topic: str | None = None  # sensor_msgs/Imu topic; None: /imu, else the only one
     static_tfs: list[list[str | float]] = Field(default_factory=list)  # [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW] each
+    deskew: bool = True  # scans with a time_increment: each beam moved to the scan stamp's pose by the odometry (fgloc.deskew)
 
 
 class OdomConfig(_Section):

@@ -192,8 +192,9 @@ def localize_realtime(
     module = method_module(method)
     config = module.load_config(None) if config is None else config
     options = options or MethodOptions()
-    if options.calibration is not None:
-        sensor_log = options.calibration.apply(sensor_log)
+    from fgloc.api import prepare_log
+
+    sensor_log = prepare_log(sensor_log, module, config, options)
     estimator = module.build(sensor_log, config, options)
     cycle = ScanRecord if sensor_log.scans else OdomRecord
     report = replay(estimator, sensor_log.records(), rate=rate, on_estimate=on_estimate, cycle_kind=cycle)

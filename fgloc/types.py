@@ -177,10 +177,13 @@ class ScanRecord:
     frame_id: str = "laser"
     time_increment: float = 0.0
     scan_time: float = 0.0
+    beam_angles: np.ndarray | None = None  # n bearings of a deskewed scan (fgloc.deskew); None: angle_min + i * increment
 
     @property
     def angles(self) -> np.ndarray:
         """Beam bearings in the sensor frame, n."""
+        if self.beam_angles is not None:
+            return self.beam_angles
         return self.angle_min + self.angle_increment * np.arange(len(self.ranges))
 
     @property

@@ -157,6 +157,7 @@ def localize(
     realtime: bool = typer.Option(False, help="Replay at the recorded rate (online mode)."),
     rate: Optional[float] = typer.Option(None, help="With --realtime: replay R times faster than recorded."),
     timing: Optional[Path] = typer.Option(None, "--timing", help="Write TIMING.json."),
+    no_deskew: bool = typer.Option(False, "--no-deskew", help="Use swept scans (time_increment > 0) as if instantaneous."),
 ) -> None:
     """Localize a recording with one method and write its trajectory as TUM.
 
@@ -206,7 +207,7 @@ def localize(
     )
     options = MethodOptions(
         initial_pose=initial_pose, global_start=global_, grid=grid, map_path=map_yaml,
-        mode=None if mode is None else mode.value, calibration=calibration,
+        mode=None if mode is None else mode.value, calibration=calibration, deskew=not no_deskew,
     )
     if realtime:  # replay on the recorded schedule, live pose + latency, deadline misses
         from fgloc.io.atomic import atomic_path

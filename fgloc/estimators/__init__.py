@@ -55,6 +55,7 @@ class MethodOptions:
     map_path: Path | None = None
     mode: str | None = None  # "batch" or "online" (fg); None: the method's default
     calibration: Any = None  # fgloc.calib result from --calib, applied by every method
+    deskew: bool = True  # deskew scans that have a time_increment (also needs the config's input.deskew)
 
 
 def available_methods() -> list[str]:

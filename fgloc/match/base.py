@@ -45,7 +45,11 @@ _DIRECTIONS: dict[tuple, np.ndarray] = {}  # scan geometry + extrinsic -> beam u
 
 
 def _directions(scan: ScanRecord, extrinsic: np.ndarray) -> np.ndarray:
-    """Unit vectors of every beam rotated into base_link (n x 2), cached per scan geometry."""
+    """Unit vectors of every beam rotated into base_link (n x 2), cached per scan geometry
+    (a deskewed scan's own bearings are not cached)."""
+    if scan.beam_angles is not None:
+        a = scan.beam_angles
+        return np.stack([np.cos(a), np.sin(a)], axis=1) @ extrinsic[:2, :2].T
     key = (len(scan.ranges), float(scan.angle_min), float(scan.angle_increment), extrinsic[:2, :2].tobytes())
     u = _DIRECTIONS.get(key)
     if u is None:
