@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO := demo-out
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test bench fuzz browser-test clean sysdeps
+.PHONY: setup demo test bench bench-harsh fuzz browser-test clean sysdeps
 
 setup: $(STAMP)
 
@@ -37,6 +37,16 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py
+
+# The harsh-sensor benchmark (issue 17): fg vs MCL (nav2 defaults, per-scan updates) on the `harsh`
+# simulator profile, every world x route x reserved seeds 500-504 (long: about an hour on 2 cores).
+# `make bench-harsh HARSH_ARGS="--seeds 500 --routes loop"` runs a subset.
+# Rows go to HARSH_ROWS as runs finish (started afresh each time).
+HARSH_ARGS ?=
+HARSH_ROWS ?= /tmp/fgloc-harsh-rows.jsonl
+bench-harsh: $(STAMP)
+	rm -f $(HARSH_ROWS)
+	nice -n 10 $(PY) benchmarks/harsh.py --rows $(HARSH_ROWS) $(HARSH_ARGS)
 
 # Renders the comparison report in headless chromium (not part of `make test`: CI has no browser).
 browser-test: $(STAMP)
