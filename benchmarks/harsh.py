@@ -139,11 +139,13 @@ def tables(rows: list[dict]) -> str:
             "fg (deskewed, swept) ATE / fg-instant ATE | fg-nodeskew ATE / fg-instant ATE |", "|---|---:|---:|---:|---:|---:|"]
 
     def ratio(world: str, a: str, b: str, key: str = "ate_m") -> str:
-        keys = {(r["world"], r["route"], r["seed"]) for r in rows if r["method"] == b and world in ("all", r["world"])}
-        va = [r[key] for r in rows if r["method"] == a and (r["world"], r["route"], r["seed"]) in keys]
-        vb = [r[key] for r in rows if r["method"] == b and (r["world"], r["route"], r["seed"]) in
-              {(x["world"], x["route"], x["seed"]) for x in rows if x["method"] == a}]
-        if not va or not vb:
+        def runs(m: str) -> dict:
+            return {(r["world"], r["route"], r["seed"]): r[key] for r in rows if r["method"] == m and world in ("all", r["world"])}
+
+        ra, rb = runs(a), runs(b)
+        common = sorted(set(ra) & set(rb))
+        va, vb = [ra[k] for k in common], [rb[k] for k in common]
+        if not common:
             return "n/a"
         fa, fb = (np.median(va), np.median(vb)) if key == "median_ms" else (np.mean(va), np.mean(vb))
         return f"{fa / fb:.2f}"

@@ -19,7 +19,7 @@ import logging
 
 import numpy as np
 
-from fgloc.types import OdomRecord, ScanRecord, SensorLog, planar_from_matrix, wrap_angle
+from fgloc.types import OdomRecord, ScanRecord, SensorLog, planar_from_matrix
 
 __all__ = ["deskew_log", "deskew_scan", "odometry_track"]
 

@@ -5,7 +5,6 @@ lidar, added clutter), the default car unchanged, and the procedural worlds."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,8 +93,9 @@ def test_harsh_encoder_ticks_are_quantised_at_the_odometry_rate():
         assert np.max(np.abs(counts - np.round(counts))) < 1e-6  # whole ticks
     steps = np.unique(np.round(right).astype(int))
     assert len(steps) > 10 and np.all(np.diff(steps) >= 1) and 1 in np.diff(steps)  # the step is one tick
-    moving = np.round(left) > 0
-    assert 0.0 < v[moving].min() < 2 * per_count / T + 1e-9 or np.round(left).max() > 30  # coarse speed readings
+    # the twist is quantised too: speeds are whole half-ticks per interval (10.5 mm/s at 20 Hz)
+    half_ticks = v * T / (per_count / 2)
+    assert np.max(np.abs(half_ticks - np.round(half_ticks))) < 1e-6 and per_count / T > 0.01
 
 
 # ---------------------------------------------------------------- slip bursts
