@@ -104,7 +104,7 @@ def prepare_log(sensor_log: SensorLog, module, config: Any, options: MethodOptio
     if options.deskew and getattr(input_cfg, "deskew", True):
         from fgloc.deskew import deskew_log
 
-        sensor_log, _ = deskew_log(sensor_log)
+        sensor_log, _ = deskew_log(sensor_log, rotation=getattr(input_cfg, "deskew_rotation", "imu"))
     return sensor_log
 
 

@@ -33,6 +33,7 @@ class InputConfig(_Section):
     imu_topic: str | None = None  # sensor_msgs/Imu topic; None: /imu, else the only one
     static_tfs: list[list[str | float]] = Field(default_factory=list)  # [PARENT, CHILD, X, Y, Z, ROLL, PITCH, YAW] each
     deskew: bool = True  # scans with a time_increment: each beam moved to the scan stamp's pose by the odometry (fgloc.deskew)
+    deskew_rotation: Literal["imu", "odometry"] = "imu"  # rotation during a sweep from the gyro (when there is an IMU) or the odometry
 
 
 class OdomConfig(_Section):

@@ -1,6 +1,9 @@
 """Scan deskewing: the beams of a spinning lidar are measured one after another while the robot
 moves (sensor_msgs/LaserScan: beam i at stamp + i * time_increment); every beam is moved to
-where the laser was at the scan stamp, with the wheel odometry interpolated at its own time.
+where the laser was at the scan stamp, with the wheel odometry interpolated at its own time for
+the translation and, when the log has an IMU, the integrated gyro for the rotation (wheel
+odometry's yaw is off by the skid-steer track factor when turning, and drifts with unequal
+wheel radii and slip; a gyro measures the rotation itself).
 
 One preprocessing step for every estimator (`fgloc.api.localize` applies it after the
 calibration, before the estimator is built): a deskewed scan carries its beams' bearings in
@@ -9,7 +12,12 @@ whatever turns scans into points or beams (`ScanRecord.points`, `fgloc.match.sca
 MCL's beam selection) sees the corrected geometry. Scans with `time_increment` 0 are left as
 they are. The odometry used reaches to the end of each sweep, as a live system has it when the
 driver publishes the scan (after its last beam). Switch it off with `input.deskew: false` in the
-config or `--no-deskew`.
+config or `--no-deskew`; `input.deskew_rotation: odometry` takes the rotation from the
+odometry even when there is an IMU.
+
+Gyro bias: the mean z rate over the IMU samples taken while the odometry stood still (at least
+MIN_STILL_SAMPLES of them; else no correction). Over one 0.1 s sweep a bias left over of
+0.3 deg/s turns the last beam by 0.5 mrad (3 mm at 6 m).
 """
 
 from __future__ import annotations
@@ -21,9 +29,12 @@ import numpy as np
 
 from fgloc.types import OdomRecord, ScanRecord, SensorLog, planar_from_matrix
 
-__all__ = ["deskew_log", "deskew_scan", "odometry_track"]
+__all__ = ["deskew_log", "deskew_scan", "gyro_track", "odometry_track"]
 
 log = logging.getLogger(__name__)
+
+MIN_STILL_SAMPLES = 20  # IMU samples at standstill needed to estimate the gyro bias
+STILL_SPEED = 1e-4  # m/s and rad/s of odometry below which the robot stands still
 
 
 def odometry_track(odom: list[OdomRecord]) -> tuple[np.ndarray, np.ndarray]:
@@ -35,6 +46,29 @@ def odometry_track(odom: list[OdomRecord]) -> tuple[np.ndarray, np.ndarray]:
     return stamps, xyyaw
 
 
+def gyro_track(imu: list, imu_in_base: np.ndarray, odom_stamps: np.ndarray, odom_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Stamps (n int64) and the integrated yaw of the base from the gyro (n, rad, trapezoid
+    rule, bias removed as the module says); None without IMU records."""
+    if len(imu) < 2:
+        return None
+    stamps = np.fromiter((r.stamp_ns for r in imu), dtype=np.int64, count=len(imu))
+    wz = (np.stack([r.angular_velocity for r in imu]) @ imu_in_base[:3, :3].T)[:, 2]  # n, about base_link's z
+    if len(odom_stamps) > 1:
+        dt = np.diff(odom_stamps) / 1e9
+        speed = np.hypot(*np.diff(odom_xyyaw[:, :2], axis=0).T) / np.maximum(dt, 1e-9)
+        turn = np.abs(np.diff(odom_xyyaw[:, 2])) / np.maximum(dt, 1e-9)
+        still = (speed < STILL_SPEED) & (turn < STILL_SPEED)  # per odometry interval
+        k = np.searchsorted(odom_stamps, stamps, side="right") - 1  # interval of each IMU sample
+        inside = (k >= 0) & (k < len(still))
+        at_rest = np.zeros(len(stamps), bool)
+        at_rest[inside] = still[k[inside]]
+        if np.count_nonzero(at_rest) >= MIN_STILL_SAMPLES:
+            wz = wz - float(np.mean(wz[at_rest]))
+    t = (stamps - stamps[0]) / 1e9
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(t))])
+    return stamps, yaw
+
+
 def _interp(stamps: np.ndarray, xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Planar odometry at stamps t (m), linear between samples, held at the ends. m x 3."""
     ts = (stamps - stamps[0]).astype(float)
@@ -42,12 +76,14 @@ def _interp(stamps: np.ndarray, xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(tq, ts, xyyaw[:, i]) for i in range(3)], axis=1)
 
 
-def deskew_scan(scan: ScanRecord, stamps: np.ndarray, xyyaw: np.ndarray, laser_in_base: np.ndarray) -> ScanRecord:
+def deskew_scan(scan: ScanRecord, stamps: np.ndarray, xyyaw: np.ndarray, laser_in_base: np.ndarray,
+                gyro: tuple[np.ndarray, np.ndarray] | None = None) -> ScanRecord:
     """`scan` with every valid beam expressed in the laser frame at the scan stamp: beam i was
     measured at stamp + i * time_increment from the laser's pose then (odometry `stamps`,
     `xyyaw` from `odometry_track`, interpolated; the laser's 4 x 4 pose in base_link).
     No-returns keep their bearing. Returns the scan unchanged when it has no time_increment,
-    was deskewed already, or there is no odometry."""
+    was deskewed already, or there is no odometry. With `gyro` (from `gyro_track`) the rotation
+    during the sweep is the gyro's where it covers the sweep, the translation the odometry's."""
     if scan.time_increment == 0.0 or scan.beam_angles is not None or len(stamps) == 0 or not np.isfinite(scan.time_increment):
         return scan
     n = len(scan.ranges)
@@ -59,6 +95,11 @@ def deskew_scan(scan: ScanRecord, stamps: np.ndarray, xyyaw: np.ndarray, laser_i
     c0, s0 = np.cos(ref[2]), np.sin(ref[2])
     dx, dy = at[:, 0] - ref[0], at[:, 1] - ref[1]
     rel_x, rel_y, rel_th = c0 * dx + s0 * dy, -s0 * dx + c0 * dy, at[:, 2] - ref[2]
+    if gyro is not None and gyro[0][0] <= scan.stamp_ns and t[-1] <= gyro[0][-1]:
+        g0 = int(gyro[0][0])
+        q = (np.concatenate([[scan.stamp_ns], t[valid]]) - g0).astype(float)
+        yaw = np.interp(q, (gyro[0] - g0).astype(float), gyro[1])
+        rel_th = yaw[1:] - yaw[0]
     ex, ey = laser_in_base[0, 3], laser_in_base[1, 3]
     R = laser_in_base[:2, :2]  # laser -> base rotation (an upside-down mount flips it)
     a = scan.angles[valid]
@@ -74,20 +115,25 @@ def deskew_scan(scan: ScanRecord, stamps: np.ndarray, xyyaw: np.ndarray, laser_i
     return dataclasses.replace(scan, ranges=ranges, beam_angles=angles, time_increment=0.0)
 
 
-def deskew_log(sensor_log: SensorLog) -> tuple[SensorLog, int]:
-    """A new SensorLog whose scans with a time_increment are deskewed with its odometry; the
-    number of scans deskewed. The input log is not modified."""
+def deskew_log(sensor_log: SensorLog, rotation: str = "imu") -> tuple[SensorLog, int]:
+    """A new SensorLog whose scans with a time_increment are deskewed with its odometry (and the
+    gyro for the rotation, if `rotation` is "imu" and the log has an IMU whose frame is known);
+    the number of scans deskewed. The input log is not modified."""
     if not sensor_log.scans or not sensor_log.odom or all(s.time_increment == 0.0 for s in sensor_log.scans):
         return sensor_log, 0
     stamps, xyyaw = odometry_track(sensor_log.odom)
+    gyro = None
+    imu = sensor_log.imu
+    if rotation == "imu" and imu and (imu[0].frame_id in ("", sensor_log.base_frame) or imu[0].frame_id in sensor_log.extrinsics):
+        gyro = gyro_track(imu, sensor_log.extrinsic(imu[0].frame_id), stamps, xyyaw)
     scans, done = [], 0
     for scan in sensor_log.scans:
         frame = scan.frame_id
         ext = sensor_log.extrinsic(frame) if (frame in ("", sensor_log.base_frame) or frame in sensor_log.extrinsics) else np.eye(4)
-        out = deskew_scan(scan, stamps, xyyaw, ext)
+        out = deskew_scan(scan, stamps, xyyaw, ext, gyro)
         done += out is not scan
         scans.append(out)
-    log.info("deskewed %d of %d scans with the odometry", done, len(scans))
+    log.info("deskewed %d of %d scans with the odometry%s", done, len(scans), " and the gyro" if gyro is not None else "")
     out_log = dataclasses.replace(sensor_log, scans=scans, extrinsics=dict(sensor_log.extrinsics),
                                   topics=dict(sensor_log.topics), warnings=dict(sensor_log.warnings))
     return out_log, done
