@@ -120,3 +120,19 @@ def test_fg_on_a_swept_harsh_run_is_better_deskewed():
         res = api.localize(sensor_log(r), "fg", options=MethodOptions(initial_pose=start, grid=grid, mode="online", deskew=deskew))
         ate[deskew] = evaluate_trajectory(r.groundtruth, res.trajectory).ate.rmse
     assert ate[True] < 0.012 and ate[True] < 0.7 * ate[False], ate
+
+
+def test_gyro_rotation_beats_skid_steer_odometry_when_turning():
+    """A skid-steer car's odometry overstates turns by its track factor (1.15 here); the gyro
+    (biased by 0.3 deg/s, the bias taken from the standstill at the start) gives the rotation."""
+    cfg = SimConfig.model_validate({"lidar": {"sweep": True}, "track": {"effective_factor": 1.15},
+                                    "gyro": {"bias_init_dps": [0.0, 0.0, 0.3]}})
+    r = simulate_records(world="office", route="calib-360", seed=SEED, sensors="ideal", config=cfg)
+    by_gyro, _ = deskew_log(sensor_log(r))
+    by_odom, _ = deskew_log(sensor_log(r), rotation="odometry")
+    mid = len(r.scans) // 2
+    gyro_err, odom_err = _world_residual(r, by_gyro.scans[mid]), _world_residual(r, by_odom.scans[mid])
+    assert np.percentile(gyro_err, 90) < 0.003
+    assert np.percentile(odom_err, 90) > 3 * np.percentile(gyro_err, 90)
+    no_imu = dataclasses.replace(sensor_log(r), imu=[])
+    assert deskew_log(no_imu)[0].scans[mid].angles.tolist() == by_odom.scans[mid].angles.tolist()  # falls back to the odometry
