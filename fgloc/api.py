@@ -23,7 +23,8 @@ from fgloc.io.outputs import claim_folder, publish_folder
 from fgloc.io.tum import format_stamp, write_tum
 from fgloc.types import OdomRecord, Record, ScanRecord, SensorLog, Trajectory
 
-__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "map_bag", "parse_method_label", "load_sensor_log", "localize", "write_localization", "write_timing"]
+__all__ = ["CompareResult", "LocalizeResult", "compare", "load_method_config", "map_bag", "parse_method_label", "load_sensor_log",
+           "localize", "prepare_log", "write_localization", "write_timing"]
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +97,7 @@ def localize(
         config = default_method_config(method)
     options = options or MethodOptions()
     check_options(options)
-    if options.calibration is not None:  # one place applies `fgloc calibrate`'s result, for every method
-        sensor_log = options.calibration.apply(sensor_log)
+    sensor_log = prepare_log(sensor_log, module, config, options)
     estimator = module.build(sensor_log, config, options)
     stamps = [r.stamp_ns for kind in (sensor_log.odom, sensor_log.imu, sensor_log.scans) for r in kind[:1] + kind[-1:]]
     duration = (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
@@ -127,6 +127,20 @@ def check_options(options: MethodOptions) -> None:
     grid = options.grid
     if grid is not None and not np.any(grid.free):
         raise DataError("the map has no free cells (every cell occupied or unknown): nothing to localize in", options.map_path)
+
+
+def prepare_log(sensor_log: SensorLog, module, config: Any, options: MethodOptions) -> SensorLog:
+    """The one preprocessing every method gets before it is built: `fgloc calibrate`'s result
+    applied, then the scans deskewed with the (calibrated) odometry where they have a
+    time_increment, unless options.deskew or the config's input.deskew is off."""
+    if options.calibration is not None:
+        sensor_log = options.calibration.apply(sensor_log)
+    input_cfg = module.config_input(config)
+    if options.deskew and getattr(input_cfg, "deskew", True):
+        from fgloc.deskew import deskew_log
+
+        sensor_log, _ = deskew_log(sensor_log, rotation=getattr(input_cfg, "deskew_rotation", "imu"))
+    return sensor_log
 
 
 def timing_document(run: RunResult) -> dict:

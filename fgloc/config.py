@@ -36,6 +36,8 @@ class InputConfig(_Section):
     # further topics a method reads (robot_localization's odom1, imu1, pose0, twist0, ...): topic -> kind
     # (odom, imu, pose, twist); a topic missing from the bag is a warning, its input unused
     inputs: dict[str, Literal["odom", "imu", "pose", "twist"]] = Field(default_factory=dict)
+    deskew: bool = True  # scans with a time_increment: each beam moved to the scan stamp's pose by the odometry (fgloc.deskew)
+    deskew_rotation: Literal["imu", "odometry"] = "imu"  # rotation during a sweep from the gyro (when there is an IMU) or the odometry
 
 
 class OdomConfig(_Section):

@@ -196,8 +196,9 @@ def localize_realtime(
         config = default_method_config(method)
     options = options or MethodOptions()
     check_options(options)
-    if options.calibration is not None:
-        sensor_log = options.calibration.apply(sensor_log)
+    from fgloc.api import prepare_log
+
+    sensor_log = prepare_log(sensor_log, module, config, options)
     estimator = module.build(sensor_log, config, options)
     cycle = ScanRecord if sensor_log.scans else OdomRecord
     records = sensor_log.records(inputs=getattr(estimator, "reads_inputs", False))
