@@ -69,6 +69,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str]) -> list[
     """One harsh run (and its instantaneous-lidar twin when fg-instant is asked), every method."""
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
+    from fgloc.method_config import load_method_config
     from fgloc.eval import evaluate_trajectory
     from fgloc.sim import SimConfig, get_world, simulate_records, world_map
     from fgloc.sim.faults import sensor_log
@@ -85,7 +86,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str]) -> list[
     rows = []
     for label in methods:
         name = "mcl" if label.startswith("mcl") else "fg"
-        config = method_module(name).load_config(PER_SCAN if label == "mcl-perscan" else None)
+        config = load_method_config(name, PER_SCAN if label == "mcl-perscan" else None)
         options = MethodOptions(initial_pose=start, grid=grid, mode="online" if name == "fg" else None,
                                 deskew=label != "fg-nodeskew")
         result = api.localize(logs["instant" if label == "fg-instant" else "harsh"], name, config=config, options=options)

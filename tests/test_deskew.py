@@ -12,6 +12,7 @@ import pytest
 from fgloc import api
 from fgloc.deskew import deskew_log, deskew_scan, odometry_track
 from fgloc.estimators import MethodOptions, method_module
+from fgloc.method_config import default_method_config
 from fgloc.eval import evaluate_trajectory
 from fgloc.match import scan_points_in_base
 from fgloc.sim import SimConfig, get_world, simulate_records, world_map
@@ -99,12 +100,12 @@ def test_prepare_log_deskews_unless_switched_off():
     swept, _ = _runs("calib-1m")
     log = sensor_log(swept)
     mcl = method_module("mcl")
-    cfg = mcl.load_config(None)
+    cfg = default_method_config("mcl")
     on = api.prepare_log(log, mcl, cfg, MethodOptions())
     off = api.prepare_log(log, mcl, cfg, MethodOptions(deskew=False))
     assert all(s.beam_angles is not None for s in on.scans) and off.scans == log.scans
     fg = method_module("fg")
-    fg_cfg = fg.load_config(None)
+    fg_cfg = default_method_config("fg")
     fg_cfg.base.input.deskew = False
     assert api.prepare_log(log, fg, fg_cfg, MethodOptions()).scans == log.scans
     assert all(s.beam_angles is None for s in log.scans)  # the input log is not modified
