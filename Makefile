@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO := demo-out
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test bench fuzz browser-test clean sysdeps
+.PHONY: setup demo test bench fuzz browser-test ros-setup ros-test clean sysdeps
 
 setup: $(STAMP)
 
@@ -43,6 +43,16 @@ browser-test: $(STAMP)
 	@command -v chromium >/dev/null 2>&1 || { echo "installing chromium"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 	$(PY) -m pytest -q -m browser tests/test_browser.py
+
+# The ROS 2 node on real middleware (rclpy + Fast DDS wheels from PyPI, no ROS install): the
+# `ros` extra when rclpy is missing, tf2_msgs generated when it is (no wheel exists), then the
+# end-to-end test (a player publishes a simulated bag, the node localizes, poses = localize's).
+ros-setup: $(STAMP)
+	@$(PY) -c "import rclpy" 2>/dev/null || $(PY) -m pip install -q --disable-pip-version-check -e '.[test,ros]'
+	@$(PY) -c "import tf2_msgs" 2>/dev/null || $(PY) -m fgloc.ros2.tf2_build
+
+ros-test: ros-setup
+	$(PY) -m pytest -q -m ros -p no:cacheprovider tests/test_ros2.py
 
 # Long fuzzing of the readers (bags, CARMEN, TUM, relations, maps): minutes, not part of `make test`.
 fuzz: $(STAMP)

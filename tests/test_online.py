@@ -1,5 +1,6 @@
 """Online mode: replay on the recorded schedule (fgloc.online), `fgloc localize --realtime`,
-and the ROS 2 node's logic (scripts/ros2_node.py) on fake messages through the streaming API."""
+and the ROS 2 node's logic (fgloc.ros2.logic) on fake messages through the streaming API (the
+node itself on real middleware: tests/test_ros2.py, `make ros-test`)."""
 
 from __future__ import annotations
 
@@ -87,14 +88,6 @@ def test_cli_realtime_rate(tmp_path):
 
 
 # ------------------------------------------------------------------------ the ROS 2 node's logic
-def _load_node_module():
-    spec = importlib.util.spec_from_file_location("ros2_node", REPO / "scripts" / "ros2_node.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["ros2_node"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 def _header(stamp_ns, frame):
     return SimpleNamespace(stamp=SimpleNamespace(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame)
 
@@ -129,24 +122,27 @@ def _fake_msg(r):
 def test_ros2_node_logic_equals_localize(short_run, method, map_based):
     from fgloc.sim import get_world, world_map
 
-    node_module = _load_node_module()
+    from fgloc.ros2.convert import imu_from_msg, odom_from_msg, scan_from_msg
+    from fgloc.ros2.logic import LocalizerLogic
+
     sensor_log = _log(short_run)
     grid = world_map(get_world("office")) if map_based else None
     start = tuple(short_run.truth["start_pose_map"]) if map_based else None
     options = MethodOptions(initial_pose=start, grid=grid, mode="online")
     expected = api.localize(sensor_log, method, options=options).trajectory
 
-    logic = node_module.LocalizerLogic(method, options=options, extrinsics=short_run.extrinsics, reorder_s=0.05)
-    callbacks = {OdomRecord: logic.on_odom, ImuRecord: logic.on_imu, ScanRecord: logic.on_scan}
+    logic = LocalizerLogic(method, options=options, extrinsics=short_run.extrinsics, reorder_s=0.05)
+    convert = {OdomRecord: odom_from_msg, ImuRecord: imu_from_msg, ScanRecord: scan_from_msg}
     outputs = []
-    # arrival order as on a robot: topics interleave out of stamp order within the 50 ms window
+    # arrival order as on a robot: each topic in order, topics interleaved out of stamp order
     records = list(sensor_log.records())
     for i in range(0, len(records) - 1, 2):
-        if records[i + 1].stamp_ns - records[i].stamp_ns < 20_000_000:
+        if records[i + 1].stamp_ns - records[i].stamp_ns < 20_000_000 and type(records[i]) is not type(records[i + 1]):
             records[i], records[i + 1] = records[i + 1], records[i]
     for record in records:
-        outputs += callbacks[type(record)](_fake_msg(record))
+        outputs += logic.push(convert[type(record)](_fake_msg(record)))
     outputs += logic.finish()
+    assert logic.late == 0 and logic.invalid == 0
     assert [o.stamp_ns for o in outputs] == expected.stamps_ns.tolist()
     assert np.allclose(np.stack([o.pose for o in outputs]), expected.poses, atol=1e-9)
     assert all(o.frame_id == ("map" if map_based else "odom") for o in outputs)

@@ -414,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # Commands that live in their own modules register themselves on `app` when imported.
-COMMAND_MODULES = ("fgloc.cli.calibrate", "fgloc.cli.mapping")
+COMMAND_MODULES = ("fgloc.cli.calibrate", "fgloc.cli.mapping", "fgloc.cli.ros2")
 
 
 def _load_command_modules() -> None:

@@ -110,10 +110,34 @@ def _bag_path(path: Path) -> Path:
     return path
 
 
+def default_typestore(path: Path):
+    """The message definitions to read a ROS 2 bag by when it stores none (`ros2 bag record` on
+    Foxy, Galactic and Humble writes metadata version 4 / 5 without them): the distro the
+    metadata names (`ros_distro`, metadata version 6 on), else Humble, the LTS most robots run
+    (the common messages - LaserScan, Odometry, Imu, TFMessage - are the same from Foxy to
+    Kilted). None for ROS 1 bags, which always carry their definitions."""
+    from rosbags.typesys import Stores, get_typestore
+
+    meta = path / "metadata.yaml" if path.is_dir() else None
+    if meta is None or not meta.is_file():
+        return None
+    distro = ""
+    try:
+        import yaml
+
+        with open(meta, "rb") as fh:
+            info = (yaml.safe_load(fh.read(1_000_000)) or {}).get("rosbag2_bagfile_information", {})
+        distro = str(info.get("ros_distro", "") or "").strip().lower()
+    except (OSError, ValueError, AttributeError, yaml.YAMLError):
+        pass  # rosbags reports an unreadable metadata file itself, with its reason
+    store = getattr(Stores, f"ROS2_{distro.upper()}", None) if distro.isidentifier() else None
+    return get_typestore(store or Stores.ROS2_HUMBLE)
+
+
 def _open(path: Path):
     from rosbags.highlevel import AnyReader
 
-    reader = AnyReader([path])
+    reader = AnyReader([path], default_typestore=default_typestore(path))
     try:
         reader.open()
     except Exception as err:  # rosbags raises several types for unreadable bags

@@ -1,0 +1,40 @@
+"""`fgloc ros2`: the ROS 2 localization node (fgloc.ros2.node); registers on the main app."""
+
+from __future__ import annotations
+
+from typing import List, Optional
+
+import typer
+
+from fgloc.cli.main import app
+
+__all__ = ["ros2"]
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def ros2(
+    ctx: typer.Context,
+    method: str = typer.Option("fg", "--method", help="Estimator: odom, ekf, mcl, fg."),
+    mode: str = typer.Option("online", help="online or batch-free live mode (fg: online)."),
+    map_yaml: Optional[str] = typer.Option(None, "--map", help="map_server YAML instead of the map topic."),
+    initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW in the map (else /initialpose)."),
+    global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
+    config: Optional[str] = typer.Option(None, help="The method's config file (as localize --config)."),
+    static_tf: Optional[List[str]] = typer.Option(None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (8 words, repeatable; else /tf_static)."),
+) -> None:
+    """Run the localization node on ROS 2 (in place of nav2_amcl); needs the `ros` extra.
+
+    Subscribes scan, odom, imu, map, initialpose, /tf_static; publishes amcl_pose, map -> odom
+    on /tf and /diagnostics. Parameters by nav2_amcl's names follow --ros-args, e.g.
+
+    Example: fgloc ros2 --method fg --ros-args -p base_frame_id:=base_footprint -p scan_topic:=/scan
+    """
+    from fgloc.ros2.node import NodeSettings, run_node
+
+    if mode != "online":
+        raise typer.BadParameter("a live node runs online (fg's batch mode needs the whole run)", param_hint="--mode")
+    settings = NodeSettings(method=method, mode=mode, config=config or "", map_yaml=map_yaml or "",
+                            initial_pose=initial_pose, global_localization=global_, static_tf=list(static_tf or ()))
+    code = run_node(settings, list(ctx.args))
+    if code:
+        raise typer.Exit(code)

@@ -1,0 +1,145 @@
+"""`fgloc ros2` on real ROS 2 middleware (rclpy + Fast DDS from PyPI): `make ros-test`.
+
+A player process publishes the first 40 s of a simulated bag at its recorded rate (plus
+/tf_static, the map transient-local and /initialpose); the node localizes; the player records
+its answers. The poses must equal `fgloc localize` on the same records (1 mm), one per scan,
+and the latency the node adds over the estimator's own wait for data is measured.
+
+Marked `ros` (not collected into `make test`, which runs without rclpy)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+pytestmark = pytest.mark.ros
+
+DURATION_S = 40.0
+
+
+def _domain_id() -> int:
+    return 20 + os.getpid() % 70  # a domain of its own per run (0..101 are safe on one host)
+
+
+@pytest.fixture(scope="module")
+def played(tmp_path_factory):
+    from fgloc.ros2.env import isolated_environment
+    from fgloc.sim import simulate
+
+    tmp = tmp_path_factory.mktemp("ros2")
+    sim = simulate(tmp / "sim", world="office", route="loop", seed=2)
+    start = sim.truth["start_pose_map"]
+    env = isolated_environment(_domain_id())
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    node_log = open(tmp / "node.log", "w")
+    node = subprocess.Popen([sys.executable, "-m", "fgloc.cli.main", "ros2", "--method", "fg"],
+                            env=env, cwd=REPO, stdout=node_log, stderr=subprocess.STDOUT)
+    try:
+        answers = tmp / "answers.json"
+        done = subprocess.run([sys.executable, "-m", "fgloc.ros2.player", str(tmp / "sim" / "bag"), "--map",
+                               str(tmp / "sim" / "map.yaml"), "--initial-pose", *map(str, start), "--duration",
+                               str(DURATION_S), "--out", str(answers)],
+                              env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
+        assert done.returncode == 0, done.stderr[-2000:]
+    finally:
+        node.send_signal(signal.SIGINT)
+        try:
+            code = node.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            node.kill()
+            code = node.wait()
+        node_log.close()
+    return {"sim": sim, "tmp": tmp, "answers": json.loads(answers.read_text()), "node_code": code,
+            "node_log": (tmp / "node.log").read_text()}
+
+
+def _offline(tmp):
+    """`fgloc localize` on the same records, with the stamp of the record whose feed gave each pose."""
+    from fgloc import api
+    from fgloc.estimators import MethodOptions, method_module
+    from fgloc.io.mapfile import read_map
+    from fgloc.ros2.player import trim
+
+    truth = json.loads((tmp / "sim" / "truth.json").read_text())
+    sensor_log = trim(api.load_sensor_log(tmp / "sim" / "bag"), DURATION_S)
+    options = MethodOptions(initial_pose=tuple(truth["start_pose_map"]), grid=read_map(tmp / "sim" / "map.yaml"), mode="online")
+    result = api.localize(sensor_log, "fg", options=options)
+    module = method_module("fg")
+    estimator = module.build(sensor_log, module.load_config(None), options)
+    completed = {}
+    for record in sensor_log.records():
+        if estimator.uses(record):
+            for e in estimator.feed(record):
+                completed[e.stamp_ns] = record.stamp_ns
+    return sensor_log, result, completed
+
+
+def test_node_on_middleware_equals_localize(played):
+    assert played["node_code"] == 0, played["node_log"][-2000:]
+    sensor_log, result, completed = _offline(played["tmp"])
+    expected = result.trajectory
+    poses = played["answers"]["poses"]
+    scans = played["answers"]["scans"]
+    assert len(scans) == len(sensor_log.scans) > 350
+    # every scan answered, once, in order, at its own stamp
+    assert [p[1] for p in poses] == expected.stamps_ns.tolist() == [s[0] for s in scans]
+    assert {p[2] for p in poses} == {"map"}
+    got = np.array([p[3] for p in poses])  # n x 7: x y z qx qy qz qw
+    assert np.max(np.linalg.norm(got[:, :3] - expected.poses[:, :3, 3], axis=1)) < 1e-3
+    yaw = 2 * np.arctan2(got[:, 5], got[:, 6])
+    want = np.arctan2(expected.poses[:, 1, 0], expected.poses[:, 0, 0])
+    assert np.max(np.abs(np.angle(np.exp(1j * (yaw - want))))) < 1e-3
+    cov = np.array([p[4] for p in poses]).reshape(-1, 6, 6)
+    assert np.allclose(cov, expected.covariance, atol=1e-9)
+    # map -> odom on /tf: composed with the odometry at the stamp it gives the pose back
+    from fgloc.estimators import OdometryBuffer
+    from fgloc.types import matrix_from_xyz_quat
+
+    odom = OdometryBuffer()
+    for r in sensor_log.odom:
+        odom.add(r.stamp_ns, r.position, r.orientation)
+    tfs = played["answers"]["tf"]
+    assert len(tfs) == len(poses) and {(t[2], t[3]) for t in tfs} == {("map", "odom")}
+    for tf, pose in zip(tfs[::25], expected.poses[::25]):
+        stamp = tf[1] - 1_000_000_000  # post-dated by transform_tolerance (1 s), as amcl does
+        T = matrix_from_xyz_quat(tf[4][:3], tf[4][3:]) @ odom.pose_at(stamp)
+        assert np.linalg.norm(T[:3, 3] - pose[:3, 3]) < 1e-3
+    # diagnostics carry the health status (the run stays well localized: ok)
+    diags = played["answers"]["diagnostics"]
+    assert diags and diags[-1][2] == 0 and diags[-1][3].startswith("ok")
+    assert any(d[3].startswith("waiting for") or d[3].startswith("ok") for d in diags)
+
+
+def test_node_latency(played):
+    """The latency the node adds: scan published -> pose received, less the estimator's own
+    wait for the data that completes the pose (the next odometry after the scan)."""
+    _, result, completed = _offline(played["tmp"])
+    sent = {s[0]: s[1] for s in played["answers"]["scans"]}
+    e2e, added = [], []
+    for recv, stamp, *_ in played["answers"]["poses"]:
+        e2e.append((recv - sent[stamp]) * 1e3)
+        added.append(e2e[-1] - (completed[stamp] - stamp) / 1e6)
+    e2e_ms, added_ms = np.array(e2e), np.array(added)
+    offline = result.run.timing.to_dict()
+    summary = {
+        "poses": len(e2e), "e2e_median_ms": float(np.median(e2e_ms)), "e2e_p99_ms": float(np.percentile(e2e_ms, 99)),
+        "added_median_ms": float(np.median(added_ms)), "added_p99_ms": float(np.percentile(added_ms, 99)),
+        "localize_median_update_ms": offline["median_update_ms"], "localize_p99_update_ms": offline["p99_update_ms"],
+        "player_behind_ms": played["answers"]["behind_ms"],
+    }
+    print("ros2 node latency:", json.dumps(summary))
+    (played["tmp"] / "latency.json").write_text(json.dumps(summary, indent=1))
+    # causality and a bound that a stalled node would break: a pose never arrives before its
+    # data, and the node adds well under a scan period to what the method itself costs
+    assert np.all(added_ms > -5.0)
+    assert summary["added_median_ms"] < 50.0
+    assert summary["added_median_ms"] - summary["localize_median_update_ms"] < 25.0
