@@ -179,7 +179,6 @@ def test_repairable_fault_warns_and_dead_reckoning_is_unchanged(sim, tmp_path, k
     res = localize(bag, out, "odom")
     assert res.code == 0, res.stderr
     got = warnings_of(res, bag)
-    got.pop("/scan: beams NaN, inf or outside [range_min, range_max] read as no-returns", None)  # the simulator's dropouts
     assert got == expected
     assert position_error(read_tum(out), sim.clean["odom"]) < NOISE_OK["odom"]
 
@@ -473,7 +472,6 @@ def test_carmen_with_non_finite_values_warns_and_runs(tmp_path):
     assert warnings_of(res, log) == {
         "unreadable log lines skipped": 1,
         "odometry: messages with NaN / inf values dropped": 1,
-        "laser lines: beams NaN, inf or outside [range_min, range_max] read as no-returns": 5,
     }
     assert len(read_tum(out)) == 20
 

@@ -45,9 +45,9 @@ def test_simulated_bag_reads_back_exactly(office_loop):
     assert np.allclose(laser[:2, 3], [0.06, 0.0])
     assert np.isclose(np.arctan2(laser[1, 0], laser[0, 0]), np.pi) or np.isclose(np.arctan2(laser[1, 0], laser[0, 0]), -np.pi)
     assert "imu_link" in log.extrinsics
-    # the only repair needed: the simulator's 3 % dropouts, written as inf
-    (message, count), = log.warnings.items()
-    assert "no-returns" in message and count > 0
+    # the simulator's 3 % dropouts are written as inf: a lidar's normal no-returns, no warning
+    assert sum(int(np.count_nonzero(np.isinf(r.ranges))) for r in log.scans) > 0
+    assert log.warnings == {}
 
 
 def test_mcap_storage_reads_back(tmp_path):
@@ -126,5 +126,5 @@ def test_repairs_are_counted(tmp_path):
         "/odom: messages with duplicate stamps dropped": 1,
         "/scan: messages out of time order re-sorted": 1,
         "/scan: zero-length scans skipped": 1,
-        "/scan: beams NaN, inf or outside [range_min, range_max] read as no-returns": 1,
+        "/scan: beams NaN or negative read as no-returns": 1,
     }

@@ -15,7 +15,8 @@ Repairs, each with one warning line and a count:
   sensor; a wheeled indoor robot is far inside them): dropped;
 - out of order (re-sorted), duplicate stamps (first kept);
 - zero-length scans (skipped), scans whose every beam reads range_max (read as no-returns, as
-  nav2's AMCL reads max-range beams), NaN / inf / out-of-range beams (counted: no-returns);
+  nav2's AMCL reads max-range beams), NaN or negative beams (counted: no-returns; inf and
+  out-of-range beams are a lidar's normal no-returns, read as such without a warning);
 - odometry that resets to the origin mid-run: a new segment, re-anchored so that its first pose
   continues from the last pose before the reset (not a teleport);
 - odometry whose pose never moves backward while its twist says the robot reverses (a speed
@@ -256,8 +257,11 @@ def tidy_stream(records: list[Record], label: str, log: SensorLog) -> list[Recor
                 rewritten += int(at_max.sum())
         if all_max:
             log.warn(f"{label}: scans with every beam at range_max read as no-returns", all_max)
-        invalid = sum(int(len(r.ranges) - np.count_nonzero(r.valid)) for r in nonempty) - rewritten
+        # inf, below range_min and beyond range_max are how lidars say "no return": normal, not
+        # warned about; NaN and negative ranges are no reading at all (a driver fault)
+        with np.errstate(invalid="ignore"):
+            invalid = sum(int(np.count_nonzero(np.isnan(r.ranges) | (r.ranges < 0))) for r in nonempty)
         if invalid:
-            log.warn(f"{label}: beams NaN, inf or outside [range_min, range_max] read as no-returns", invalid)
+            log.warn(f"{label}: beams NaN or negative read as no-returns", invalid)
         usable = nonempty
     return usable
