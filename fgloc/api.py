@@ -191,13 +191,18 @@ def compare(
     odom_topic: str | None = None,
     imu_topic: str | None = None,
     allow_map_outside: bool = False,
+    progress: Callable[[str, int], Any] | None = None,
 ) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
     OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing).
 
     A method label is a method name, optionally with a mode: `fg-batch`, `fg-online`.
     `method_configs` maps a method name to its parsed config (default: the method's defaults).
-    `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile)."""
+    `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile).
+    `progress(label, records)`: a context manager per method yielding an `on_record` callback
+    (or None), as the CLI's progress display."""
+    import contextlib
+
     from fgloc.eval import evaluate_relations, evaluate_trajectory
     from fgloc.eval.report import write_report
     from fgloc.io.mapfile import read_map
@@ -222,7 +227,9 @@ def compare(
             initial_pose=initial_pose, global_start=global_start and uses_map, grid=grid if uses_map else None,
             map_path=Path(map_yaml) if uses_map else None, mode=mode,
         )
-        result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options)
+        total = len(sensor_log.odom) + len(sensor_log.imu) + len(sensor_log.scans)
+        with (progress(method, total) if progress is not None else contextlib.nullcontext()) as tick:
+            result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options, on_record=tick)
         timings[method] = timing_document(result.run)
         configs[method] = result.run.config
         diagnostics[method] = result.run.diagnostics  # particle snapshots, scan matches: drawn in the report

@@ -5,6 +5,7 @@ one is left as it was); repairable input gives one warning line per repair and a
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -197,7 +198,8 @@ def test_repairs_warn_once_each_and_the_run_is_correct(tmp_path):
     out = tmp_path / "est.tum"
     res = localize(bag, out)
     assert res.code == 0, res.stderr
-    warnings = [line for line in res.stderr.splitlines() if line]
+    # progress lines (stderr is a pipe here) aside, one warning: the one repair the log needs
+    warnings = [line for line in res.stderr.splitlines() if line and not re.match(r"fgloc: odom: \d+ % \(", line)]
     assert warnings == [f"fgloc: warning: {bag}: 1 /odom: messages with duplicate stamps dropped"]
     assert len(out.read_text().splitlines()) == 7374
 

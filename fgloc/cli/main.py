@@ -28,12 +28,30 @@ __all__ = ["app", "main"]
 log = logging.getLogger("fgloc")
 
 app = typer.Typer(
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion [bash|zsh|fish|powershell]
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
     no_args_is_help=True,
     help="Factor-graph localization of wheeled indoor robots, measured against EKF and MCL baselines.",
 )
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        from fgloc import __version__
+
+        print(f"fgloc {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."),
+    debug: bool = typer.Option(False, "--debug", help="Log at DEBUG level; on an internal error, print the traceback."),
+) -> None:
+    """Factor-graph localization of wheeled indoor robots, measured against EKF and MCL baselines."""
+    # --debug is taken out of the arguments by main() before parsing (it may stand anywhere);
+    # it is declared here so that --help lists it
 
 
 class Storage(str, Enum):
@@ -52,6 +70,10 @@ def _available_methods() -> list[str]:
     return available_methods()
 
 
+def _complete_method(incomplete: str) -> list[str]:
+    return [m for m in _available_methods() if m.startswith(incomplete)]
+
+
 def _method_callback(value: str) -> str:
     methods = _available_methods()
     if value not in methods:
@@ -64,17 +86,43 @@ def _print_warnings(sensor_log) -> None:
         print(f"fgloc: warning: {sensor_log.source}: {count} {message}", file=sys.stderr)
 
 
+PROGRESS_INTERVAL_S = 5.0  # plain progress lines when stderr is not a terminal
+
+
 @contextlib.contextmanager
-def _progress(label: str, total: int):
-    """A rich progress bar on an interactive stderr; nothing when piped (tests, scripts)."""
-    if not sys.stderr.isatty() or total < 10_000:
+def _progress(label: str, total: int, *, stream=None, interval_s: float = PROGRESS_INTERVAL_S, clock=None):
+    """Progress of a long run: a rich bar on an interactive stderr; when stderr is piped or a
+    file, one plain line every `interval_s` of wall time (`fgloc: fg: 41 % (12000 of 29000
+    records), 10 s`), so logs of long runs show they are alive. Runs shorter than one interval
+    print nothing."""
+    import time
+
+    stream = stream if stream is not None else sys.stderr
+    clock = clock or time.monotonic
+    if not stream.isatty():
+        start = last = clock()
+        count = 0
+
+        def line(_record) -> None:
+            nonlocal count, last
+            count += 1
+            if count % 100 == 0:
+                now = clock()
+                if now - last >= interval_s:
+                    last = now
+                    print(f"fgloc: {label}: {100 * count / max(total, 1):.0f} % ({count} of {total} records), "
+                          f"{now - start:.0f} s", file=stream, flush=True)
+
+        yield line
+        return
+    if total < 10_000:
         yield None
         return
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TimeRemainingColumn
 
     with Progress("[progress.description]{task.description}", BarColumn(), "{task.percentage:>3.0f}%",
-                  TimeRemainingColumn(), transient=True, console=Console(stderr=True)) as bar:
+                  TimeRemainingColumn(), transient=True, console=Console(file=stream)) as bar:
         task = bar.add_task(label, total=total)
         count = 0
 
@@ -127,7 +175,9 @@ def simulate(
 @app.command()
 def localize(
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN .clf/.log(.gz)."),
-    method: str = typer.Option(..., "--method", callback=_method_callback, help="Estimator: odom (dead reckoning), and ekf, mcl, fg where installed."),
+    method: str = typer.Option(..., "--method", callback=_method_callback, metavar="|".join(_available_methods()),
+                               autocompletion=_complete_method,
+                               help="Estimator: odom (dead reckoning), ekf, mcl or fg (those installed)."),
     out: Path = typer.Option(..., "--out", help="Output TUM trajectory (EST.tum; covariance to EST.cov.csv)."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (map-based methods)."),
     allow_map_outside: bool = typer.Option(
@@ -261,7 +311,7 @@ def evaluate(
 def compare(
     bag: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or CARMEN log."),
     out: Path = typer.Option(..., "--out", help="Report folder: index.html, summary.md, results.json, one TUM per method."),
-    methods: str = typer.Option("odom", help="Comma-separated methods, e.g. odom,ekf,mcl,fg-online,fg-batch."),
+    methods: str = typer.Option("odom", metavar="M,M,...", help="Comma-separated: odom, ekf, mcl, fg (or fg-batch, fg-online)."),
     map_yaml: Optional[Path] = typer.Option(None, "--map", help="map_server YAML (drawn under the trajectories)."),
     allow_map_outside: bool = typer.Option(
         False, "--allow-map-outside", help="Load a map image that lies outside the map YAML's folder (absolute path, '..', symlink)."
@@ -270,7 +320,11 @@ def compare(
     relations: Optional[Path] = typer.Option(None, help="Freiburg .relations file."),
     initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW of the start in the map."),
     global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
-    config: Optional[Path] = typer.Option(None, help="Config YAML."),
+    config: Optional[Path] = typer.Option(None, help="fgloc config YAML (its input section: topics, static transforms)."),
+    config_odom: Optional[Path] = typer.Option(None, "--config-odom", help="odom's config (fgloc YAML), as localize --config."),
+    config_ekf: Optional[Path] = typer.Option(None, "--config-ekf", help="ekf's config (robot_localization YAML)."),
+    config_mcl: Optional[Path] = typer.Option(None, "--config-mcl", help="mcl's config (nav2 AMCL YAML)."),
+    config_fg: Optional[Path] = typer.Option(None, "--config-fg", help="fg's config (fgloc YAML with a graph section)."),
     static_tf: Optional[List[str]] = typer.Option(None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (repeatable)."),
     scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
@@ -279,6 +333,9 @@ def compare(
     """Run several methods on the same recording and write an HTML comparison report.
 
     Example: fgloc compare out/bag --map out/map.yaml --groundtruth out/groundtruth.tum --out report
+
+    Each method's own parameter file (the format `localize --config` takes for it):
+    fgloc compare out/bag --methods ekf,mcl --map out/map.yaml --config-ekf ekf.yaml --config-mcl amcl.yaml --out report
     """
     from fgloc import api
     from fgloc.estimators import method_module
@@ -297,14 +354,22 @@ def compare(
     for path, what in ((map_yaml, "map YAML"), (groundtruth, "ground truth"), (relations, "relations file")):
         if path is not None:
             _existing(path, what)
+    method_configs = {}
+    for name, path in (("odom", config_odom), ("ekf", config_ekf), ("mcl", config_mcl), ("fg", config_fg)):
+        if path is None:
+            continue
+        if name not in {n for n, _ in labels.values()}:
+            raise click.UsageError(f"--config-{name} given but --methods has no {name}")
+        method_configs[name] = api.load_method_config(name, _existing(path, f"{name} config"))
     needs_map = [label for label, (name, _) in labels.items() if method_module(name).MAP == "required"]
     if needs_map and map_yaml is None:
         raise click.UsageError(f"--methods {', '.join(needs_map)} need --map MAP.yaml")
     result = api.compare(
         bag, out, methods=chosen, map_yaml=map_yaml, groundtruth=groundtruth, relations=relations,
-        initial_pose=initial_pose, global_start=global_, input_cfg=_config(config).input,
+        initial_pose=initial_pose, global_start=global_, input_cfg=_config(config).input, method_configs=method_configs,
         static_tf_words=[words.split() for words in static_tf or ()],
         scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic, allow_map_outside=allow_map_outside,
+        progress=_progress,
     )
     _print_warnings(result.sensor_log)
     index = result.index
