@@ -160,6 +160,16 @@ def test_package_imports_without_rclpy():
     assert "amcl_pose" in done.stdout and "--ros-args" in done.stdout
 
 
+def test_mcl_with_an_offline_motion_input_is_refused(tmp_path):
+    from fgloc.errors import ConfigError
+    from fgloc.estimators import mcl
+    from fgloc.ros2.logic import LocalizerLogic
+
+    cfg = mcl.load_config(None).model_copy(update={"odom_source": "ekf"})
+    with pytest.raises(ConfigError, match="use odom_source: odom"):
+        LocalizerLogic("mcl", config=cfg)
+
+
 def test_ros2_command_refuses_batch_mode():
     res = run_cli("ros2", "--mode", "batch")
     assert res.code == 2 and "online" in res.stderr

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from fgloc.errors import ConfigError
 from fgloc.estimators import Estimate, MethodOptions, OdometryBuffer, method_module
 from fgloc.estimators.base import HealthMonitor
 from fgloc.io.tidy import finite_record
@@ -79,6 +80,9 @@ class LocalizerLogic:
         self.module = method_module(method)
         self.method = method
         self.config = self.module.load_config(None) if config is None else config
+        if getattr(self.config, "odom_source", "odom") == "ekf":
+            raise ConfigError("odom_source ekf: mcl then computes its motion input from the whole recording, "
+                              "which a live node does not have; use odom_source: odom", getattr(self.config, "source", None))
         self.options = options or MethodOptions()
         self.extrinsics = dict(extrinsics or {})
         # map-based: the method can use a map and one is given (or is to come on /map)
