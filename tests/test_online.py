@@ -4,9 +4,7 @@ node itself on real middleware: tests/test_ros2.py, `make ros-test`)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -16,7 +14,7 @@ from fgloc import api
 from fgloc.estimators import MethodOptions, method_module
 from fgloc.online import replay
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, SensorLog
-from conftest import REPO, run_cli
+from conftest import run_cli
 
 
 @pytest.fixture(scope="module")

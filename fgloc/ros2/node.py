@@ -231,11 +231,11 @@ def _make_node(settings: NodeSettings):
                 return
             try:
                 outputs = step()
-            except FglocError as err:
+            except FglocError as err:  # bad input the method cannot run on: say so, and stop
                 self.error = str(err)
                 self.get_logger().error(self.error)
                 self._publish_diagnostics()
-                raise SystemExit(1) from err
+                raise
             for out in outputs:
                 self.poses += 1
                 self.pose_pub.publish(convert.pose_msg(out.stamp_ns, out.frame_id, out.pose, out.covariance))

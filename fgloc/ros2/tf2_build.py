@@ -68,12 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--prefix", default=None, help="install prefix (default: this Python's sys.prefix)")
     ap.add_argument("--force", action="store_true", help="build even when tf2_msgs is importable")
+    ap.add_argument("--verbose", action="store_true", help="show CMake's and the compiler's output")
     args = ap.parse_args(argv)
     if have_tf2_msgs() and not args.force:
         print("tf2_msgs is already importable; nothing to do (--force rebuilds)")
         return 0
     try:
-        prefix = build_tf2_msgs(args.prefix, quiet=False)
+        print("building tf2_msgs (CMake, about 30 s)", flush=True)
+        prefix = build_tf2_msgs(args.prefix, quiet=not args.verbose)
     except FglocError as err:
         print(f"fgloc: error: {err}", file=sys.stderr)
         return 1
