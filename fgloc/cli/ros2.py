@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from fgloc.cli.main import app
+from fgloc.cli.main import _available_methods, _complete_method, _method_callback, app
 
 __all__ = ["ros2"]
 
@@ -14,8 +14,9 @@ __all__ = ["ros2"]
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
 def ros2(
     ctx: typer.Context,
-    method: str = typer.Option("fg", "--method", help="Estimator: odom, ekf, mcl, fg."),
-    mode: str = typer.Option("online", help="online or batch-free live mode (fg: online)."),
+    method: str = typer.Option("fg", "--method", callback=_method_callback, metavar="|".join(_available_methods()),
+                               autocompletion=_complete_method, help="Estimator (fg: the factor graph)."),
+    mode: str = typer.Option("online", help="online only (fg's batch mode needs the whole run)."),
     map_yaml: Optional[str] = typer.Option(None, "--map", help="map_server YAML instead of the map topic."),
     initial_pose: Optional[tuple[float, float, float]] = typer.Option(None, "--initial-pose", help="X Y YAW in the map (else /initialpose)."),
     global_: bool = typer.Option(False, "--global", help="Start pose unknown (map-based methods)."),
@@ -25,7 +26,7 @@ def ros2(
     """Run the localization node on ROS 2 (in place of nav2_amcl); needs the `ros` extra.
 
     Subscribes scan, odom, imu, map, initialpose, /tf_static; publishes amcl_pose, map -> odom
-    on /tf and /diagnostics. Parameters by nav2_amcl's names follow --ros-args, e.g.
+    on /tf and /diagnostics. Parameters by nav2_amcl's names follow --ros-args (docs/ros2.md).
 
     Example: fgloc ros2 --method fg --ros-args -p base_frame_id:=base_footprint -p scan_topic:=/scan
     """
