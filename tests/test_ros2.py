@@ -29,24 +29,21 @@ def _domain_id() -> int:
     return 20 + os.getpid() % 70  # a domain of its own per run (0..101 are safe on one host)
 
 
-@pytest.fixture(scope="module")
-def played(tmp_path_factory):
+def _play(tmp, sim, *, node_args=(), player_args=(), duration_s=DURATION_S) -> dict:
+    """The node and the player on a domain of their own; returns the player's record."""
     from fgloc.ros2.env import isolated_environment
-    from fgloc.sim import simulate
 
-    tmp = tmp_path_factory.mktemp("ros2")
-    sim = simulate(tmp / "sim", world="office", route="loop", seed=2)
-    start = sim.truth["start_pose_map"]
     env = isolated_environment(_domain_id())
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    start = sim.truth["start_pose_map"]
     node_log = open(tmp / "node.log", "w")
-    node = subprocess.Popen([sys.executable, "-m", "fgloc.cli.main", "ros2", "--method", "fg"],
+    node = subprocess.Popen([sys.executable, "-m", "fgloc.cli.main", "ros2", "--method", "fg", *node_args],
                             env=env, cwd=REPO, stdout=node_log, stderr=subprocess.STDOUT)
     try:
         answers = tmp / "answers.json"
-        done = subprocess.run([sys.executable, "-m", "fgloc.ros2.player", str(tmp / "sim" / "bag"), "--map",
-                               str(tmp / "sim" / "map.yaml"), "--initial-pose", *map(str, start), "--duration",
-                               str(DURATION_S), "--out", str(answers)],
+        done = subprocess.run([sys.executable, "-m", "fgloc.ros2.player", str(sim.bag), "--map",
+                               str(sim.bag.parent / "map.yaml"), "--initial-pose", *map(str, start), "--duration",
+                               str(duration_s), "--out", str(answers), *player_args],
                               env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
         assert done.returncode == 0, done.stderr[-2000:]
     finally:
@@ -61,7 +58,19 @@ def played(tmp_path_factory):
             "node_log": (tmp / "node.log").read_text()}
 
 
-def _offline(tmp):
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    from fgloc.sim import simulate
+
+    return simulate(tmp_path_factory.mktemp("ros2") / "sim", world="office", route="loop", seed=2)
+
+
+@pytest.fixture(scope="module")
+def played(sim):
+    return _play(sim.bag.parent.parent, sim)
+
+
+def _offline(tmp, duration_s=DURATION_S):
     """`fgloc localize` on the same records, with the stamp of the record whose feed gave each pose."""
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
@@ -69,7 +78,7 @@ def _offline(tmp):
     from fgloc.ros2.player import trim
 
     truth = json.loads((tmp / "sim" / "truth.json").read_text())
-    sensor_log = trim(api.load_sensor_log(tmp / "sim" / "bag"), DURATION_S)
+    sensor_log = trim(api.load_sensor_log(tmp / "sim" / "bag"), duration_s)
     options = MethodOptions(initial_pose=tuple(truth["start_pose_map"]), grid=read_map(tmp / "sim" / "map.yaml"), mode="online")
     result = api.localize(sensor_log, "fg", options=options)
     module = method_module("fg")
@@ -106,8 +115,8 @@ def test_node_on_middleware_equals_localize(played):
     odom = OdometryBuffer()
     for r in sensor_log.odom:
         odom.add(r.stamp_ns, r.position, r.orientation)
-    tfs = played["answers"]["tf"]
-    assert len(tfs) == len(poses) and {(t[2], t[3]) for t in tfs} == {("map", "odom")}
+    tfs = [t for t in played["answers"]["tf"] if t[3] == "odom"]
+    assert len(tfs) == len(poses) == len(played["answers"]["tf"]) and {(t[2], t[3]) for t in tfs} == {("map", "odom")}
     for tf, pose in zip(tfs[::25], expected.poses[::25]):
         stamp = tf[1] - 1_000_000_000  # post-dated by transform_tolerance (1 s), as amcl does
         T = matrix_from_xyz_quat(tf[4][:3], tf[4][3:]) @ odom.pose_at(stamp)
@@ -142,3 +151,17 @@ def test_node_latency(played):
     assert np.all(added_ms > -5.0)
     assert summary["added_median_ms"] < 50.0
     assert summary["added_median_ms"] - summary["localize_median_update_ms"] < 25.0
+
+
+def test_odometry_from_tf(sim, tmp_path):
+    """No Odometry topic: odom -> base_link on /tf (odom_from_tf), as amcl takes it; fg uses
+    the odometry's poses only, so the poses are those of `fgloc localize` with the topic."""
+    run = _play(tmp_path, sim, node_args=["--ros-args", "-p", "odom_from_tf:=true"], player_args=["--odom-as-tf"],
+                duration_s=15.0)
+    assert run["node_code"] == 0, run["node_log"][-2000:]
+    (tmp_path / "sim").symlink_to(sim.bag.parent)
+    _, result, _ = _offline(tmp_path, 15.0)
+    poses = run["answers"]["poses"]
+    assert [p[1] for p in poses] == result.trajectory.stamps_ns.tolist() and len(poses) > 140
+    got = np.array([p[3] for p in poses])
+    assert np.max(np.linalg.norm(got[:, :3] - result.trajectory.poses[:, :3, 3], axis=1)) < 1e-3

@@ -137,6 +137,19 @@ def test_map_message_to_grid(run):
         grid_from_msg(msg)
 
 
+def test_odometry_from_a_transform():
+    from fgloc.ros2.convert import odom_from_transform_msg
+
+    yaw = 0.7
+    tf = SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=12, nanosec=345), frame_id="/odom"),
+                         child_frame_id="base_link",
+                         transform=SimpleNamespace(translation=SimpleNamespace(x=1.5, y=-2.0, z=0.0),
+                                                   rotation=SimpleNamespace(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))))
+    r = odom_from_transform_msg(tf)
+    assert r.stamp_ns == 12_000_000_345 and (r.frame_id, r.child_frame_id) == ("odom", "base_link")
+    assert np.allclose(r.planar, (1.5, -2.0, yaw)) and not r.has_twist
+
+
 def test_ros_environment():
     from fgloc.ros2.env import isolated_environment, library_dirs, ros_environment
 

@@ -14,7 +14,8 @@ from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, matrix_from_xyz_quat, quat_from_matrix
 
 __all__ = [
-    "DIAGNOSTIC_LEVEL", "grid_from_msg", "grid_msg", "imu_from_msg", "imu_msg", "odom_from_msg", "odom_msg",
+    "DIAGNOSTIC_LEVEL", "grid_from_msg", "grid_msg", "imu_from_msg", "imu_msg", "matrix_from_transform_msg",
+    "odom_from_msg", "odom_from_transform_msg", "odom_msg",
     "planar_from_pose_msg", "pose_msg", "record_msg", "scan_from_msg", "scan_msg", "stamp_ns_of", "transform_msg",
 ]
 
@@ -151,6 +152,19 @@ def transform_msg(stamp_ns: int, parent: str, child: str, T: np.ndarray):
     _set_xyz(msg.transform.translation, T[:3, 3])
     _set_quat(msg.transform.rotation, quat_from_matrix(T))
     return msg
+
+
+def odom_from_transform_msg(tf) -> OdomRecord:
+    """odom -> base on /tf as an OdomRecord: the pose only (zero twist, unknown covariance), as
+    a robot that publishes no Odometry topic gives it. fg, mcl and odom use only odometry pose
+    differences; ekf needs an odom0_config that fuses the pose (odom0_differential)."""
+    t, q = tf.transform.translation, tf.transform.rotation
+    return OdomRecord(
+        stamp_ns=stamp_ns_of(tf.header.stamp), position=np.array([t.x, t.y, t.z], float),
+        orientation=np.array([q.x, q.y, q.z, q.w], float), linear_velocity=np.zeros(3), angular_velocity=np.zeros(3),
+        pose_covariance=np.zeros((6, 6)), twist_covariance=np.zeros((6, 6)),
+        frame_id=tf.header.frame_id.lstrip("/"), child_frame_id=tf.child_frame_id.lstrip("/"),
+    )
 
 
 def matrix_from_transform_msg(tf) -> np.ndarray:

@@ -1,7 +1,8 @@
 """`fgloc ros2`: a localization node that takes nav2_amcl's place.
 
 Subscribes (names relative, so a namespace or remapping moves them as for amcl):
-  scan_topic (scan, sensor_msgs/LaserScan), odom_topic (odom, nav_msgs/Odometry),
+  scan_topic (scan, sensor_msgs/LaserScan), odom_topic (odom, nav_msgs/Odometry; with
+  odom_from_tf, odom_frame_id -> base_frame_id on /tf instead, as amcl takes it),
   imu_topic (imu, sensor_msgs/Imu), map_topic (map, nav_msgs/OccupancyGrid, transient local
   as map_server publishes it), initialpose (geometry_msgs/PoseWithCovarianceStamped, RViz's
   "2D Pose Estimate"), /tf_static (sensor extrinsics: base_frame_id -> the scan / IMU frames).
@@ -15,7 +16,7 @@ Parameters by nav2_amcl's names where they mean the same: global_frame_id, odom_
 base_frame_id, scan_topic, map_topic, set_initial_pose, initial_pose.{x,y,yaw},
 tf_broadcast, transform_tolerance, first_map_only. fgloc's own: method, mode, config (the
 method's file, as `fgloc localize --config`), map_yaml (a map file instead of map_topic),
-odom_topic, imu_topic, use_imu, pose_topic, global_localization, static_tf (list of
+odom_topic, odom_from_tf, imu_topic, use_imu, pose_topic, global_localization, static_tf (list of
 "PARENT CHILD X Y Z ROLL PITCH YAW"), reorder_s, wait_s.
 
 Records go through fgloc.ros2.logic.LocalizerLogic: the same estimators, fed in the same order,
@@ -110,7 +111,9 @@ def _make_node(settings: NodeSettings):
     except ImportError:
         TFMessage = None
 
-    sensor_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)  # takes any driver's
+    # best effort takes any driver's publisher; 1000 deep holds 10 s of a 100 Hz IMU while a callback
+    # is busy (building the estimator on the first messages computes the map's distance field)
+    sensor_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     static_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -148,7 +151,12 @@ def _make_node(settings: NodeSettings):
             self.tf_pub = self.create_publisher(TFMessage, "/tf", 100) if TFMessage is not None and p["tf_broadcast"] else None
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self.create_subscription(LaserScan, p["scan_topic"], self._on(convert.scan_from_msg), sensor_qos)
-            self.create_subscription(Odometry, p["odom_topic"], self._on(convert.odom_from_msg), sensor_qos)
+            if p["odom_from_tf"]:  # no Odometry topic: odom_frame_id -> base_frame_id on /tf
+                if TFMessage is None:
+                    raise FglocError("odom_from_tf needs tf2_msgs: build it with `python -m fgloc.ros2.tf2_build`")
+                self.create_subscription(TFMessage, "/tf", self._on_tf, QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+            else:
+                self.create_subscription(Odometry, p["odom_topic"], self._on(convert.odom_from_msg), sensor_qos)
             if p["use_imu"]:
                 self.create_subscription(Imu, p["imu_topic"], self._on(convert.imu_from_msg), sensor_qos)
             if use_map and grid is None:
@@ -168,7 +176,7 @@ def _make_node(settings: NodeSettings):
             defaults = {
                 "method": settings.method, "mode": settings.mode, "config": settings.config, "map_yaml": settings.map_yaml,
                 "global_frame_id": "map", "odom_frame_id": "odom", "base_frame_id": "base_link",
-                "scan_topic": "scan", "odom_topic": "odom", "imu_topic": "imu", "map_topic": "map", "pose_topic": "amcl_pose",
+                "scan_topic": "scan", "odom_topic": "odom", "odom_from_tf": False, "imu_topic": "imu", "map_topic": "map", "pose_topic": "amcl_pose",
                 "use_imu": True, "set_initial_pose": settings.initial_pose is not None,
                 "initial_pose.x": 0.0, "initial_pose.y": 0.0, "initial_pose.z": 0.0, "initial_pose.yaw": 0.0,
                 "global_localization": settings.global_localization, "tf_broadcast": True, "transform_tolerance": 1.0,
@@ -189,6 +197,13 @@ def _make_node(settings: NodeSettings):
                 self._publish(lambda: self.logic.push(to_record(msg)))
 
             return handle
+
+        def _on_tf(self, msg) -> None:
+            odom, base = self.p["odom_frame_id"], self.p["base_frame_id"]
+            for tf in msg.transforms:
+                if tf.header.frame_id.lstrip("/") == odom and tf.child_frame_id.lstrip("/") == base:
+                    self.last_arrival = time.monotonic()
+                    self._publish(lambda tf=tf: self.logic.push(convert.odom_from_transform_msg(tf)))
 
         def _on_map(self, msg) -> None:
             if self.p["first_map_only"] and self.logic.options.grid is not None:

@@ -24,7 +24,9 @@ __all__ = ["play"]
 
 
 def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_s: float = 3.0,
-         connect_timeout_s: float = 30.0, pose_topic: str = "amcl_pose") -> dict:
+         connect_timeout_s: float = 30.0, pose_topic: str = "amcl_pose", odom_as_tf: bool = False) -> dict:
+    """Publish `sensor_log` and record the answers (see the module docstring). `odom_as_tf`:
+    the odometry as odom -> base on /tf instead of on the odom topic."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -80,7 +82,10 @@ def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + connect_timeout_s
-    while pubs[ScanRecord].get_subscription_count() == 0 or pubs[OdomRecord].get_subscription_count() == 0:
+    tf_pub = node.create_publisher(TFMessage, "/tf", reliable)
+    odom_pub = tf_pub if odom_as_tf else pubs[OdomRecord]
+    # the player's own /tf subscriber counts too
+    while pubs[ScanRecord].get_subscription_count() == 0 or odom_pub.get_subscription_count() < 1 + odom_as_tf:
         if time.monotonic() > deadline:
             raise TimeoutError(f"no subscriber on scan / odom within {connect_timeout_s:g} s")
         time.sleep(0.05)
@@ -95,7 +100,15 @@ def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_
         init.pose.pose.orientation.z, init.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
         init_pub.publish(init)
     time.sleep(1.0)  # map, transforms and initial pose delivered before the data
-    messages = [(r, convert.record_msg(r)) for r in records]  # converted ahead: the schedule is kept
+    def message(r):
+        if odom_as_tf and isinstance(r, OdomRecord):
+            T = r.matrix
+            return TFMessage(transforms=[convert.transform_msg(r.stamp_ns, r.frame_id, r.child_frame_id, T)])
+        return convert.record_msg(r)
+
+    if odom_as_tf:
+        pubs[OdomRecord] = tf_pub
+    messages = [(r, message(r)) for r in records]  # converted ahead: the schedule is kept
     published: list[list] = []
     start = time.monotonic()
     for r, msg in messages:
@@ -124,13 +137,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"))
     ap.add_argument("--duration", type=float, default=None, help="play only the first S seconds")
     ap.add_argument("--rate", type=float, default=1.0)
+    ap.add_argument("--odom-as-tf", action="store_true", help="odometry as odom -> base on /tf, not on /odom")
     ap.add_argument("--out", required=True, help="JSON of the scans' publish times and the answers")
     args = ap.parse_args(argv)
     sensor_log = api.load_sensor_log(args.bag)
     if args.duration is not None:
         sensor_log = trim(sensor_log, args.duration)
     grid = read_map(args.map) if args.map else None
-    doc = play(sensor_log, grid=grid, initial_pose=args.initial_pose, rate=args.rate)
+    doc = play(sensor_log, grid=grid, initial_pose=args.initial_pose, rate=args.rate, odom_as_tf=args.odom_as_tf)
     Path(args.out).write_text(json.dumps(doc))
     print(f"played {len(doc['scans'])} scans; {len(doc['poses'])} poses, {len(doc['tf'])} transforms answered")
     return 0
