@@ -124,6 +124,7 @@ def test_node_on_middleware_equals_localize(played):
     # diagnostics carry the health status (the run stays well localized: ok)
     diags = played["answers"]["diagnostics"]
     assert diags and diags[-1][2] == 0 and diags[-1][3].startswith("ok")
+    assert diags[-1][4]["late_messages"] == "0" and diags[-1][4]["poses"] == str(len(poses))
     assert any(d[3].startswith("waiting for") or d[3].startswith("ok") for d in diags)
 
 

@@ -71,6 +71,48 @@ def test_missing_extrinsic_is_waited_for_then_named(run):
     assert logic.estimator is not None and len(out) > 0
 
 
+def test_a_busy_spell_worked_off_topic_by_topic_keeps_the_order(run):
+    """After a 2 s stall the middleware hands the queued messages over one per topic in turn
+    (the scan stream's stamps run ahead of the IMU's): none is late, the poses are localize's.
+    A stream that stops while messages come as they are received holds nothing back."""
+    from fgloc.ros2.logic import LocalizerLogic
+    from fgloc.types import ImuRecord, OdomRecord, ScanRecord
+
+    sim, grid = run
+    start = tuple(sim.truth["start_pose_map"])
+    options = MethodOptions(initial_pose=start, grid=grid, mode="online")
+    records = list(_log(sim).records())
+    t0 = records[0].stamp_ns
+    stall = [r for r in records if 2e9 <= r.stamp_ns - t0 < 4e9]
+    by_kind = {k: [r for r in stall if isinstance(r, k)] for k in (OdomRecord, ImuRecord, ScanRecord)}
+    turns = []
+    while any(by_kind.values()):
+        for queue in by_kind.values():
+            if queue:
+                turns.append(queue.pop(0))
+    handled_at = (stall[-1].stamp_ns / 1e9) + 0.5  # all handled after the stall
+    logic = LocalizerLogic("fg", options=options, extrinsics=sim.extrinsics)
+    out = []
+    for r in [r for r in records if r.stamp_ns - t0 < 2e9]:
+        out += logic.push(r)
+    for r in turns:
+        out += logic.push(r, r.stamp_ns / 1e9, handled_at)
+    for r in [r for r in records if r.stamp_ns - t0 >= 4e9]:
+        out += logic.push(r)
+    out += logic.finish()
+    expected = api.localize(_log(sim), "fg", options=options).trajectory
+    assert logic.late == 0 and [o.stamp_ns for o in out] == expected.stamps_ns.tolist()
+    assert np.allclose(np.stack([o.pose for o in out]), expected.poses, atol=1e-9)
+    # the lidar stops: odometry and IMU go on being released, not queued until a flush
+    logic = LocalizerLogic("ekf", options=MethodOptions(), extrinsics=sim.extrinsics)
+    cut = records[0].stamp_ns + 3e9
+    for r in records:
+        if not (isinstance(r, ScanRecord) and r.stamp_ns > cut):
+            logic.push(r)
+    assert logic.pending < 40  # 0.3 s of 120 Hz of messages at most
+    assert logic.late == 0
+
+
 def test_late_and_repeated_messages_are_dropped_and_counted(run):
     from fgloc.ros2.logic import LocalizerLogic
 

@@ -8,8 +8,12 @@ them in stamp order (odometry before IMU before scans at equal stamps, as
 `SensorLog.records()` orders them). A record is released once no stream seen so far can still
 deliver an older one: each topic arrives in order, and a sensor publishes at a steady rate, so a
 stream's next stamp comes no sooner than half its shortest recent interval after its newest
-(waiting for the slowest stream's next message instead would add a whole scan period), or once it is `reorder_s` older than the newest record (a stream that went
-silent; at the start, a subscribed stream not seen yet is waited for as long), or on `flush()` (the node calls it when nothing arrived for a while). A record older
+(waiting for the slowest stream's next message instead would add a whole scan period). A
+stream from which nothing was received for `reorder_s` past its longest recent interval holds
+nothing back (a sensor that went silent), judged only while messages are handled as they come
+(after a busy spell the queues are worked off topic by topic, in turns); at the start, a
+subscribed stream not seen yet is waited for as long. `flush()` releases everything (the node
+calls it when nothing arrived for a while). A record older
 than one already released is dropped and counted (`late`).
 
 Start. The estimator is built when it has what `fgloc localize` would give it: a map and an
@@ -90,7 +94,8 @@ class LocalizerLogic:
         self.use_imu, self.use_scan = use_imu, use_scan or self.map_based
         self.frame_id = global_frame if self.map_based else odom_frame
         self.base_frame = base_frame
-        self.reorder_ns, self.wait_ns, self.keep_ns = int(reorder_s * 1e9), int(wait_s * 1e9), int(keep_s * 1e9)
+        self.reorder_s = reorder_s
+        self.wait_ns, self.keep_ns = int(wait_s * 1e9), int(keep_s * 1e9)
         self.estimator = None
         self.health: HealthMonitor | None = None
         self.late = 0  # records dropped for arriving after newer ones were released
@@ -99,7 +104,8 @@ class LocalizerLogic:
         self._order = itertools.count()
         self._last_in: dict[type, int] = {}  # newest stamp queued per kind
         self._released = -1  # stamp of the newest record released
-        self._first_in = 2**63
+        self._arrived: dict[type, float] = {}  # reception time (s) of each stream's newest message
+        self._first_arrival: float | None = None
         self._intervals: dict[type, deque] = {}  # the last PERIOD_SAMPLES stamp intervals per stream
         self._subscribed = {OdomRecord} | ({ImuRecord} if self.use_imu else set()) | ({ScanRecord} if self.use_scan else set())
         self._early: deque[Record] = deque()  # released before the estimator is built
@@ -134,8 +140,13 @@ class LocalizerLogic:
         return ", ".join(missing)
 
     # ---------------------------------------------------------------- record flow
-    def push(self, record: Record) -> list[PoseOutput]:
-        """Queue a record; release, in stamp order, those nothing older can still precede."""
+    def push(self, record: Record, received_s: float | None = None, now_s: float | None = None) -> list[PoseOutput]:
+        """Queue a record received at `received_s` and handled at `now_s` (seconds on one
+        clock: the node gives the middleware's reception time and the system time; defaults:
+        the record's stamp, handled at once, as in a replay); release, in stamp order, those
+        nothing older can still precede."""
+        received = record.stamp_ns / 1e9 if received_s is None else received_s
+        caught_up = (received if now_s is None else now_s) - received < self.reorder_s
         kind = type(record)
         if kind is ImuRecord and not self.use_imu or kind is ScanRecord and not self.use_scan:
             return []
@@ -150,16 +161,26 @@ class LocalizerLogic:
         if prev is not None and record.stamp_ns > prev:
             self._intervals.setdefault(kind, deque(maxlen=PERIOD_SAMPLES)).append(record.stamp_ns - prev)
         self._last_in[kind] = max(record.stamp_ns, prev if prev is not None else -1)
-        newest = max(self._last_in.values())
-        self._first_in = min(self._first_in, record.stamp_ns)
-        watermark = min(self._last_in[k] + self._lead_ns(k) for k in self._last_in)
-        if newest - self._first_in < self.reorder_ns and len(self._last_in) < len(self._subscribed):
+        self._arrived[kind] = received
+        if self._first_arrival is None:
+            self._first_arrival = received
+        # a stream that went silent holds nothing back; silence is judged only when messages are
+        # handled as they come: after a busy spell the queued messages are handled topic by
+        # topic in turns, one stream's stamps and reception times running ahead of another's
+        live = [k for k in self._last_in if not caught_up or received - self._arrived[k] < self._silence_s(k)]
+        watermark = min((self._last_in[k] + self._lead_ns(k) for k in live), default=-1)
+        if len(self._last_in) < len(self._subscribed) and (not caught_up or received - self._first_arrival < self.reorder_s):
             watermark = -1  # at the start, a subscribed stream not seen yet may still come
-
         out: list[PoseOutput] = []
-        while self._queue and (self._queue[0][0] <= watermark or self._queue[0][0] <= newest - self.reorder_ns):
+        while self._queue and self._queue[0][0] <= watermark:
             out += self._release(heapq.heappop(self._queue)[3])
         return out
+
+    def _silence_s(self, kind: type) -> float:
+        """Nothing received from a stream for this long: it went silent (its longest recent
+        interval, the pause it makes anyway, plus reorder_s)."""
+        recent = self._intervals.get(kind)
+        return (max(recent) / 1e9 if recent else 0.0) + self.reorder_s
 
     def _lead_ns(self, kind: type) -> int:
         """How far past its newest stamp a stream's next one cannot be: half its shortest recent

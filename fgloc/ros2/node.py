@@ -110,6 +110,9 @@ def _make_node(settings: NodeSettings):
         from tf2_msgs.msg import TFMessage
     except ImportError:
         TFMessage = None
+    import rclpy.subscription
+
+    WITH_INFO = hasattr(rclpy.subscription, "MessageInfo")  # callbacks may take (msg, info)
 
     # best effort takes any driver's publisher; 1000 deep holds 10 s of a 100 Hz IMU while a callback
     # is busy (building the estimator on the first messages computes the map's distance field)
@@ -154,7 +157,8 @@ def _make_node(settings: NodeSettings):
             if p["odom_from_tf"]:  # no Odometry topic: odom_frame_id -> base_frame_id on /tf
                 if TFMessage is None:
                     raise FglocError("odom_from_tf needs tf2_msgs: build it with `python -m fgloc.ros2.tf2_build`")
-                self.create_subscription(TFMessage, "/tf", self._on_tf, QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+                on_tf = (lambda msg, info: self._on_tf(msg, info)) if WITH_INFO else (lambda msg: self._on_tf(msg))
+                self.create_subscription(TFMessage, "/tf", on_tf, QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
             else:
                 self.create_subscription(Odometry, p["odom_topic"], self._on(convert.odom_from_msg), sensor_qos)
             if p["use_imu"]:
@@ -192,18 +196,27 @@ def _make_node(settings: NodeSettings):
 
         # ------------------------------------------------------------ inputs
         def _on(self, to_record):
+            """A subscription callback. The reception time orders streams (see logic.py): the
+            middleware's (rclpy >= Iron passes MessageInfo), else the time the callback runs."""
+
+            def handle_info(msg, info) -> None:
+                self._publish(lambda: self.logic.push(to_record(msg), info["received_timestamp"] / 1e9, time.time()))
+                self.last_arrival = time.monotonic()  # after the work: a long callback is not idleness
+
             def handle(msg) -> None:
+                received = time.time()
+                self._publish(lambda: self.logic.push(to_record(msg), received, received))
                 self.last_arrival = time.monotonic()
-                self._publish(lambda: self.logic.push(to_record(msg)))
 
-            return handle
+            return handle_info if WITH_INFO else handle
 
-        def _on_tf(self, msg) -> None:
+        def _on_tf(self, msg, info=None) -> None:
             odom, base = self.p["odom_frame_id"], self.p["base_frame_id"]
             for tf in msg.transforms:
                 if tf.header.frame_id.lstrip("/") == odom and tf.child_frame_id.lstrip("/") == base:
+                    received = info["received_timestamp"] / 1e9 if info is not None else time.time()
+                    self._publish(lambda tf=tf: self.logic.push(convert.odom_from_transform_msg(tf), received, time.time()))
                     self.last_arrival = time.monotonic()
-                    self._publish(lambda tf=tf: self.logic.push(convert.odom_from_transform_msg(tf)))
 
         def _on_map(self, msg) -> None:
             if self.p["first_map_only"] and self.logic.options.grid is not None:

@@ -62,7 +62,8 @@ def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_
 
     def on_diag(msg) -> None:
         for s in msg.status:
-            answers["diagnostics"].append([time.time(), s.name, int(s.level[0]) if isinstance(s.level, bytes) else int(s.level), s.message])
+            answers["diagnostics"].append([time.time(), s.name, int(s.level[0]) if isinstance(s.level, bytes) else int(s.level),
+                                           s.message, {kv.key: kv.value for kv in s.values}])
 
     node.create_subscription(PoseWithCovarianceStamped, pose_topic, on_pose, QoSProfile(
         depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
