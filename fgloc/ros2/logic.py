@@ -155,6 +155,8 @@ class LocalizerLogic:
             return []
         if record.stamp_ns < self._released or record.stamp_ns == self._last_in.get(kind):
             self.late += 1  # older than what was fed already, or a repeat of its stream's newest stamp
+            log.debug("late %s %d: released up to %d (%+.3f s)", kind.__name__, record.stamp_ns, self._released,
+                      (record.stamp_ns - self._released) / 1e9)
             return []
         heapq.heappush(self._queue, (record.stamp_ns, KIND_RANK[kind], next(self._order), record))
         prev = self._last_in.get(kind)
@@ -171,6 +173,9 @@ class LocalizerLogic:
         watermark = min((self._last_in[k] + self._lead_ns(k) for k in live), default=-1)
         if len(self._last_in) < len(self._subscribed) and (not caught_up or received - self._first_arrival < self.reorder_s):
             watermark = -1  # at the start, a subscribed stream not seen yet may still come
+        if len(live) < len(self._last_in) and self._queue and self._queue[0][0] <= watermark:
+            log.debug("silent %s (received %.3f, handled %s): %s", [k.__name__ for k in self._last_in if k not in live],
+                      received, now_s, {k.__name__: round(received - self._arrived[k], 3) for k in self._last_in})
         out: list[PoseOutput] = []
         while self._queue and self._queue[0][0] <= watermark:
             out += self._release(heapq.heappop(self._queue)[3])
@@ -190,6 +195,8 @@ class LocalizerLogic:
 
     def flush(self) -> list[PoseOutput]:
         """Release everything queued (nothing has arrived for a while)."""
+        if self._queue:
+            log.debug("flush: %d queued records released", len(self._queue))
         out: list[PoseOutput] = []
         while self._queue:
             out += self._release(heapq.heappop(self._queue)[3])
@@ -234,7 +241,9 @@ class LocalizerLogic:
     def _build(self, first: dict[type, list[Record]]) -> None:
         sensor_log = SensorLog(source="ros2", odom=first.get(OdomRecord, []), imu=first.get(ImuRecord, []),
                                scans=first.get(ScanRecord, []), extrinsics=dict(self.extrinsics), base_frame=self.base_frame)
+        log.debug("building the estimator (%s)", self.method)
         self.estimator = self.module.build(sensor_log, self.config, self.options)
+        log.debug("estimator built")
         self.health = HealthMonitor(name=self.method)
         self._restart = False
 

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -80,12 +82,16 @@ def run_node(settings: NodeSettings, ros_args: list[str] | None = None) -> int:
     node = None
     try:
         node = _make_node(settings)
-        rclpy.spin(node)
-        return 0 if node.error is None else 1
+        while rclpy.ok() and node.error is None:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        if node.error is not None:
+            raise FglocError(node.error)
+        return 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
         if node is not None:
+            node.stop()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
@@ -168,10 +174,14 @@ def _make_node(settings: NodeSettings):
             self.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10)
             if TFMessage is not None:
                 self.create_subscription(TFMessage, "/tf_static", self._on_tf_static, static_qos)
-            self.last_arrival = time.monotonic()
             self.poses = 0
             self.last: tuple[str, str] = ("ok", "")
-            self.create_timer(max(p["reorder_s"], 0.01), self._flush_if_idle)
+            # callbacks only stamp and queue; one worker thread runs the estimator and publishes,
+            # so a slow update (the first one builds the map's distance field) never holds the
+            # middleware's queues back, and reception times stay true
+            self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+            self.worker = threading.Thread(target=self._work, name="fgloc-estimator", daemon=True)
+            self.worker.start()
             self.create_timer(1.0, self._publish_diagnostics)
             self.get_logger().info(f"fgloc {p['method']} ({'map-based' if self.logic.map_based else 'mapless'}); "
                                    f"waiting for {self.logic.waiting_for() or 'nothing'}")
@@ -200,13 +210,12 @@ def _make_node(settings: NodeSettings):
             middleware's (rclpy >= Iron passes MessageInfo), else the time the callback runs."""
 
             def handle_info(msg, info) -> None:
-                self._publish(lambda: self.logic.push(to_record(msg), info["received_timestamp"] / 1e9, time.time()))
-                self.last_arrival = time.monotonic()  # after the work: a long callback is not idleness
+                received = info["received_timestamp"] / 1e9
+                self.inbox.put(lambda: self.logic.push(to_record(msg), received, time.time()))
 
             def handle(msg) -> None:
                 received = time.time()
-                self._publish(lambda: self.logic.push(to_record(msg), received, received))
-                self.last_arrival = time.monotonic()
+                self.inbox.put(lambda: self.logic.push(to_record(msg), received, time.time()))
 
             return handle_info if WITH_INFO else handle
 
@@ -215,10 +224,13 @@ def _make_node(settings: NodeSettings):
             for tf in msg.transforms:
                 if tf.header.frame_id.lstrip("/") == odom and tf.child_frame_id.lstrip("/") == base:
                     received = info["received_timestamp"] / 1e9 if info is not None else time.time()
-                    self._publish(lambda tf=tf: self.logic.push(convert.odom_from_transform_msg(tf), received, time.time()))
-                    self.last_arrival = time.monotonic()
+                    self.inbox.put(lambda tf=tf, received=received: self.logic.push(
+                        convert.odom_from_transform_msg(tf), received, time.time()))
 
         def _on_map(self, msg) -> None:
+            self.inbox.put(lambda: self._set_map(msg))
+
+        def _set_map(self, msg) -> None:
             if self.p["first_map_only"] and self.logic.options.grid is not None:
                 return
             try:
@@ -229,11 +241,17 @@ def _make_node(settings: NodeSettings):
             self.get_logger().info(f"map {msg.info.width} x {msg.info.height} cells at {msg.info.resolution:g} m")
 
         def _on_initial_pose(self, msg) -> None:
+            self.inbox.put(lambda: self._set_initial_pose(msg))
+
+        def _set_initial_pose(self, msg) -> None:
             x, y, yaw = convert.planar_from_pose_msg(msg.pose.pose)
             self.logic.set_initial_pose((x, y, yaw))
             self.get_logger().info(f"initial pose {x:.3f} {y:.3f} {np.degrees(yaw):.1f} deg")
 
         def _on_tf_static(self, msg) -> None:
+            self.inbox.put(lambda: self._set_tf_static(msg))
+
+        def _set_tf_static(self, msg) -> None:
             for tf in msg.transforms:
                 T = convert.matrix_from_transform_msg(tf)
                 if np.all(np.isfinite(T)):
@@ -254,16 +272,34 @@ def _make_node(settings: NodeSettings):
                     self.logic.extrinsics[frame] = T
 
         # ------------------------------------------------------------ outputs
+        def _work(self) -> None:
+            """The worker: queued steps in arrival order; everything queued is released when
+            nothing has arrived for reorder_s."""
+            while True:
+                try:
+                    step = self.inbox.get(timeout=max(self.p["reorder_s"], 0.01))
+                except queue.Empty:
+                    if self.logic.pending:
+                        self._publish(self.logic.flush)
+                    continue
+                if step is None:
+                    return
+                self._publish(step)
+
+        def stop(self) -> None:
+            self.inbox.put(None)
+            self.worker.join(timeout=10)
+
         def _publish(self, step) -> None:
             if self.error is not None:
                 return
             try:
-                outputs = step()
+                outputs = step() or []
             except FglocError as err:  # bad input the method cannot run on: say so, and stop
                 self.error = str(err)
                 self.get_logger().error(self.error)
                 self._publish_diagnostics()
-                raise
+                return
             for out in outputs:
                 self.poses += 1
                 self.pose_pub.publish(convert.pose_msg(out.stamp_ns, out.frame_id, out.pose, out.covariance))
@@ -274,10 +310,6 @@ def _make_node(settings: NodeSettings):
                 if (out.status, out.reason) != self.last:
                     self.last = (out.status, out.reason)
                     self._publish_diagnostics()
-
-        def _flush_if_idle(self) -> None:
-            if self.logic.pending and time.monotonic() - self.last_arrival >= self.p["reorder_s"]:
-                self._publish(self.logic.flush)
 
         def _publish_diagnostics(self) -> None:
             status = DiagnosticStatus()
