@@ -87,7 +87,7 @@ def _offline(tmp, duration_s=DURATION_S):
     for record in sensor_log.records():
         if estimator.uses(record):
             for e in estimator.feed(record):
-                completed[e.stamp_ns] = record.stamp_ns
+                completed[e.stamp_ns] = (record.stamp_ns, type(record).__name__.removesuffix("Record").lower())
     return sensor_log, result, completed
 
 
@@ -129,14 +129,16 @@ def test_node_on_middleware_equals_localize(played):
 
 
 def test_node_latency(played):
-    """The latency the node adds: scan published -> pose received, less the estimator's own
-    wait for the data that completes the pose (the next odometry after the scan)."""
+    """The latency the node adds: from the publication of the record that completes a pose
+    (the odometry after the scan, as the same estimator fed the same records offline shows)
+    to the pose received; and scan published -> pose received (e2e)."""
     _, result, completed = _offline(played["tmp"])
     sent = {s[0]: s[1] for s in played["answers"]["scans"]}
+    published = {(stamp, kind): t for stamp, kind, t in played["answers"]["published"]}
     e2e, added = [], []
     for recv, stamp, *_ in played["answers"]["poses"]:
         e2e.append((recv - sent[stamp]) * 1e3)
-        added.append(e2e[-1] - (completed[stamp] - stamp) / 1e6)
+        added.append((recv - published[completed[stamp]]) * 1e3)  # from the record that completes it
     e2e_ms, added_ms = np.array(e2e), np.array(added)
     offline = result.run.timing.to_dict()
     summary = {
@@ -149,7 +151,7 @@ def test_node_latency(played):
     (played["tmp"] / "latency.json").write_text(json.dumps(summary, indent=1))
     # causality and a bound that a stalled node would break: a pose never arrives before its
     # data, and the node adds well under a scan period to what the method itself costs
-    assert np.all(added_ms > -5.0)
+    assert np.all(added_ms > -1.0)
     assert summary["added_median_ms"] < 50.0
     assert summary["added_median_ms"] - summary["localize_median_update_ms"] < 25.0
 

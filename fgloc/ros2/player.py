@@ -40,6 +40,8 @@ def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_
     from fgloc.ros2 import convert
     from fgloc.types import ImuRecord, OdomRecord, ScanRecord
 
+    KIND = {OdomRecord: "odom", ImuRecord: "imu", ScanRecord: "scan"}
+
     rclpy.init()
     node = rclpy.create_node("fgloc_player")
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -118,13 +120,12 @@ def play(sensor_log, *, grid=None, initial_pose=None, rate: float = 1.0, linger_
         if wait > 0:
             time.sleep(wait)
         pubs[type(r)].publish(msg)
-        if isinstance(r, ScanRecord):
-            published.append([r.stamp_ns, time.time()])
+        published.append([r.stamp_ns, KIND[type(r)], time.time()])
     time.sleep(linger_s)
     executor.shutdown()
     node.destroy_node()
     rclpy.shutdown()
-    return {"scans": published, "behind_ms": max(0.0, (time.monotonic() - start - linger_s) * 1e3
+    return {"scans": [[stamp, t] for stamp, kind, t in published if kind == "scan"], "published": published, "behind_ms": max(0.0, (time.monotonic() - start - linger_s) * 1e3
                                                  - (records[-1].stamp_ns - first) / 1e6 / rate), **answers}
 
 
