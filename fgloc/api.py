@@ -250,13 +250,16 @@ def compare(
     imu_topic: str | None = None,
     allow_map_outside: bool = False,
     base_frame: str | None = None,
+    progress: Callable[[str, int], Any] | None = None,
 ) -> CompareResult:
     """Run each method on the same log in this process, score them the same way and write
     OUT_DIR/index.html, summary.md, results.json (and each method's TUM + timing).
 
     A method label is a method name, optionally with a mode: `fg-batch`, `fg-online`.
     `method_configs` maps a method name to its parsed config (default: the method's defaults).
-    `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile)."""
+    `allow_map_outside` lets the map YAML name an image outside its folder (fgloc.io.mapfile).
+    `progress(label, records)`: a context manager per method yielding an `on_record` callback
+    (or None), as the CLI's progress display."""
     from fgloc.io.mapfile import read_map
     from fgloc.io.relations import read_relations
     from fgloc.io.tum import read_tum
@@ -277,7 +280,7 @@ def compare(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
     try:
         _compare_into(tmp, bag, labels, modules, grid, gt, rel, sensor_log, map_yaml, groundtruth, relations,
-                      initial_pose, global_start, input_cfg, method_configs)
+                      initial_pose, global_start, input_cfg, method_configs, progress)
         publish_folder(tmp, out_dir, "compare")
     except BaseException:  # an error or an interrupt: nothing of this run is left
         shutil.rmtree(tmp, ignore_errors=True)
@@ -286,8 +289,10 @@ def compare(
 
 
 def _compare_into(out_dir, bag, labels, modules, grid, gt, rel, sensor_log, map_yaml, groundtruth, relations,
-                  initial_pose, global_start, input_cfg, method_configs) -> None:
+                  initial_pose, global_start, input_cfg, method_configs, progress) -> None:
     """compare's work, written into `out_dir` (a fresh temporary folder)."""
+    import contextlib
+
     from fgloc.eval import evaluate_relations, evaluate_trajectory
     from fgloc.eval.health import unknown_without_covariance
     from fgloc.eval.latency import latency_series
@@ -303,7 +308,9 @@ def _compare_into(out_dir, bag, labels, modules, grid, gt, rel, sensor_log, map_
             initial_pose=initial_pose, global_start=global_start and uses_map, grid=grid if uses_map else None,
             map_path=Path(map_yaml) if uses_map else None, mode=mode,
         )
-        result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options)
+        total = len(sensor_log.odom) + len(sensor_log.imu) + len(sensor_log.scans)
+        with (progress(method, total) if progress is not None else contextlib.nullcontext()) as tick:
+            result = localize(sensor_log, name, config=(method_configs or {}).get(name), options=options, on_record=tick)
         timings[method] = timing_document(result.run)
         configs[method] = result.run.config
         diagnostics[method] = result.run.diagnostics  # particle snapshots, scan matches: drawn in the report
