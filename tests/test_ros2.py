@@ -75,6 +75,7 @@ def _offline(tmp, duration_s=DURATION_S):
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
     from fgloc.io.mapfile import read_map
+    from fgloc.method_config import default_method_config
     from fgloc.ros2.player import trim
 
     truth = json.loads((tmp / "sim" / "truth.json").read_text())
@@ -82,7 +83,7 @@ def _offline(tmp, duration_s=DURATION_S):
     options = MethodOptions(initial_pose=tuple(truth["start_pose_map"]), grid=read_map(tmp / "sim" / "map.yaml"), mode="online")
     result = api.localize(sensor_log, "fg", options=options)
     module = method_module("fg")
-    estimator = module.build(sensor_log, module.load_config(None), options)
+    estimator = module.build(sensor_log, default_method_config("fg"), options)
     completed = {}
     for record in sensor_log.records():
         if estimator.uses(record):

@@ -16,6 +16,7 @@ import pytest
 from conftest import REPO, run_cli
 from fgloc import api
 from fgloc.estimators import MethodOptions
+from fgloc.method_config import default_method_config
 from fgloc.types import SensorLog
 
 
@@ -220,7 +221,7 @@ def test_mcl_with_an_offline_motion_input_is_refused(tmp_path):
     from fgloc.estimators import mcl
     from fgloc.ros2.logic import LocalizerLogic
 
-    cfg = mcl.load_config(None).model_copy(update={"odom_source": "ekf"})
+    cfg = default_method_config("mcl").model_copy(update={"odom_source": "ekf"})
     with pytest.raises(ConfigError, match="use odom_source: odom"):
         LocalizerLogic("mcl", config=cfg)
 

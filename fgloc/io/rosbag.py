@@ -317,7 +317,10 @@ def read_bag(
     try:
         topics = _topic_table(reader)
         chosen = _select_topics(path, topics, {"scan": scan_topic, "odom": odom_topic, "imu": imu_topic})
-        tf_odom = _odom_from_tf(reader, path, base_frame) if "odom" not in chosen and odom_topic is None else None
+        # odometry from /tf only when the bag has no odometry topic at all: an /odom of another
+        # type is a mistake to report, not a reason to read something else
+        tf_odom = (_odom_from_tf(reader, path, base_frame)
+                   if "odom" not in chosen and odom_topic is None and DEFAULT_TOPICS["odom"] not in topics else None)
         missing = [k for k in require if k not in chosen and not (k == "odom" and tf_odom)]
         if missing:
             listing = ", ".join(f"{t} ({mt})" for t, (mt, _) in sorted(topics.items())) or "none"

@@ -39,6 +39,7 @@ from fgloc.errors import ConfigError
 from fgloc.estimators import Estimate, MethodOptions, OdometryBuffer, method_module
 from fgloc.estimators.base import HealthMonitor
 from fgloc.io.tidy import finite_record
+from fgloc.method_config import default_method_config
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, SensorLog
 
 __all__ = ["KIND_RANK", "LocalizerLogic", "PoseOutput"]
@@ -83,7 +84,7 @@ class LocalizerLogic:
     ) -> None:
         self.module = method_module(method)
         self.method = method
-        self.config = self.module.load_config(None) if config is None else config
+        self.config = default_method_config(method) if config is None else config
         if getattr(self.config, "odom_source", "odom") == "ekf":
             raise ConfigError("odom_source ekf: mcl then computes its motion input from the whole recording, "
                               "which a live node does not have; use odom_source: odom", getattr(self.config, "source", None))

@@ -538,8 +538,9 @@ def write_bag(
              "tf": "tf2_msgs/msg/TFMessage", "imu": "sensor_msgs/msg/Imu", "scan": "sensor_msgs/msg/LaserScan"}
     msgtypes = {names[kind]: msgtype for kind, msgtype in kinds.items() if names[kind] is not None}
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        if result.truth.get("sensors", "default") != "default":  # the default car's bags stay as they were
-            writer.set_custom_data("fgloc.sim.sensors", str(result.truth["sensors"]))
+        sensors = (getattr(result, "truth", None) or {}).get("sensors", "default")
+        if sensors != "default":  # the default car's bags stay as they were
+            writer.set_custom_data("fgloc.sim.sensors", str(sensors))
         conns = {}
         for topic, msgtype in msgtypes.items():
             qos = [latched] if topic == names["tf_static"] else []
