@@ -4,14 +4,13 @@ defaults) on the map `fgloc map` built from the same log, scored with the relati
     .venv/bin/python benchmarks/freiburg.py [LOG ...]   (default: aces mit-csail intel fr079)
     FREIBURG_RUNS=fg-online .venv/bin/python benchmarks/freiburg.py   (a subset of the runs:
     any of fg-online, fg-batch, mcl, comma-separated; default all three)
-    FREIBURG_FG_CONFIG=configs/fg_no_kidnap_recovery.yaml ...   (fg with that config; from a
-    known start only its watch, init.watch_s, acts on these logs)
+    FREIBURG_FG_CONFIG=configs/fg_no_kidnap_recovery.yaml ...   (fg with that config)
 
 Maps are read from /tmp/fgloc-maps/LOG.yaml (written by benchmarks/mapping.py; built here when
 missing). Every method starts at the map frame's origin pose: the odometry pose at the first scan
 (the mapper's map frame). fr079 gets the laser offset of its original log (benchmarks/mapping.py
-STATIC_TF), as the map was built with it. fg's counters (local recoveries, reacquisitions,
-particle-filter re-arms) are printed beside its numbers.
+STATIC_TF), as the map was built with it. fg's counters (local recoveries, relocalisations,
+switches, losses, whole-map searches) are printed beside its numbers.
 """
 
 from __future__ import annotations
@@ -77,7 +76,7 @@ def main(names: list[str]) -> None:
             wall = time.perf_counter() - t0
             ev = evaluate_relations(relations, r.trajectory)
             stats = r.run.config.get("stats", {})
-            extra = ", ".join(f"{k} {stats[k]}" for k in ("local_recoveries", "reacquisitions", "rearms", "initialisations") if k in stats)
+            extra = ", ".join(f"{k} {stats[k]}" for k in ("local_recoveries", "relocalisations", "switches", "rearms", "searches") if k in stats)
             not_ok = float(np.mean([s != "ok" for _, s, _ in r.run.status])) if r.run.status else 0.0
             rows.append((name, label, ev, wall, not_ok, extra))
             print(f"{name} {label}: {ev.translation.mean:.4f} m, {ev.rotation_deg.mean:.3f} deg, {wall:.0f} s, not ok {100 * not_ok:.1f} % {extra}", flush=True)

@@ -38,8 +38,7 @@ def run(name: str, log, grid, global_search: bool, known: bool) -> str:
     map_path = map_for(name)
     cfg = method_module("fg").load_config(None)
     if not global_search:
-        cfg.graph.init.global_search_s = 0.0
-        cfg.graph.init.rival_check = False
+        cfg.graph.recovery.search_s = 0.0
     start = tuple(float(v) for v in start_pose(log)) if known else None
     options = MethodOptions(grid=grid, map_path=map_path, mode="online", global_start=not known, initial_pose=start)
     t0 = time.perf_counter()

@@ -18,7 +18,7 @@ from fgloc.io.safeyaml import load_yaml
 from fgloc.maps.config import MappingConfig
 from fgloc.sim.config import SimConfig
 
-__all__ = ["FglocConfig", "InputConfig", "MappingConfig", "OdomConfig", "load_config"]
+__all__ = ["FglocConfig", "InputConfig", "MappingConfig", "OdomConfig", "load_config", "load_config_with"]
 
 MAX_CONFIG_BYTES = 1_000_000
 
@@ -56,6 +56,23 @@ def load_config(path: str | Path) -> FglocConfig:
         raise ConfigError("config must be a mapping of sections", path)
     try:
         return FglocConfig.model_validate(doc)
+    except ValidationError as err:
+        raise config_error(err, path) from err
+
+
+def load_config_with(path: str | Path | None, name: str, model: type[BaseModel]) -> tuple[FglocConfig, BaseModel]:
+    """(FglocConfig of fgloc's sections, `model` of section `name`) from one YAML file (a
+    method's own section beside fgloc's, e.g. fg's `graph`); the defaults without a file."""
+    if path is None:
+        return FglocConfig(), model()
+    path = Path(path)
+    doc = load_yaml(path, ConfigError, "config", max_bytes=MAX_CONFIG_BYTES)
+    doc = doc or {}
+    if not isinstance(doc, dict):
+        raise ConfigError("config must be a mapping of sections", path)
+    own = doc.pop(name, {}) or {}
+    try:
+        return FglocConfig.model_validate(doc), model.model_validate(own)
     except ValidationError as err:
         raise config_error(err, path) from err
 

@@ -143,7 +143,7 @@ def test_global_start_converges_on_the_office_loop(office):
     cov = r.trajectory.covariance
     assert cov[0, 0, 0] > 1.0 and cov[-1, 0, 0] < 0.01
     # diagnostics: one entry per scan, the first ones the initialiser's
-    assert len(d["stamp_ns"]) == len(sim.scans) and d["reason"][0] == "init" and not d["accepted"][0]
+    assert len(d["stamp_ns"]) == len(sim.scans) and d["reason"][0] == "search" and not d["accepted"][0]
     assert np.mean(d["accepted"][t >= t_conv]) > 0.95 and set(d) >= {"x", "y", "yaw", "fitness"}
 
 
@@ -160,10 +160,9 @@ def test_rearms_after_failing_matches(office):
 
 def test_poses_while_lost_after_a_rearm_are_dead_reckoned(office):
     """The lidar reads every range at half its length for 3 s at 30 s: the matches fail on
-    fitness with the pose right and the particle filter is re-armed; until it converges the pose
+    fitness with the pose right and the map is searched; until a candidate is taken the pose
     put out is the last graph pose carried on by odometry (status lost, the filter's covariance),
-    not the mean of a filter spread over the whole map (fault suite, 30 % of the beams blocked:
-    6 m off before)."""
+    not the mean of a filter spread over the whole map."""
     import dataclasses
 
     sim, grid = office
@@ -173,7 +172,7 @@ def test_poses_while_lost_after_a_rearm_are_dead_reckoned(office):
     log = SensorLog("sim", odom=sim.odom, scans=scans, extrinsics=sim.extrinsics)
     r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid))
     t, err = _errors(sim, r.trajectory)
-    lost = np.array(["particle filter not converged" in why for _, _, why in r.run.status])
+    lost = np.array([s == "lost" and "searching the map" in why for _, s, why in r.run.status])
     assert r.run.config["stats"]["rearms"] >= 1 and lost.sum() >= 10
     assert np.all(err[lost] < 0.2)
     assert np.all(np.sqrt(r.trajectory.covariance[lost, 0, 0]) > 0.3)  # and says it does not know
@@ -182,7 +181,7 @@ def test_poses_while_lost_after_a_rearm_are_dead_reckoned(office):
 
 def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     """Kidnapped at 40 s (carried >= 3 m, fgloc.sim.faults.kidnap): the innovation gate rejects
-    the matches at once, the status turns lost within 1 s and the particle filter is re-armed;
+    the matches at once, the status turns lost within 2.5 s and the map is searched;
     no pose off by more than 0.5 m is reported with status ok; after the probation the robot is
     relocalised."""
     from fgloc.sim.faults import kidnap
@@ -199,7 +198,7 @@ def test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence(office):
     assert not np.any((status == "ok") & (err > 0.5))
     assert np.all(err[t > t[-1] - 3.0] < 0.10)
     reasons = {why for _, s, why in r.run.status if s != "ok"}
-    assert any("particle filter" in why for why in reasons)
+    assert any("searching the map" in why for why in reasons)
 
 
 def _kidnap_trial(world: str, seed: int):
@@ -215,13 +214,13 @@ def _kidnap_trial(world: str, seed: int):
     return kid, options, kid.truth["faults"][-1]["end_s"]
 
 
-def _fg_config(**init):
-    """fg's default config with InitConfig fields overridden."""
+def _fg_config(**recovery):
+    """fg's default config with RecoveryConfig fields overridden."""
     from fgloc.estimators import method_module
 
     cfg = method_module("fg").load_config(None)
-    for key, value in init.items():
-        setattr(cfg.graph.init, key, value)
+    for key, value in recovery.items():
+        setattr(cfg.graph.recovery, key, value)
     return cfg
 
 
@@ -238,112 +237,56 @@ def _recovers(kid, options, set_down: float):
 
 def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
     """Randomised kidnapping of office loop seed 12, trial 12: a room 5 m from the truth fits
-    its scans nearly as well. The default hands over to the truth: the whole-map search tracks
-    both poses and a hand-over to either waits while the other fits as well. Without the
-    whole-map search and that wait (init.global_search_s 0, init.rival_check false) the
-    particle filter hands over to the twin; the pose that fitted best at
-    the hypothesis checks is tracked and takes over once its matches fit clearly better (a
-    switch). With the kidnap recovery off (configs/fg_no_kidnap_recovery.yaml, as a user would
-    pass it) the graph stays 5 m off with status ok."""
+    its scans nearly as well. Both are held as candidates and the graph follows the one that
+    leads: relocalised within 15 s, never confident and wrong. With the kidnap recovery off
+    (configs/fg_no_kidnap_recovery.yaml: one candidate, no whole-map search) it is not."""
     from pathlib import Path
 
     from fgloc.estimators import method_module
 
     kid, options, set_down = _kidnap_trial("office", 12)
-    for cfg, switches in ((None, 0), (_fg_config(global_search_s=0.0, rival_check=False), 1)):
-        r = localize(_log(kid, imu=False), "fg", config=cfg, options=options)
-        t, err = _errors(kid, r.trajectory)
-        status = np.array([s for _, s, _ in r.run.status])
-        assert r.run.config["stats"]["switches"] >= switches
-        assert not np.any((status == "ok") & (err > 0.5))
-        assert np.all(err[t > set_down + 15.0] < 0.10)
+    _recovers(kid, options, set_down)
     off = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_no_kidnap_recovery.yaml")
     r = localize(_log(kid, imu=False), "fg", config=off, options=options)
     t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert r.run.config["stats"]["switches"] == 0 and np.any((status == "ok") & (err > 0.5))
+    assert np.any(err[t > set_down + 15.0] > 0.5)
 
 
-def test_whole_map_search_finds_a_truth_the_particle_filter_missed():
-    """Randomised kidnapping of office loop seed 16, trial 16: the truth fits its scans at
-    0.94, but the filter's clusters there face the other way (0.84) and die out; the filter
-    has not converged 30 s later. The whole-map search finds the truth and gives it particles:
-    relocalised within 15 s, no confident wrong pose. Without it (init.global_search_s 0) the
-    robot is still lost 15 s after the set-down (the filter's own clusters find the truth 23 s
-    after it; before the see-through score, init.see_through_weight, never)."""
-    kid, options, set_down = _kidnap_trial("office", 16)
+@pytest.mark.parametrize("world,seed", [("office", 16), ("office", 36), ("office", 59), ("office", 38), ("warehouse", 3)])
+def test_randomised_kidnappings_are_recovered_and_never_confidently_wrong(world, seed):
+    """Randomised kidnappings that each defeat one simple rule: the filter's clusters miss the
+    truth (office 16), a search around the dead-reckoned pose finds a twin room first (36), the
+    old pose keeps fitting along a corridor (59: only its fit drops), a room fits by seeing
+    through walls (38), the robot is set down in the next aisle during a gap in the scans
+    (warehouse 3). Each is relocalised within 15 s of the set-down, never ok and > 0.5 m off."""
+    kid, options, set_down = _kidnap_trial(world, seed)
     _recovers(kid, options, set_down)
-    r = localize(_log(kid, imu=False), "fg", config=_fg_config(global_search_s=0.0), options=options)
-    t, err = _errors(kid, r.trajectory)
-    assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 1.0)
 
 
-def test_no_reacquisition_before_a_whole_map_search_looked_for_rivals():
-    """Randomised kidnapping of office loop seed 36, trial 36: on the first scan after the
-    re-arm the reacquisition (a wide search around the dead-reckoned pose) matches a room 5 m
-    from the truth (0.85; the truth 0.88). A whole-map search runs before that hand-over and
-    finds the truth, which vetoes it: relocalised within 15 s, never confident and wrong.
-    Without the veto (init.rival_check false) the graph takes the twin room and is still
-    there 15 s after the set-down."""
-    kid, options, set_down = _kidnap_trial("office", 36)
-    _recovers(kid, options, set_down)
-    r = localize(_log(kid, imu=False), "fg", config=_fg_config(rival_check=False), options=options)
-    t, err = _errors(kid, r.trajectory)
-    assert np.all(err[(t > set_down + 2.0) & (t < set_down + 15.0)] > 4.0)
+def test_beams_through_walls_count_against_a_pose():
+    """The scan likelihood of a pose whose returns lie behind a mapped wall is lower than that of
+    a pose whose returns fall on the same walls unobstructed (the see-through evidence)."""
+    from fgloc.maps.grid import OccupancyGrid
+    from fgloc.match.search import scan_log_likelihood, shared_field
 
-
-def test_a_kidnapping_along_the_corridor_that_keeps_fitting_is_found_by_the_watch():
-    """Randomised kidnapping of office loop seed 59, trial 59: carried 3.7 m back along the
-    corridor, same heading. The old pose goes on fitting (0.8, 0.97 before), so no match fails
-    and nothing re-arms. The watch (init.watch_s) sees the drop, marks the pose degraded, finds
-    the truth with a whole-map search and switches there: relocalised within 15 s, never
-    confident and wrong. Without it (init.watch_s 0) the graph stays 3.7 m off with status ok."""
-    kid, options, set_down = _kidnap_trial("office", 59)
-    r = _recovers(kid, options, set_down)
-    assert any("a pose 3.7 m away fits better" in why for _, _, why in r.run.status)
-    r = localize(_log(kid, imu=False), "fg", config=_fg_config(watch_s=0.0), options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    late = (t > set_down + 5.0) & (t < set_down + 15.0)
-    assert np.all(err[late] > 3.0) and np.all(status[late] == "ok")
-
-
-def test_a_room_that_fits_by_seeing_through_walls_loses_to_the_truth():
-    """Randomised kidnapping of office loop seed 38, trial 38: set down in the north-east
-    room, whose unmapped clutter hides its walls, so a room 7 m away fits its scans about as
-    well (0.77 against 0.82) - but with 6-27 % of its beams passing through mapped walls
-    (the truth: < 2 %). Counting those against the fit (init.see_through_weight) relocalises
-    within 15 s, never confident and wrong. Without it (weight 0) the probation in the other
-    room passes and the graph reports it, 7 m off, with status ok."""
-    kid, options, set_down = _kidnap_trial("office", 38)
-    _recovers(kid, options, set_down)
-    r = localize(_log(kid, imu=False), "fg", config=_fg_config(see_through_weight=0.0), options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert np.sum((status == "ok") & (err > 5.0)) > 50
-
-
-def test_a_gap_in_the_scans_that_ends_in_a_jump_makes_the_watch_look_at_once():
-    """Randomised kidnapping of warehouse loop seed 3, trial 3: set down 10 m away in the next
-    aisle facing the other way, where the old pose fits the scans perfectly (1.00) for 5 s. The
-    first match after the 1.1 s gap lies beyond the gate, so the watch searches the map at once
-    (init.gap_watch_s): the truth fits as well, the status says so ("a pose 9.5 m away fits as
-    well") and fg switches there once it fits better; never confident and wrong. Without it
-    (gap_watch_s 0) the old pose is reported with status ok, 10 m off."""
-    kid, options, set_down = _kidnap_trial("warehouse", 3)
-    r = _recovers(kid, options, set_down)
-    assert any("no scan for 1.1 s; a pose" in why and "fits as well" in why for _, _, why in r.run.status)
-    r = localize(_log(kid, imu=False), "fg", config=_fg_config(gap_watch_s=0.0), options=options)
-    t, err = _errors(kid, r.trajectory)
-    status = np.array([s for _, s, _ in r.run.status])
-    assert np.sum((status == "ok") & (err > 5.0)) > 30
+    data = np.zeros((100, 100), dtype=np.int8)  # 5 m x 5 m, 0.05 m cells
+    data[:, 60] = 100  # a wall at x = 3.0 m
+    data[:, 20] = 100  # and one at x = 1.0 m
+    grid = OccupancyGrid(data, 0.05, (0.0, 0.0, 0.0))
+    field = shared_field(grid)
+    assert shared_field(grid) is field  # built once per map
+    pts = np.stack([np.full(20, 1.0), np.linspace(-0.5, 0.5, 20)], axis=1)  # returns 1 m ahead
+    kw = dict(sigma_m=0.1, p_rand=0.05, p_through=0.0025)
+    clear = scan_log_likelihood(field, pts, np.zeros(2), np.array([2.0, 2.5, 0.0]), **kw)  # hits the x = 3 m wall
+    behind = scan_log_likelihood(field, pts + [2.0, 0.0], np.zeros(2), np.array([0.0 + 0.025, 2.5, 0.0]), **kw)  # 3 m ahead, through x = 1 m
+    assert clear > -0.15 and behind < np.log(0.01)
 
 
 def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
     """GlobalSearch (the coarse lattice over the whole map): on scans along the office loop,
     the true pose is among the 8 best (within 0.4 m and 8 deg) every time."""
-    from fgloc.estimators.graph.init import GlobalSearch
     from fgloc.maps.field import DistanceField
+    from fgloc.match.search import GlobalSearch
     from fgloc.match import scan_points_in_base
     from fgloc.types import interpolate_poses, planar_from_matrix, wrap_angle
 
@@ -362,11 +305,10 @@ def test_whole_map_search_ranks_the_true_pose_among_its_best(office):
 def test_injected_particles_sit_around_the_pose_and_replace_others(office):
     """GlobalInitializer.inject: `count` particles move next to the pose (0.05 m, 0.03 rad
     spread), the set keeps its size and uniform weights."""
-    from fgloc.estimators.graph.config import InitConfig
     from fgloc.estimators.graph.init import GlobalInitializer
 
     _, grid = office
-    init = GlobalInitializer(grid, InitConfig(max_particles=2000), np.random.default_rng(0))
+    init = GlobalInitializer(grid, np.random.default_rng(0), max_particles=2000)
     pose = np.array([5.0, 4.0, 3.1])
     init.inject(pose, 300)
     p = init.particles
@@ -377,8 +319,8 @@ def test_injected_particles_sit_around_the_pose_and_replace_others(office):
 
 def test_correlative_search_finds_a_pose_outside_the_matcher_basin(office):
     """The seeds of the confirming match: a 0.45 m / 4 deg offset is found to within one step."""
-    from fgloc.estimators.graph.init import correlative_search
     from fgloc.maps.field import DistanceField
+    from fgloc.match.search import correlative_search
     from fgloc.match import scan_points_in_base
     from fgloc.types import interpolate_poses, planar_from_matrix
 
@@ -398,7 +340,7 @@ def test_odometry_glitch_is_recovered_without_a_global_search(office, jump):
     """A jump of the odometry at 30 s (a wheel glitch; x, y in m and yaw in deg in the robot's
     frame) puts the prediction off: a moderate one is absorbed by the matcher (the gate lets a
     match through that fits as well as the recent ones), a large one outside its basin is
-    found by the local search or the reacquisition; the error is back below 0.05 m within 2 s."""
+    found by the local search or, once lost, by the candidates; the error is back below 0.05 m within 2 s."""
     import dataclasses
 
     from fgloc.types import matrix_from_planar, quat_from_matrix
@@ -416,7 +358,7 @@ def test_odometry_glitch_is_recovered_without_a_global_search(office, jump):
     log = SensorLog("sim", odom=odom, scans=sim.scans, extrinsics=sim.extrinsics)
     r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid))
     stats = r.run.config["stats"]
-    assert stats["initialisations"] == 0  # never handed over by the global particle filter
-    assert stats["local_recoveries"] + stats["reacquisitions"] >= (1 if jump[0] > 0.5 else 0)
+    assert stats["rearms"] == 0 or jump[0] > 0.5  # the moderate jump never loses the pose
+    assert stats["local_recoveries"] + stats["relocalisations"] >= (1 if jump[0] > 0.5 else 0)
     t, err = _errors(sim, r.trajectory)
     assert np.all(err[t > 32.0] < 0.05)

@@ -55,7 +55,7 @@ from fgloc.maps.field import DistanceField
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
-__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "load_config"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "dump_default_config", "load_config"]
 
 log = logging.getLogger(__name__)
 
@@ -312,6 +312,15 @@ class MonteCarloLocalization(Estimator):
 def load_config(path: Path | None) -> AmclParams:
     """A nav2 AMCL parameter file (or ROS 1 amcl names); None: nav2's defaults."""
     return load_amcl_params(path)
+
+
+def dump_default_config() -> str:
+    """mcl's --config defaults as a nav2 AMCL parameter file (`fgloc dump-config --method mcl`)."""
+    import yaml
+
+    params = AmclParams().model_dump(mode="json", exclude_none=True)
+    header = "# fgloc MCL defaults as a nav2 AMCL parameter file (fgloc dump-config --method mcl)\n"
+    return header + yaml.safe_dump({"amcl": {"ros__parameters": params}}, sort_keys=False, width=200)
 
 
 def config_input(cfg: AmclParams) -> InputConfig:

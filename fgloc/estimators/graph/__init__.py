@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fgloc.errors import DataError, FglocError
 
-__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "FgSettings", "build", "config_input", "load_config"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "FgSettings", "build", "config_input", "dump_default_config", "load_config"]
 
 DESCRIPTION = "factor graph (GTSAM): odometry + IMU preintegration, scan-to-map factors with --map; batch or online"
 REQUIRES = ("odom",)
@@ -31,6 +31,17 @@ def load_config(path: Path | None) -> FgSettings:
 
     base, graph = load_fg_config(path)
     return FgSettings(base, graph)
+
+
+def dump_default_config() -> str:
+    """fg's --config defaults as YAML: fgloc's own sections plus `graph`."""
+    import yaml
+
+    from fgloc.estimators.graph.config import FgConfig
+    from fgloc.config import FglocConfig
+
+    doc = {**FglocConfig().model_dump(mode="json"), **FgConfig().model_dump(mode="json")}
+    return "# fgloc fg defaults (fgloc dump-config --method fg); --config FILE reads any subset\n" + yaml.safe_dump(doc, sort_keys=False)
 
 
 def config_input(cfg: FgSettings):

@@ -5,12 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from fgloc.errors import ConfigError, config_error
-from fgloc.io.safeyaml import load_yaml
-
-__all__ = ["FgConfig", "GraphConfig", "InitConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "RecoveryConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -30,11 +27,11 @@ class OdomNoise(_Section):
 
 class MatchConfig(_Section):
     backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
-    max_points: int = 200  # scan points used per match (evenly thinned; 400: ATE 0.0029 -> 0.0033 m, 1.6x faster)
+    max_points: int = 200  # scan points used per match (evenly thinned)
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
-    covariance_scale: float = 0.9  # inflation of the sandwich covariance x beam-correlation factor (office seeds 0-3: mean NEES straight 2.5 / curve 2.8 / loop 2.7 at 1.0)
+    covariance_scale: float = 0.9  # inflation of the sandwich covariance x beam-correlation factor
     sandwich: bool = True  # covariance H^-1 (sum w^2 r^2 J J^T) H^-1 (per-point residuals) instead of H^-1 times one pooled variance
     beam_correlation: bool = True  # inflate by n / n_eff from the lag-1 autocorrelation of the residuals along the scan
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
@@ -59,15 +56,13 @@ class MatchConfig(_Section):
     gate_min_m: float = 0.15
     gate_min_deg: float = 5.0
     # a match that passes the gate by fitting as well as usual is believed over the odometry:
-    # that step's odometry sigmas are scaled by sqrt(chi2) (fr079's odometry runs 0.1 m ahead of
-    # the scans when the robot sets off; the graph held the odometry and slid out of the basin)
+    # that step's odometry sigmas are scaled by sqrt(chi2) (odometry that runs ahead of the
+    # scans would otherwise hold the graph and let it slide out of the matcher's basin)
     odom_outlier: bool = True
     # a sudden drop: a match fitting below drop_ratio x the median of the last drop_window
-    # accepted matches is rejected as a fitness failure (local search from the second, re-arm
-    # after init.rearm_after); a kidnapped robot set down in a room that fits the old pose
-    # poorly (apartment, varied seed 15: 0.94 -> 0.53 in one scan, 4.5 s status ok 3-5 m off),
-    # a slide into a neighbouring minimum (fr079 at 1001 s: 1.00 -> 0.69 in 2 s, 0.34 m off).
-    # A gradual decline (aces at 480 s: 0.94 -> 0.56 over 9 s, right) follows the median; 0 disables
+    # accepted matches is rejected as a fitness failure (local search from the second; the pose
+    # is lost after recovery.lost_after): a robot carried off, or a slide into a neighbouring
+    # minimum. A gradual decline follows the median; 0 disables
     drop_ratio: float = 0.7
     drop_window: int = 10
     # local search: from the second failed match in a row, a correlative search around the
@@ -79,117 +74,31 @@ class MatchConfig(_Section):
     local_search_min_deg: float = 6.0
     local_search_step_m: float = 0.05
     local_fitness_ratio: float = 0.9
-    # after a re-arm: a wide local search around the last graph pose carried on by odometry,
-    # accepted like the local search (a short loss on a large real map, where the global
-    # particle filter may take long); 0 disables
-    reacquire_m: float = 1.0
-    reacquire_deg: float = 30.0
     # a scan taken while turning faster than this is smeared (no motion compensation): its failed
-    # match does not count towards lost / re-arm (mit-csail turns at 1.6 rad/s at 5 Hz)
+    # match does not count towards recovery.lost_after
     fast_rotation_rad_s: float = 1.0
 
 
-class InitConfig(_Section):
-    """The particle-filter initialiser (`--global`, re-armed after failing matches)."""
+class RecoveryConfig(_Section):
+    """How fg finds its pose when it has none (a global start) or may be wrong (a kidnapping):
+    candidate poses are held in one set, compared by one likelihood of the scan, and the graph
+    follows the one that leads the others by `lead` for `hold_s` (graph/supervisor.py)."""
 
-    max_particles: int = 15000  # uniform spread over the free cells at the start / re-arm (office kidnap seeds 0-9 within 15 s: 5000 -> 6/10, 15000 -> 8/10)
-    min_particles: int = 300  # KLD lower bound
-    pf_err: float = 0.01  # KLD error bound (nav2 kld_err)
-    pf_z: float = 0.99  # KLD quantile (nav2 kld_z)
-    max_beams: int = 60  # beams per likelihood-field update
-    z_hit: float = 0.95
-    z_rand: float = 0.05
-    sigma_hit: float = 0.1  # m
-    alpha1: float = 0.1  # motion noise (AMCL alpha1..alpha4, variances per unit motion)
-    alpha2: float = 0.1
-    alpha3: float = 0.1
-    alpha4: float = 0.1
-    update_min_d: float = 0.05  # m driven between filter updates
-    update_min_a: float = 0.05  # rad turned between filter updates
-    min_updates: int = 3  # filter updates before the estimate may be trusted
-    converge_weight: float = 0.9  # heaviest cluster's share of the weight
-    converge_std_m: float = 0.1  # position std of the heaviest cluster
-    converge_std_deg: float = 3.0  # yaw std of the heaviest cluster
-    confirm_fitness: float = 0.6  # the confirming scan-to-map match's inlier share (0.8 refused right poses in a room with far walls: office kidnap seeds 0-9)
-    confirm_distance_m: float = 0.6  # the confirming match may move the PF mean at most this far (the correlative search window, +-)
-    confirm_offset_deg: float = 6.0  # yaw window (+-) of the correlative search seeding the confirming match
-    # after a re-arm, the best matches around the filter's `hypotheses` heaviest clusters are
-    # compared at every filter update (MapGraph._hypotheses; 0: wait for the filter to converge).
-    # Chosen on office kidnap trials (seeds 0-19 varied, 0-9 fixed) and warehouse seed 0, from a
-    # log of every check: the setting with no wrong hand-over and the most early right ones
-    # on by default since 2026-12-16, with shadow_filter and probe_m below: on the randomised
-    # kidnappings (office + apartment, seeds 0-19) 92.5 % back within 15 s and no confident wrong
-    # pose (all off: 77.5 %, 125 confident wrong poses in a twin room), the fixed office trials
-    # 10 of 10 (8), the fault suite's kidnapping from a global start 2.7 s (12.1 s); with the
-    # whole-map search (global_search_s) and rival_check below: seeds 0-19 100 %, held-out seeds
-    # 20-39 87.5 % (75 % without); with the watch (watch_s) too, seeds 0-59 94.2 % (benchmarks/
-    # kidnap.md). On the four real logs they change nothing after a known start (fg does not
-    # re-arm there; the watch marks 0.2-1.2 % more poses degraded).
-    # configs/fg_no_kidnap_recovery.yaml turns them off.
-    hypotheses: int = 5
-    hypothesis_handover: bool = True  # False: the checks only feed the tracked alternatives (the filter hands over once confident)
-    hypothesis_after_fitness_only: bool = False  # True: hand over from hypotheses only when the re-arm followed failures on fitness (a kidnapping), not on the gate (kept fr079's tracking failures from twin offices; fr079 no longer re-arms, and gate re-arms are how most kidnappings show: fixed office trials 8 -> 10 of 10)
-    hypothesis_fitness_ratio: float = 0.9  # x the median fitness of the confirmed matches before the loss
-    hypothesis_margin: float = 0.05  # no other hypothesis (> 0.5 m / 10 deg away) fits within this of the best
-    hypothesis_min_weight: float = 0.1  # the winner's cluster holds this share of the filter's weight
-    hypothesis_max_std_m: float = 1.0  # and is this compact (the uniform spread is one huge cluster)
-    hypothesis_hold_s: float = 1.0  # the same pose, carried by odometry, wins every check for this long
-    reacquire_hold_s: float = 0.0  # a reacquisition (MatchConfig.reacquire_m) must find the same pose for this long (1.0 lost mit-csail once: 0.068 m, was 0.040; a wrong reacquisition is left to the probation probe and switch)
-    hypothesis_search_m: float = 1.5  # each cluster's match is seeded by a correlative search this wide (+-; cluster means sit up to ~1 m off)
-    # while the re-armed filter has not converged: every global_search_s a coarse scan search
-    # over the whole map (GlobalSearch: a lattice of free cells global_search_step_m apart, at
-    # most global_search_max_positions, every global_search_yaw_deg), its global_search_top
-    # poses refined by a scan match; those fitting as well as the hypotheses must
-    # (hypothesis_fitness_ratio, hypothesis_margin) get inject_share of the particles each and
-    # are tracked as alternatives (sensor resetting; 0: off)
-    global_search_s: float = 1.0
-    global_search_top: int = 8
-    global_search_step_m: float = 0.25
-    global_search_yaw_deg: float = 5.0
-    global_search_max_positions: int = 2000
-    inject_share: float = 0.05
-    # no hand-over (particle filter, reacquisition) while a tracked alternative elsewhere fits within
-    # hypothesis_margin of it (MapGraph._rivalled), and no reacquisition before one whole-map search
-    # since the re-arm has looked for such alternatives
-    rival_check: bool = True
-    # off probation, while the recent matches fit worse than usual (the median of the last 10 below
-    # MatchConfig.local_fitness_ratio x that of the 50 before): status degraded, and every watch_s a
-    # whole-map search; a pose elsewhere fitting switch_margin better is tracked and takes over as on
-    # probation (MapGraph._watch; 0: off)
-    watch_s: float = 1.0
-    watch_max_s: float = 10.0  # ... for at most this long: then the lower fitness is the usual one
-    # a gap in the scans longer than this, after which the first accepted match lies beyond the
-    # gate or matches failed before it (the robot may have been moved meanwhile), starts the watch at once,
-    # looking for poses elsewhere that fit within ambiguity_margin as well (degraded while one
-    # does: "no scan for 1.1 s; a pose 10.3 m away fits as well"); 0: off
-    gap_watch_s: float = 1.0
-    # where poses are compared to tell a kidnapped robot's place (hypotheses, tracked alternatives,
-    # the reacquisition, the probation's and the watch's own matches), a match's fitness counts less this x the share of its beams
-    # that pass through a mapped wall (DistanceField.see_through): a return behind a wall
-    # contradicts the pose, one short of it (clutter) does not (office kidnap, varied seed 38: the
-    # room 7 m away fitted 0.77 with 6-27 % of its beams through walls, the truth 0.82 with < 2 %)
-    see_through_weight: float = 1.0
-    respread_s: float = 4.0  # no hypothesis fits init.confirm_fitness for this long: the filter is spread again (0: never)
-    respread_updates: int = 40  # ... once it has run this many updates
-    # poses other than the handed-over one that fitted as well at a hypothesis check are tracked
-    # (matched at every scan) through the probation: while one still fits within
-    # ambiguity_margin of the handed-over pose, the probation goes on ("ambiguous", degraded);
-    # one that fits switch_margin better takes over (MapGraph._switch)
-    ambiguity_poses: int = 4
-    ambiguity_margin: float = 0.03
-    shadow_filter: bool = True  # the particle filter keeps running on probation, its clusters tracked as alternatives
-    probe_m: float = 3.0  # on probation, a correlative search this wide (+-) around the pose adds alternatives (0: none)
-    probe_s: float = 2.0  # ... every this many seconds
-    switch_margin: float = 0.05  # an alternative fitting this much better (median of 20 matches) takes over ...
-    switch_margin_per_m: float = 0.01  # ... plus this per metre between them (fr079: a switch to a twin office 20 m away, 0.82 against 0.71)
-    switch_hold_s: float = 2.0  # ... at every scan for this long
-    probation_s: float = 10.0  # after a hand-over the status stays degraded this long, and probation_failures failed matches re-arm at once (a symmetric room can fool the filter: office kidnap seed 2 was handed over 5 m off, matched for 7 s)
-    probation_failures: int = 2  # consecutive failed matches on probation after a reacquisition that re-arm at once (after a particle-filter hand-over: one)
-    probation_max_s: float = 30.0  # the probation goes on while the matches fit worse than before the loss, at most this long
-    degraded_after: int = 1  # consecutive failed matches (fitness, gate) before the status is degraded
-    lost_after: int = 5  # consecutive failed matches before the status is lost
-    rearm_after: int = 5  # consecutive failed matches (fitness or gate, local search included): re-arm the particle filter (kidnapping)
-    seed: int = 0  # random seed of the particle filter
+    lost_after: int = 5  # consecutive failed scan matches after which the pose is lost and the map is searched
+    gap_s: float = 1.0  # a gap in the scans longer than this puts the pose in doubt (the robot may have been moved)
+    particles: int = 15000  # particles of the filter spread over the free space once the pose is lost
+    hypotheses: int = 5  # candidate poses held and compared at most, the tracked one included
+    search_s: float = 1.0  # period of the whole-map scan search while the pose is in doubt (0: none)
+    search_positions: int = 2000  # lattice positions of the whole-map search at most (its spacing follows)
+    search_yaw_deg: float = 5.0  # yaw step of the whole-map search
+    local_m: float = 1.5  # half-width of the window searched around a proposed pose before its scan match
+    sigma_m: float = 0.1  # spread of a return around its wall in the scan likelihood
+    p_rand: float = 0.05  # likelihood of a return the map does not explain (clutter, people)
+    p_through: float = 0.0025  # likelihood of a return the map puts behind a mapped wall
+    lead: float = 0.1  # log-likelihood per beam by which a pose must beat every other to be taken (0: follow the best at once)
+    hold_s: float = 2.0  # ... continuously for this long
+    confirm_s: float = 10.0  # after a relocalisation the status stays degraded this long while rivals are looked for
+    seed: int = 0  # seed of the particle filter's random draws
 
 
 class ImuNoise(_Section):
@@ -210,7 +119,7 @@ class GraphConfig(_Section):
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)  # m, m, rad of the initial-pose prior
     odom: OdomNoise = Field(default_factory=OdomNoise)
     match: MatchConfig = Field(default_factory=MatchConfig)
-    init: InitConfig = Field(default_factory=InitConfig)
+    recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
     use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
     imu: ImuNoise = Field(default_factory=ImuNoise)
     # mapless with IMU: the gyro leads the heading; odometry yaw is nearly ignored while turning
@@ -238,18 +147,8 @@ class FgConfig(_Section):
 
 
 def load_fg_config(path: Path | None):
-    """(FglocConfig of the other sections, GraphConfig) from one YAML file."""
-    from fgloc.config import FglocConfig
+    """(FglocConfig of the other sections, GraphConfig) from one YAML file (read by
+    fgloc.config, the io layer: the estimators only get the typed config)."""
+    from fgloc.config import load_config_with
 
-    if path is None:
-        return FglocConfig(), GraphConfig()
-    path = Path(path)
-    doc = load_yaml(path, ConfigError, "config")
-    doc = doc or {}
-    if not isinstance(doc, dict):
-        raise ConfigError("config must be a mapping of sections", path)
-    graph_doc = doc.pop("graph", {}) or {}
-    try:
-        return FglocConfig.model_validate(doc), GraphConfig.model_validate(graph_doc)
-    except ValidationError as err:
-        raise config_error(err, path) from err
+    return load_config_with(path, "graph", GraphConfig)

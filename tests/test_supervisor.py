@@ -1,0 +1,185 @@
+"""The map-based graph's supervisor and hypothesis set, driven by fabricated evidence streams
+(no bag, no simulation): the switching rule, the transition table, the status."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried, lead_over
+from fgloc.estimators.graph.supervisor import TRANSITIONS, Action, Event, Evidence, Mode, Rules, State, status, step
+from fgloc.types import matrix_from_planar
+
+RULES = Rules(lost_after=5, lead=0.1, hold_s=2.0, confirm_s=10.0)
+
+
+def _run(state: State, stream):
+    """Feed (stamp s, Evidence kwargs) pairs; return the states and decisions."""
+    out = []
+    for t, kw in stream:
+        d = step(state, Evidence(t, **kw), RULES)
+        out.append(d)
+        state = d.state
+    return out
+
+
+def _first(decisions, action):
+    return next((i for i, d in enumerate(decisions) if d.action is action), None)
+
+
+def test_a_candidate_is_taken_only_after_leading_for_the_hold_time():
+    """Lost; candidate 7 leads by 0.15 from 1.0 s on at 10 Hz: taken at 3.0 s (hold 2 s), not before."""
+    stream = [(i / 10, dict(leader=7, lead=0.15 if i >= 10 else 0.05, leader_fits=True)) for i in range(50)]
+    ds = _run(State(Mode.LOST), stream)
+    i = _first(ds, Action.START)
+    assert i is not None and stream[i][0] == pytest.approx(3.0)
+    assert ds[i].state.mode is Mode.CONFIRMING and ds[i].event is Event.TAKEN
+
+
+def test_the_hold_restarts_when_the_lead_falls_short_or_the_leader_changes():
+    """A lead broken for one scan at 1.5 s, then a different leader from 3 s: each restarts the hold."""
+    def kw(i):
+        t = i / 10
+        return dict(leader=3 if t < 3.0 - 1e-9 else 4, lead=0.05 if abs(t - 1.5) < 1e-9 else 0.2, leader_fits=True)
+    stream = [(i / 10, kw(i)) for i in range(80)]
+    ds = _run(State(Mode.GLOBAL), stream)
+    i = _first(ds, Action.START)
+    assert stream[i][0] == pytest.approx(5.0)  # leader 4 from 3.0 s, held 2 s (leader 3 would have been taken at 2.0 s, then 3.6 s)
+
+
+def test_a_leader_that_does_not_fit_the_scan_is_never_taken():
+    ds = _run(State(Mode.LOST), [(i / 10, dict(leader=1, lead=math.inf, leader_fits=False)) for i in range(100)])
+    assert all(d.action is Action.NONE and d.state.mode is Mode.LOST for d in ds)
+
+
+def test_confirming_settles_after_confirm_s_and_switches_to_a_pose_that_leads():
+    """CONFIRMING entered at 0 s: the tracked pose leads until 4 s, then pose 9 leads for good:
+    a switch at 6 s (no settling before confirm_s = 10 s); then pose 9 (now tracked) settles at 16 s."""
+    def kw(t):
+        if t < 4.0:
+            return dict(leader=1, lead=0.3, leader_tracked=True, leader_fits=True)
+        if t < 6.0 + 1e-9:
+            return dict(leader=9, lead=0.3, leader_tracked=False, leader_fits=True)
+        return dict(leader=9, lead=0.3, leader_tracked=True, leader_fits=True)
+    stream = [(i / 10, kw(i / 10)) for i in range(200)]
+    ds = _run(State(Mode.CONFIRMING, 0.0), stream)
+    i = _first(ds, Action.SWITCH)
+    assert stream[i][0] == pytest.approx(6.0) and ds[i].state.mode is Mode.CONFIRMING
+    j = next(k for k, d in enumerate(ds) if d.state.mode is Mode.TRACKING)
+    assert stream[j][0] == pytest.approx(16.0) and ds[j].event is Event.SETTLED
+
+
+def test_an_ambiguous_pose_stays_degraded_while_a_rival_fits_as_well():
+    """A rival 6 m away within the lead: never settled, never switched, status degraded saying so."""
+    stream = [(i / 10, dict(leader=1, lead=0.03, leader_tracked=True, leader_fits=True, rival_m=6.0)) for i in range(300)]
+    ds = _run(State(Mode.CONFIRMING, 0.0), stream)
+    assert all(d.state.mode is Mode.CONFIRMING and d.action is Action.NONE for d in ds)
+    st, why = status(ds[-1].state, Evidence(29.9, rival_m=6.0), RULES)
+    assert st == "degraded" and "6.0 m away fits as well" in why
+
+
+def test_tracking_doubt_and_failures():
+    """TRACKING: a doubt opens AMBIGUOUS (searches, degraded), lost_after failures in a row lose
+    the pose; fewer only degrade the status; the status is a query (the state is unchanged)."""
+    s = State(Mode.TRACKING)
+    d = step(s, Evidence(1.0, doubt="no scan for 1.5 s", leader=0, lead=math.inf, leader_tracked=True, leader_fits=True), RULES)
+    assert d.state.mode is Mode.AMBIGUOUS and d.event is Event.DOUBT
+    assert status(d.state, Evidence(1.0, doubt="no scan for 1.5 s"), RULES)[0] == "degraded"
+    ds = _run(s, [(i / 10, dict(failures=i + 1, why="gate")) for i in range(6)])
+    assert [x.state.mode for x in ds[:4]] == [Mode.TRACKING] * 4 and ds[4].action is Action.LOSE and ds[4].state.mode is Mode.LOST
+    ev = Evidence(0.1, failures=2, why="fitness 0.30 < 0.5")
+    assert status(s, ev, RULES) == ("degraded", "scan match rejected (fitness 0.30 < 0.5)") and s.mode is Mode.TRACKING
+    assert status(s, Evidence(0.1), RULES) == ("ok", "")
+    assert status(State(Mode.LOST), Evidence(0.1), RULES)[0] == "lost"
+
+
+def test_every_transition_leaves_its_mode_by_a_named_event():
+    for (mode, event), (to, action) in TRANSITIONS.items():
+        assert isinstance(event, Event) and isinstance(to, Mode) and isinstance(action, Action)
+        assert (action is Action.START) == (mode in (Mode.GLOBAL, Mode.LOST))
+    assert {m for m, _ in TRANSITIONS} == set(Mode)
+
+
+def _score_at(truth, sigma=0.3):
+    """A fabricated scan likelihood: best at `truth`, falling with the distance to it."""
+    return lambda pose: -0.1 - float(np.hypot(*(np.asarray(pose[:2]) - truth[:2]))) ** 2 / (2 * sigma**2) * 0.1
+
+
+def test_hypotheses_are_carried_by_odometry_scored_and_the_best_leads():
+    hs = HypothesisSet(capacity=3)
+    o0 = matrix_from_planar(0.0, 0.0, 0.0)
+    hs.propose(np.array([1.0, 0.0, 0.0]), o0)
+    hs.propose(np.array([5.0, 5.0, math.pi / 2]), o0)
+    hs.propose(np.array([1.2, 0.1, 0.05]), o0)  # near the first: the same hypothesis
+    assert len(hs) == 2
+    o1 = matrix_from_planar(1.0, 0.0, 0.0)  # drove 1 m forward
+    hs.propagate(o1)
+    poses = sorted(tuple(np.round(h.pose, 6)) for h in hs.items)
+    assert poses[0] == pytest.approx((2.0, 0.0, 0.0)) and poses[1] == pytest.approx((5.0, 6.0, math.pi / 2))
+    truth = np.array([2.0, 0.0, 0.0])
+    for _ in range(5):
+        hs.observe(_score_at(truth), lambda p: None)
+    leader, lead = hs.leader()
+    assert np.allclose(leader.pose[:2], truth[:2]) and lead > 1.0
+    assert hs.rivals(leader, 0.1) == []
+
+
+def test_a_young_rival_is_compared_over_the_scans_both_were_scored_on():
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    old = hs.propose(np.zeros(3), o)
+    for _ in range(10):
+        old.scores.append(-1.0)
+    old.scores.append(-0.2)  # fits well only on the last scan
+    young = hs.propose(np.array([4.0, 0.0, 0.0]), o)
+    young.scores.append(-0.3)
+    assert lead_over(old, young) == pytest.approx(0.1) and lead_over(young, old) == pytest.approx(-0.1)
+
+
+def test_prune_keeps_the_tracked_pose_and_the_best_others():
+    hs = HypothesisSet(capacity=3)
+    o = np.eye(4)
+    hs.track(np.zeros(3), o).scores.extend([-2.0] * 6)  # tracked, fitting badly: kept
+    for i, s in enumerate([-0.2, -0.5, -0.3, -1.9]):
+        hs.propose(np.array([3.0 * (i + 1), 0.0, 0.0]), o).scores.extend([s] * 6)
+    hs.prune()
+    kept = sorted(round(h.mean(), 3) for h in hs.items)
+    assert len(hs) == 3 and hs.tracked is not None and kept == [-2.0, -0.3, -0.2]
+
+
+def test_a_hopeless_pose_is_dropped():
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    hs.propose(np.zeros(3), o).scores.extend([-0.2] * 6)
+    hs.propose(np.array([5.0, 0.0, 0.0]), o).scores.extend([-1.5] * 6)
+    hs.prune()
+    assert len(hs) == 1
+
+
+def test_poses_that_converge_are_merged_keeping_the_older():
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    a = hs.propose(np.zeros(3), o)
+    a.scores.extend([-0.2] * 5)
+    b = hs.propose(np.array([1.0, 0.0, 0.0]), o)
+    hs.observe(lambda p: -0.2, lambda p: np.array([0.1, 0.0, 0.0]))  # both match to the same place
+    assert hs.items == [a] and len(a.scores) == 6 and b not in hs.items
+
+
+def test_carried_composes_in_the_pose_frame():
+    p = carried(np.array([1.0, 2.0, math.pi / 2]), np.eye(4), matrix_from_planar(1.0, 0.0, 0.0))
+    assert p == pytest.approx([1.0, 3.0, math.pi / 2])
+
+
+def test_fit_level_sees_a_drop_and_forgets_it_on_reset():
+    f = FitLevel(margin=0.1)
+    for _ in range(40):
+        f.add(-0.2)
+    assert not f.dropped and f.usual == pytest.approx(-0.2)
+    for _ in range(10):
+        f.add(-0.35)
+    assert f.dropped
+    f.reset()
+    for _ in range(30):
+        f.add(-0.35)
+    assert not f.dropped
