@@ -172,14 +172,17 @@ def test_carried_composes_in_the_pose_frame():
 
 
 def test_fit_level_sees_a_drop_and_forgets_it_on_reset():
-    f = FitLevel(margin=0.1)
+    f = FitLevel(ratio=0.9)
     for _ in range(40):
-        f.add(-0.2)
-    assert not f.dropped and f.usual == pytest.approx(-0.2)
-    for _ in range(10):
-        f.add(-0.35)
-    assert f.dropped
+        f.add(0.95)
+    assert not f.dropped and f.usual == pytest.approx(0.95)
+    for _ in range(4):
+        f.add(0.80)
+    assert not f.dropped  # 4 of the last 10: the median still usual
+    for _ in range(2):
+        f.add(0.80)
+    assert f.dropped and f.recent_median == pytest.approx(0.80)  # below 0.9 x 0.95
     f.reset()
     for _ in range(30):
-        f.add(-0.35)
+        f.add(0.80)
     assert not f.dropped

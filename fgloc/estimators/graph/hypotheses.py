@@ -183,25 +183,30 @@ class HypothesisSet:
 
 class FitLevel:
     """The usual fit of the tracked pose and whether it dropped: the median of the last `recent`
-    scores below the median of the (up to `usual`) scores before them by more than `margin`."""
+    values below `ratio` x the median of the (up to `usual`) values before them (the tracker's
+    own measure of "fits as well as usual", applied to the recent matches as a whole)."""
 
-    def __init__(self, margin: float, recent: int = 10, usual: int = 50) -> None:
-        self.margin, self.recent = margin, recent
-        self._scores: deque[float] = deque(maxlen=recent + usual)
+    def __init__(self, ratio: float, recent: int = 10, usual: int = 50) -> None:
+        self.ratio, self.recent = ratio, recent
+        self._values: deque[float] = deque(maxlen=recent + usual)
 
     def reset(self) -> None:
         """From now on the fit is measured afresh (a new pose, or a lower level accepted)."""
-        self._scores.clear()
+        self._values.clear()
 
-    def add(self, score: float) -> None:
-        self._scores.append(float(score))
+    def add(self, value: float) -> None:
+        self._values.append(float(value))
 
     @property
     def usual(self) -> float | None:
-        s = list(self._scores)
-        return float(np.median(s[: -self.recent])) if len(s) >= 3 * self.recent else None
+        v = list(self._values)
+        return float(np.median(v[: -self.recent])) if len(v) >= 3 * self.recent else None
+
+    @property
+    def recent_median(self) -> float:
+        return float(np.median(list(self._values)[-self.recent:])) if self._values else float("nan")
 
     @property
     def dropped(self) -> bool:
         usual = self.usual
-        return usual is not None and float(np.median(list(self._scores)[-self.recent:])) < usual - self.margin
+        return usual is not None and self.recent_median < self.ratio * usual

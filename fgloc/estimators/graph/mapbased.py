@@ -57,7 +57,7 @@ class MapGraph(Estimator):
         self.backend = make_backend(mode)
         self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend)
         self.hyps = HypothesisSet(r.hypotheses)
-        self.fit = FitLevel(r.lead)
+        self.fit = FitLevel(m.local_fitness_ratio)
         # a pose "fits at all" when at least min_fitness of its returns hit a wall
         self._floor = m.min_fitness * math.log(1 - r.p_rand) + (1 - m.min_fitness) * math.log(r.p_rand)
         self._odom = OdometryBuffer()
@@ -121,13 +121,14 @@ class MapGraph(Estimator):
             self.hyps.track(outcome.pose, odom_T)
             self._why = outcome.why or self._why
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
+        doubt = self._doubt_of(outcome)
         if len(pts) >= MIN_POINTS:
-            if mode.searching:  # 2. the candidate sources propose poses
+            if mode.searching or doubt:  # 2. the candidate sources propose poses
                 self._propose(scan, pts, origin, ext, odom_T)
             score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
             self.hyps.observe(score, lambda pose: self._follow(pts, pose))  # 3. every candidate scored
             self.hyps.prune()
-        ev = self._evidence(scan.stamp_ns, outcome)  # 4. the supervisor decides
+        ev = self._evidence(scan.stamp_ns, outcome, doubt)  # 4. the supervisor decides
         decision = step(self.state, ev, self.rules)
         est_pose = self._act(decision, scan.stamp_ns, odom_T)
         self.state = decision.state
@@ -142,22 +143,28 @@ class MapGraph(Estimator):
                 self._record(scan.stamp_ns, p, False, "search", float("nan"))
         return self.backend.put(Estimate(scan.stamp_ns, matrix_from_planar(*p), cov, status=st, reason=why), key)
 
-    def _evidence(self, stamp_ns: int, outcome) -> Evidence:
-        mode = self.state.mode
-        doubt = self._doubt
-        if mode is Mode.TRACKING and outcome is not None:
-            tracked = self.hyps.tracked
-            if outcome.reason == "ok" and tracked is not None and tracked.scores:
-                self.fit.add(tracked.scores[-1])
-            if self._gap is not None:
-                if not outcome.accepted:
-                    self._gap[1] = True
-                else:
-                    # the first match after a gap lies beyond the gate (or matches failed meanwhile): the robot may have been moved
-                    doubt = f"no scan for {self._gap[0]:.1f} s" if (self._gap[1] or outcome.beyond_gate) else ""
-                    self._gap = None
-            if not doubt and self.fit.dropped:
-                doubt = f"scan matches fit worse than usual ({self.fit.usual:.2f} log-likelihood per beam before)"
+    def _doubt_of(self, outcome) -> str:
+        """Why the tracked pose is in doubt after this scan's match ("" if not): the first match
+        after a gap in the scans lay beyond the gate or matches failed since (the robot may
+        have been moved meanwhile), or the recent matches fit worse than usual."""
+        if self.state.mode is not Mode.TRACKING or outcome is None:
+            return ""
+        if outcome.reason == "ok":
+            self.fit.add(outcome.fitness)
+        doubt = ""
+        if self._gap is not None:
+            if not outcome.accepted:
+                self._gap[1] = True
+            else:
+                doubt = f"no scan for {self._gap[0]:.1f} s" if (self._gap[1] or outcome.beyond_gate) else ""
+                self._gap = None
+        if not doubt and self.fit.dropped:
+            doubt = f"scan matches fit worse than usual ({self.fit.recent_median:.2f} against {self.fit.usual:.2f})"
+        return doubt
+
+    def _evidence(self, stamp_ns: int, outcome, doubt: str) -> Evidence:
+        if self.state.mode is not Mode.TRACKING:
+            doubt = self._doubt
         self._seen_doubt = doubt
         leader, lead = self.hyps.leader()
         tracked = self.hyps.tracked
@@ -200,6 +207,7 @@ class MapGraph(Estimator):
             self.fit.reset()
             self._doubt = ""
             self._filter = None
+            self._next_search_ns = -1  # the next doubt searches at once
         return None
 
     # -- candidate sources -----------------------------------------------------------------------

@@ -11,6 +11,7 @@ lost from the mode and never changes it.
     CONFIRMING  relocalised; rivals are looked for for confirm_s        -> TRACKING (SETTLED),
                                                                           CONFIRMING (OVERTAKEN: a switch), LOST (FAILED)
     AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap)   -> TRACKING (SETTLED),
+                (status ok unless a pose elsewhere fits as well or better)
                                                                           CONFIRMING (OVERTAKEN), LOST (FAILED)
     TRACKING    confident                                              -> AMBIGUOUS (DOUBT), LOST (FAILED)
 """
@@ -163,8 +164,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
     if mode is Mode.CONFIRMING:
         left = rules.confirm_s - (ev.stamp_s - state.since_s)
         return "degraded", ("relocalised, ambiguous" + rival) if rival else f"relocalised, confirming for {max(left, 0.0):.1f} s more"
-    if mode is Mode.AMBIGUOUS:
-        return "degraded", (ev.doubt or "in doubt") + (rival or "; the map is searched for other poses that fit")
+    if mode is Mode.AMBIGUOUS and (rival or not ev.leader_tracked):
+        return "degraded", (ev.doubt or "in doubt") + (rival or "; a pose elsewhere fits better")
     if ev.degenerate_run >= rules.degenerate_after > 0:
         return "degraded", f"{ev.degenerate_run} degenerate scan matches in a row: the position along the weak direction is dead-reckoned"
     return "ok", ""
