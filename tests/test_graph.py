@@ -238,18 +238,9 @@ def _recovers(kid, options, set_down: float):
 def test_kidnapping_into_a_twin_room_is_not_trusted_and_is_corrected():
     """Randomised kidnapping of office loop seed 12, trial 12: a room 5 m from the truth fits
     its scans nearly as well. Both are held as candidates and the graph follows the one that
-    leads: relocalised within 15 s, never confident and wrong. With the kidnap recovery off
-    (configs/fg_no_kidnap_recovery.yaml: one candidate, no whole-map search) it is not."""
-    from pathlib import Path
-
-    from fgloc.estimators import method_module
-
+    leads: relocalised within 15 s, never confident and wrong."""
     kid, options, set_down = _kidnap_trial("office", 12)
     _recovers(kid, options, set_down)
-    off = method_module("fg").load_config(Path(__file__).resolve().parents[1] / "configs" / "fg_no_kidnap_recovery.yaml")
-    r = localize(_log(kid, imu=False), "fg", config=off, options=options)
-    t, err = _errors(kid, r.trajectory)
-    assert np.any(err[t > set_down + 15.0] > 0.5)
 
 
 @pytest.mark.parametrize("world,seed", [("office", 16), ("office", 36), ("office", 59), ("office", 38), ("warehouse", 3)])

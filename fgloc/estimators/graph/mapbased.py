@@ -134,7 +134,7 @@ class MapGraph(Estimator):
         self.state = decision.state
         st, why = status(self.state, ev, self.rules)
         # 5. the pose put out
-        if outcome is not None and est_pose is None:
+        if outcome is not None and est_pose is None and decision.action is not Action.LOSE:
             p, cov, key = outcome.pose, cov6_from_pose2(_pose2(outcome.pose), outcome.covariance), outcome.key
         else:
             p, cov3, key = self._untracked_pose(est_pose, odom_T)
