@@ -269,10 +269,14 @@ class MapGraph(Estimator):
 
     def _untracked_pose(self, pose: np.ndarray | None, odom_T: np.ndarray):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the
-        graph starts at, else the pose held before the loss carried on by odometry, else the filter's."""
+        graph starts at, else the best-fitting candidate, else the pose held before the loss
+        carried on by odometry, else the filter's mean; with the filter's covariance."""
         if pose is not None:
             return pose, HANDOVER_COV, None
         mean, cov = self._filter.estimate(planar_from_matrix(odom_T)) if self._filter is not None else (None, np.eye(3) * 100.0)
+        leader = self.hyps.leader()[0]
+        if leader is not None and leader.mean() >= self._floor:  # the best-fitting candidate (status lost: not yet taken)
+            return leader.pose, cov, None
         if self._dead is not None and self._dead[0] is not None:
             return carried(self._dead[0], self._dead[1], odom_T), cov, None
         return (mean if mean is not None else np.zeros(3)), cov, None
