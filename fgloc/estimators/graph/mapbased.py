@@ -269,16 +269,19 @@ class MapGraph(Estimator):
 
     def _untracked_pose(self, pose: np.ndarray | None, odom_T: np.ndarray):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the
-        graph starts at, else the best-fitting candidate, else the pose held before the loss
-        carried on by odometry, else the filter's mean; with the filter's covariance."""
+        graph starts at, else the pose held before the loss carried on by odometry (replaced by
+        the candidate that leads every other by recovery.lead when that lies within
+        recovery.local_m of it), else the
+        filter's mean; with the filter's covariance."""
         if pose is not None:
             return pose, HANDOVER_COV, None
         mean, cov = self._filter.estimate(planar_from_matrix(odom_T)) if self._filter is not None else (None, np.eye(3) * 100.0)
-        leader = self.hyps.leader()[0]
-        if leader is not None and leader.mean() >= self._floor:  # the best-fitting candidate (status lost: not yet taken)
-            return leader.pose, cov, None
         if self._dead is not None and self._dead[0] is not None:
-            return carried(self._dead[0], self._dead[1], odom_T), cov, None
+            dead = carried(self._dead[0], self._dead[1], odom_T)
+            leader = self.hyps.get(self.state.leader)
+            if leader is not None and np.hypot(*(leader.pose[:2] - dead[:2])) <= self.cfg.recovery.local_m:
+                return leader.pose, cov, None  # the candidate leading by recovery.lead near it (status lost: not yet taken)
+            return dead, cov, None
         return (mean if mean is not None else np.zeros(3)), cov, None
 
     # -- diagnostics ----------------------------------------------------------------------------
