@@ -54,7 +54,8 @@ from fgloc.maps.field import DistanceField
 from fgloc.maps.grid import OccupancyGrid
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
-__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "default_config", "parse_config"]
+__all__ = ["DESCRIPTION", "MAP", "REQUIRES", "MonteCarloLocalization", "build", "config_input", "default_config", "dump_default_config",
+           "parse_config"]
 
 log = logging.getLogger(__name__)
 
@@ -316,6 +317,15 @@ def default_config() -> AmclParams:
 def parse_config(doc, source) -> AmclParams:
     """A loaded nav2 AMCL parameter file (or ROS 1 amcl names)."""
     return parse_amcl_params(doc, source)
+
+
+def dump_default_config() -> str:
+    """mcl's --config defaults as a nav2 AMCL parameter file (`fgloc dump-config --method mcl`)."""
+    import yaml
+
+    params = AmclParams().model_dump(mode="json", exclude_none=True)
+    header = "# fgloc MCL defaults as a nav2 AMCL parameter file (fgloc dump-config --method mcl)\n"
+    return header + yaml.safe_dump({"amcl": {"ros__parameters": params}}, sort_keys=False, width=200)
 
 
 def config_input(cfg: AmclParams) -> InputConfig:
