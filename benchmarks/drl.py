@@ -45,7 +45,10 @@ AGV_MAP = DATA / "maps" / "i-108_10mm.yaml"
 AGV_SCAN = "/driver_laser_navigation/laser_scan"
 AGV_START = (14.937, 6.079, 3.110)  # the launch files' initial pose
 BEACON_IN_MAP = (-14.4949, -3.8102, 0.0318)  # C of SOURCE.md: pose_map = inv(C) * pose_gt
-GT_DELAY_S = 0.078  # the ground-truth sample belongs to the scan stamped this much later
+# the ground-truth sample belongs to the scan stamped this much later: SOURCE.md's 0.078 s is for
+# scans matched as if instantaneous (mid-sweep poses); deskewed scans give the pose at the stamp,
+# half a sweep (0.0625 s) earlier, hence the dataset's launch files' 0.135 s
+GT_DELAY_S = 0.135
 GT_REFERENCE_BEHIND_M = 0.015  # the beacon system's reference point behind base_footprint
 
 GUARDIAN_MAP = DATA / "maps" / "lab_slam.yaml"

@@ -17,8 +17,11 @@ START = (14.937, 6.079, 3.110)  # the dataset's launch files
 
 
 def beacon_groundtruth(bag) -> Trajectory:
-    """/pose_ground_truth into the map frame as SOURCE.md gives it (inv(C) * pose, the sample
-    belonging to the scan 0.078 s later, its reference 1.5 cm behind base_footprint)."""
+    """/pose_ground_truth into the map frame as SOURCE.md gives it (inv(C) * pose, its reference
+    1.5 cm behind base_footprint). Time: SOURCE.md's 0.078 s pairs the sample with scans matched
+    as if instantaneous, whose pose is that of mid-sweep; fgloc deskews each scan to its stamp
+    (the first beam), half a sweep (0.0625 s) earlier: 0.14 s, as the dataset's own launch files'
+    0.135 s."""
     from rosbags.highlevel import AnyReader
 
     C_inv = np.linalg.inv(matrix_from_planar(-14.4949, -3.8102, 0.0318))
@@ -29,7 +32,7 @@ def beacon_groundtruth(bag) -> Trajectory:
             m = reader.deserialize(raw, conn.msgtype)
             p, q = m.pose.position, m.pose.orientation
             T = C_inv @ matrix_from_xyz_quat([p.x, p.y, 0.0], [q.x, q.y, q.z, q.w]) @ matrix_from_planar(0.015, 0.0, 0.0)
-            stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec + 78_000_000)
+            stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec + 135_000_000)
             poses.append(matrix_from_planar(*planar_from_matrix(T)))
     order = np.argsort(stamps)
     return Trajectory(np.asarray(stamps)[order], np.stack(poses)[order])

@@ -31,13 +31,16 @@ _FIELDS: dict[int, tuple[object, DistanceField]] = {}  # id(grid) -> (grid, its 
 
 
 def shared_field(grid) -> DistanceField:
-    """The distance field of `grid`, built at its first call and shared by every later one."""
+    """The distance field of `grid` (over the grid padded by the field's cap, DistanceField
+    margin_m), built at its first call and shared by every later one."""
     hit = _FIELDS.get(id(grid))
     if hit is not None and hit[0] is grid:
         return hit[1]
     if len(_FIELDS) >= 4:
         _FIELDS.clear()
-    field = DistanceField(grid, max_distance_m=FIELD_MAX_DISTANCE_M)
+    # padded by the cap with unknown space: a map is often cropped with its outer walls on the
+    # image border, and a return just beyond the border is a hit on that wall, not a misfit
+    field = DistanceField(grid, max_distance_m=FIELD_MAX_DISTANCE_M, margin_m=FIELD_MAX_DISTANCE_M)
     _FIELDS[id(grid)] = (grid, field)
     return field
 
