@@ -167,9 +167,11 @@ def status_path(tum: str | Path) -> Path:
     return tum.with_name((tum.stem if tum.suffix == ".tum" else tum.name) + ".status.csv")
 
 
-def write_status(run: RunResult, path: str | Path) -> Path:
-    """The per-pose health status: `stamp,status,reason` (stamp in seconds, as the TUM)."""
-    lines = ["stamp,status,reason"]
+def write_status(run: RunResult, path: str | Path, *, tum_id: str | None = None) -> Path:
+    """The per-pose health status: `stamp,status,reason` (stamp in seconds, as the TUM); with
+    `tum_id` (fgloc.io.outputs.tum_id) a first line `# fgloc tum <id>` names the trajectory it
+    was written with, which fgloc.io.status checks on reading."""
+    lines = ([f"# fgloc tum {tum_id}"] if tum_id is not None else []) + ["stamp,status,reason"]
     for stamp_ns, status, reason in run.status:
         clean = reason.replace('"', "'").replace("\n", " ")
         lines.append(f'{format_stamp(stamp_ns)},{status},"{clean}"')
@@ -187,12 +189,13 @@ def write_localization(result: LocalizeResult, out: str | Path, timing: str | Pa
     from fgloc.io.tum import tum_text
 
     sidecars = not is_stdout(out) and not is_special(out)  # none beside a pipe or device
+    run_id = tum_id(tum_text(result.trajectory))
     with atomic_batch():
         write_tum(result.trajectory, out, write_cov=sidecars)
         if result.run.status and sidecars:
-            write_status(result.run, status_path(out))
+            write_status(result.run, status_path(out), tum_id=run_id)
         if timing is not None:
-            write_timing(result.run, timing, tum_id=tum_id(tum_text(result.trajectory)))
+            write_timing(result.run, timing, tum_id=run_id)
 
 
 MODES = ("batch", "online")

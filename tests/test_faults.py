@@ -109,7 +109,7 @@ def test_lidar_blackout_degrades_and_recovers(tmp_path, caplog):
     assert "status ok -> degraded" in caplog.text and "degraded -> ok" in caplog.text
     api.write_localization(res, tmp_path / "est.tum")
     lines = (tmp_path / "est.status.csv").read_text().splitlines()
-    assert lines[0] == "stamp,status,reason" and len(lines) == len(status) + 1
+    assert lines[0].startswith("# fgloc tum ") and lines[1] == "stamp,status,reason" and len(lines) == len(status) + 2
     assert any(",degraded," in line for line in lines)
 
 

@@ -274,3 +274,23 @@ def test_a_covariance_of_another_run_is_not_paired_with_the_tum(tmp_path, bag, c
     from fgloc.io.outputs import tum_id
 
     assert json.loads(timing_doc.read_text())["tum_id"] == tum_id((tmp_path / "o.tum").read_text())
+
+
+def test_a_status_file_of_another_run_is_not_read_beside_the_tum(tmp_path, bag, caplog):
+    from fgloc.io.status import read_status, read_statuses_beside
+    from fgloc.io.outputs import tum_id
+
+    assert cli("localize", bag, "--method", "ekf", "--out", tmp_path / "ekf.tum").code == 0
+    assert cli("localize", bag, "--method", "odom", "--out", tmp_path / "odom.tum").code == 0
+    status = tmp_path / "ekf.status.csv"
+    assert status.read_text().startswith("# fgloc tum ")
+    rows = read_status(status, tum_id((tmp_path / "ekf.tum").read_bytes()))
+    assert len(rows) == len(read_tum(tmp_path / "ekf.tum"))
+    assert set(read_statuses_beside(tmp_path, ["ekf", "odom"])) == {"ekf", "odom"}
+    # the ekf TUM replaced by another run's: its status file no longer belongs to it
+    (tmp_path / "ekf.tum").write_bytes((tmp_path / "odom.tum").read_bytes())
+    logging.getLogger().addHandler(caplog.handler)  # the CLI runs replaced the root handlers
+    with pytest.raises(ValueError, match="another trajectory"):
+        read_status(status, tum_id((tmp_path / "ekf.tum").read_bytes()))
+    assert set(read_statuses_beside(tmp_path, ["ekf", "odom"])) == {"odom"}
+    assert "another trajectory" in caplog.text
