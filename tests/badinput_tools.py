@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 from conftest import CliResult
 
+from fgloc.io.mapfile import write_pgm
 from fgloc.types import ImuRecord, OdomRecord, ScanRecord, matrix_from_xyz_rpy
 
 S = 1_000_000_000
@@ -71,3 +72,16 @@ def mutate(data: bytes, edits, truncate: int | None = None, insert: tuple[int, b
     if truncate is not None:
         del buf[truncate:]
     return bytes(buf)
+
+
+# a 6 x 6 m map_server map (60 x 60 cells of `shade`, walls on the border) in `folder`
+MAP_YAML = "image: m.pgm\nresolution: 0.1\norigin: [-1.0, -3.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+
+
+def map_files(folder: Path, shade: int = 254) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    img = np.full((60, 60), shade, np.uint8)
+    img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
+    write_pgm(folder / "m.pgm", img)
+    (folder / "m.yaml").write_text(MAP_YAML)
+    return folder / "m.yaml"

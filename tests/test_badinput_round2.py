@@ -15,26 +15,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from badinput_tools import cli, ros2_bag, tiny_records
+from badinput_tools import MAP_YAML as MAP, cli, map_files, ros2_bag, tiny_records
 from bagtools import TS, T, header, odometry, scan, simple_log, vec, write_ros1
 from conftest import assert_one_line_error
 
 from fgloc.io import baglimits
-from fgloc.io.mapfile import write_pgm
 from fgloc.io.tum import read_tum
 
 # 33 levels of 3 aliases each: 96 aliases (under the alias limit of 100), 3^33 = 5.6e15 leaves
 BOMB = "a0: &a0 [x, x, x]\n" + "".join(f"a{i}: &a{i} [*a{i - 1}, *a{i - 1}, *a{i - 1}]\n" for i in range(1, 33))
-MAP = "image: m.pgm\nresolution: 0.1\norigin: [-1.0, -3.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
-
-
-def map_files(folder: Path, shade: int = 254) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    img = np.full((60, 60), shade, np.uint8)
-    img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
-    write_pgm(folder / "m.pgm", img)
-    (folder / "m.yaml").write_text(MAP)
-    return folder / "m.yaml"
 
 
 @pytest.fixture()

@@ -12,29 +12,17 @@ import signal
 import threading
 from pathlib import Path
 
-import numpy as np
 import pytest
-from badinput_tools import cli
+from badinput_tools import cli, map_files
 from bagtools import simple_log, write_ros1
 from conftest import assert_one_line_error
 
-from fgloc.io.mapfile import write_pgm
 from fgloc.io.tum import read_tum
 
-MAP = "image: m.pgm\nresolution: 0.1\norigin: [-1.0, -3.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
 
 
 def digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def map_files(folder: Path, shade: int = 254) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    img = np.full((60, 60), shade, np.uint8)
-    img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
-    write_pgm(folder / "m.pgm", img)
-    (folder / "m.yaml").write_text(MAP)
-    return folder / "m.yaml"
 
 
 @pytest.fixture()

@@ -36,13 +36,13 @@ def _too_big(cap: int) -> InflateError:
     return InflateError(f"compressed data inflates to more than {cap} bytes (a compression bomb or a corrupt bag)")
 
 
-def inflate_bz2(data: bytes, cap: int | None = None) -> bytes:
-    """bz2.decompress with a cap on the output (multi-stream data as bz2.decompress reads it)."""
-    cap = MAX_INFLATED_BYTES if cap is None else cap
-    out, rest = [], memoryview(data)
-    total = 0
-    while len(rest):
-        dec = bz2.BZ2Decompressor()
+def _inflate(data: bytes, cap: int, decompressor, unfinished: str) -> bytes:
+    """Decompress `data` (one or more concatenated streams) with `decompressor()` objects of
+    the bz2 / zstd kind (decompress(data, max_length), eof, needs_input, unused_data), never
+    holding more than `cap` + 1 bytes of output."""
+    out, total, rest = [], 0, bytes(data)
+    while rest:
+        dec = decompressor()
         chunk = dec.decompress(rest, max_length=cap + 1 - total)
         while True:
             total += len(chunk)
@@ -53,33 +53,25 @@ def inflate_bz2(data: bytes, cap: int | None = None) -> bytes:
                 break
             chunk = dec.decompress(b"", max_length=cap + 1 - total)
         if not dec.eof:
-            raise OSError("compressed data ended before the end-of-stream marker")
-        rest = memoryview(dec.unused_data)
+            raise OSError(unfinished)
+        rest = dec.unused_data
     return b"".join(out)
 
 
+def inflate_bz2(data: bytes, cap: int | None = None) -> bytes:
+    """bz2.decompress with a cap on the output (multi-stream data as bz2.decompress reads it)."""
+    return _inflate(data, MAX_INFLATED_BYTES if cap is None else cap, bz2.BZ2Decompressor,
+                    "compressed data ended before the end-of-stream marker")
+
+
 def inflate_zstd(data: bytes, cap: int | None = None) -> bytes:
-    cap = MAX_INFLATED_BYTES if cap is None else cap
+    """zstd decompression with a cap on the output (concatenated frames as one)."""
     try:
         from compression import zstd
     except ImportError:
         from backports import zstd
-    out, total, rest = [], 0, bytes(data)
-    while rest:
-        dec = zstd.ZstdDecompressor()
-        chunk = dec.decompress(rest, max_length=cap + 1 - total)
-        while True:
-            total += len(chunk)
-            out.append(chunk)
-            if total > cap:
-                raise _too_big(cap)
-            if dec.eof or dec.needs_input:
-                break
-            chunk = dec.decompress(b"", max_length=cap + 1 - total)
-        if not dec.eof:
-            raise OSError("compressed data ended before the end of its frame")
-        rest = dec.unused_data
-    return b"".join(out)
+    return _inflate(data, MAX_INFLATED_BYTES if cap is None else cap, zstd.ZstdDecompressor,
+                    "compressed data ended before the end of its frame")
 
 
 def inflate_lz4(data: bytes, cap: int | None = None) -> bytes:
