@@ -12,29 +12,17 @@ import signal
 import threading
 from pathlib import Path
 
-import numpy as np
 import pytest
-from badinput_tools import cli
+from badinput_tools import cli, map_files
 from bagtools import simple_log, write_ros1
 from conftest import assert_one_line_error
 
-from fgloc.io.mapfile import write_pgm
 from fgloc.io.tum import read_tum
 
-MAP = "image: m.pgm\nresolution: 0.1\norigin: [-1.0, -3.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
 
 
 def digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def map_files(folder: Path, shade: int = 254) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    img = np.full((60, 60), shade, np.uint8)
-    img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
-    write_pgm(folder / "m.pgm", img)
-    (folder / "m.yaml").write_text(MAP)
-    return folder / "m.yaml"
 
 
 @pytest.fixture()
@@ -274,3 +262,23 @@ def test_a_covariance_of_another_run_is_not_paired_with_the_tum(tmp_path, bag, c
     from fgloc.io.outputs import tum_id
 
     assert json.loads(timing_doc.read_text())["tum_id"] == tum_id((tmp_path / "o.tum").read_text())
+
+
+def test_a_status_file_of_another_run_is_not_read_beside_the_tum(tmp_path, bag, caplog):
+    from fgloc.io.status import read_status, read_statuses_beside
+    from fgloc.io.outputs import tum_id
+
+    assert cli("localize", bag, "--method", "ekf", "--out", tmp_path / "ekf.tum").code == 0
+    assert cli("localize", bag, "--method", "odom", "--out", tmp_path / "odom.tum").code == 0
+    status = tmp_path / "ekf.status.csv"
+    assert status.read_text().startswith("# fgloc tum ")
+    rows = read_status(status, tum_id((tmp_path / "ekf.tum").read_bytes()))
+    assert len(rows) == len(read_tum(tmp_path / "ekf.tum"))
+    assert set(read_statuses_beside(tmp_path, ["ekf", "odom"])) == {"ekf", "odom"}
+    # the ekf TUM replaced by another run's: its status file no longer belongs to it
+    (tmp_path / "ekf.tum").write_bytes((tmp_path / "odom.tum").read_bytes())
+    logging.getLogger().addHandler(caplog.handler)  # the CLI runs replaced the root handlers
+    with pytest.raises(ValueError, match="another trajectory"):
+        read_status(status, tum_id((tmp_path / "ekf.tum").read_bytes()))
+    assert set(read_statuses_beside(tmp_path, ["ekf", "odom"])) == {"odom"}
+    assert "another trajectory" in caplog.text
