@@ -25,6 +25,7 @@ $(STAMP): pyproject.toml | sysdeps
 # then every method side by side in the HTML report (start pose from the simulator's truth).
 START = $$($(PY) -c "import json; print(*json.load(open('$(DEMO)/sim/truth.json'))['start_pose_map'])")
 demo: $(STAMP)
+	@mkdir -p $(DEMO)
 	$(VENV)/bin/fgloc simulate $(DEMO)/sim --world office --route loop --seed 0 --overwrite
 	$(VENV)/bin/fgloc localize $(DEMO)/sim/bag --method fg --map $(DEMO)/sim/map.yaml --initial-pose $(START) \
 	  --out $(DEMO)/fg.tum --timing $(DEMO)/fg.timing.json
