@@ -21,9 +21,9 @@ Repairs, each with one warning line and a count:
 - odometry that resets to the origin mid-run: a new segment, re-anchored so that its first pose
   continues from the last pose before the reset (not a teleport);
 - odometry whose pose never moves backward while its twist says the robot reverses (a speed
-  integrated without its sign: Freiburg fr079's log, 422 messages with tv < 0 and not one backward
-  pose step): the pose steps taken while the twist is negative are reversed and the pose chain
-  composed again (fr079: fg lost track whenever the robot backed out of a doorway).
+  integrated without its sign, as some logging drivers do): the pose steps taken while the twist
+  is negative are reversed and the pose chain composed again (otherwise the pose runs forward
+  while the robot backs out of a doorway).
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ class MappingConfig(BaseModel):
     loop_window_deg: tuple[float, float, float] = (8.0, 0.2, 30.0)  # the same for the yaw window
     loop_submap_keyframes: int = 10  # a candidate's submap spans its +- n keyframes
     loop_candidates: int = 2  # at most this many candidates per search
-    loop_recent_keyframes: int = 0  # within this many keyframes of the last loop closure the windows stay at their minimum (0: off; 10 let a wrong corridor loop reinforce itself on aces, 0.044 m)
+    loop_recent_keyframes: int = 0  # within this many keyframes of the last loop closure the windows stay at their minimum (0: off; kept small windows let a wrong loop along a corridor reinforce itself)
     loop_min_score: float = 0.45  # correlative score (mean likelihood) to refine a candidate
     loop_min_inliers: float = 0.65  # verified: share of scan points on the submap after ICP
     loop_max_rms_m: float = 0.035  # verified: RMS point-to-line distance of the inliers

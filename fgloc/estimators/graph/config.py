@@ -170,8 +170,7 @@ class GraphConfig(_Section):
     odom_covariance: bool = True  # mapless: translation sigmas from the twist covariance when filled (per-message white noise)
     # mapless with IMU: the gyro leads the heading; odometry yaw is nearly ignored while turning
     # (it over-reports rotation by ~15 % on a skid-steer car) but holds "no rotation" tightly on
-    # straights and at standstill, which makes the gyro bias observable (office loop seed 0:
-    # drift 14.4 % with 0.3 / 0.002 / 0.01, 1.5 % with these)
+    # straights and at standstill, which makes the gyro bias observable
     odom_yaw_sigma_with_imu: float = 10.0  # rad of yaw noise per rad turned
     odom_yaw_floor_with_imu: float = 5e-5  # rad, floor of the yaw sigma per keyframe
     odom_yaw_per_m_with_imu: float = 0.002  # rad of yaw noise per m driven
