@@ -36,6 +36,22 @@ def ros2(
         raise typer.BadParameter("a live node runs online (fg's batch mode needs the whole run)", param_hint="--mode")
     settings = NodeSettings(method=method, mode=mode, config=config or "", map_yaml=map_yaml or "",
                             initial_pose=initial_pose, global_localization=global_, static_tf=list(static_tf or ()))
+    _signals_stop_the_node()
     code = run_node(settings, list(ctx.args))
     if code:
         raise typer.Exit(code)
+
+
+def _signals_stop_the_node() -> None:
+    """A node runs until it is stopped: SIGINT (Ctrl-C, ros2 launch) and SIGTERM are its normal
+    end (exit 0, as ROS nodes do), not an interrupted run; it writes no files to leave half-done.
+    Both raise KeyboardInterrupt, which run_node takes as the stop. A signal the caller set to be
+    ignored stays ignored."""
+    import signal
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, stop)
