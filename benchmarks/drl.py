@@ -34,7 +34,7 @@ from fgloc import api
 from fgloc.estimators import MethodOptions
 from fgloc.eval import evaluate_trajectory
 from fgloc.io.mapfile import read_map
-from fgloc.types import Trajectory, interpolate_poses, matrix_from_planar, matrix_from_xyz_quat, planar_from_matrix
+from fgloc.types import Trajectory, interpolate_poses, matrix_from_planar, planar_from_matrix
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "drl-crob-lab"
@@ -57,21 +57,13 @@ GUARDIAN_STARTS = {"guardian_3": (-1.34, -0.98, -0.06), "guardian_controller_2":
 
 def agv_groundtruth() -> Trajectory:
     """base_footprint in the map frame at the ground-truth samples' scan time."""
-    from rosbags.highlevel import AnyReader
+    from fgloc.io.bagposes import read_pose_topic
 
+    beacon = read_pose_topic(AGV_BAG, "/pose_ground_truth")
     C_inv = np.linalg.inv(matrix_from_planar(*BEACON_IN_MAP))
     ref = matrix_from_planar(GT_REFERENCE_BEHIND_M, 0.0, 0.0)
-    stamps, poses = [], []
-    with AnyReader([AGV_BAG]) as reader:
-        conns = [c for c in reader.connections if c.topic == "/pose_ground_truth"]
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            p, q = msg.pose.position, msg.pose.orientation
-            T = C_inv @ matrix_from_xyz_quat([p.x, p.y, 0.0], [q.x, q.y, q.z, q.w]) @ ref
-            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec + int(GT_DELAY_S * 1e9))
-            poses.append(matrix_from_planar(*planar_from_matrix(T)))
-    order = np.argsort(stamps)
-    return Trajectory(np.asarray(stamps)[order], np.stack(poses)[order])
+    poses = [matrix_from_planar(*planar_from_matrix(C_inv @ T @ ref)) for T in beacon.poses]
+    return Trajectory(beacon.stamps_ns + int(GT_DELAY_S * 1e9), np.stack(poses))
 
 
 def mcl_config(per_scan: bool):
