@@ -155,3 +155,36 @@ def test_ros2_node_logic_equals_localize(short_run, method, map_based):
         assert not np.allclose(outputs[-1].map_to_odom, np.eye(4), atol=1e-3)  # the map correction is there
     else:
         assert all(o.map_to_odom is None for o in outputs)
+
+
+@pytest.mark.parametrize("with_imu", [False, True])
+def test_ros2_node_logic_deskews_swept_scans_as_localize_does(with_imu):
+    """A spinning lidar's scans (time_increment > 0) in a turn: the node deskews them as
+    `fgloc localize` does (the gyro's bias from the standstill seen so far, not the whole log:
+    with an IMU the two agree to well under the deskewing's own effect)."""
+    import dataclasses
+
+    from fgloc.ros2.convert import imu_from_msg, odom_from_msg, scan_from_msg
+    from fgloc.ros2.logic import LocalizerLogic
+    from fgloc.sim import get_world, simulate_records, world_map
+
+    sim = simulate_records(world="office", route="calib-360", seed=6, sensors="harsh")
+    sensor_log = _log(sim) if with_imu else dataclasses.replace(_log(sim), imu=[])
+    assert all(s.time_increment > 0 for s in sensor_log.scans)
+    options = MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=world_map(get_world("office")), mode="online")
+    expected = api.localize(sensor_log, "fg", options=options).trajectory
+    swept = api.localize(sensor_log, "fg", options=dataclasses.replace(options, deskew=False)).trajectory
+
+    logic = LocalizerLogic("fg", options=options, extrinsics=sim.extrinsics, reorder_s=0.05, use_imu=with_imu)
+    convert = {OdomRecord: odom_from_msg, ImuRecord: imu_from_msg, ScanRecord: scan_from_msg}
+    outputs = []
+    for record in sensor_log.records():
+        outputs += logic.push(convert[type(record)](_fake_msg(record)))
+    outputs += logic.finish()
+    assert logic.late == 0
+    assert [o.stamp_ns for o in outputs] == expected.stamps_ns.tolist()
+    got = np.stack([o.pose for o in outputs])
+    off = np.linalg.norm(got[:, :2, 3] - expected.poses[:, :2, 3], axis=1)
+    effect = np.linalg.norm(swept.poses[:, :2, 3] - expected.poses[:, :2, 3], axis=1)
+    assert effect.max() > 2e-3  # deskewing moves the poses in this turn
+    assert off.max() < (1e-6 if not with_imu else 0.2 * effect.max()), (off.max(), effect.max())

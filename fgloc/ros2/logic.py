@@ -22,6 +22,14 @@ first message of every subscribed stream (a stream silent for `wait_s` of data i
 absent). Until then the newest `keep_s` of records are kept and fed once it is built. A new
 initial pose or map later restarts the estimator from the next record (as AMCL re-initialises
 its particles on /initialpose).
+
+Deskewing. A scan with a time_increment (a spinning lidar's sweep) is deskewed as `fgloc
+localize` deskews it (fgloc.deskew), with the odometry (and the gyro, for the rotation) over its
+sweep: it is released once the odometry (and the IMU, when subscribed) has reached the end of
+its sweep, which a driver publishing after the last beam lets happen within a message or two.
+The gyro's bias is the mean rate over the IMU samples seen so far at standstill (offline it is
+that of the whole log); `MethodOptions.deskew` False or the config's `input.deskew` false
+switch it off.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from fgloc.deskew import MIN_STILL_SAMPLES, STILL_SPEED, deskew_scan, odometry_track
 from fgloc.errors import ConfigError
 from fgloc.estimators import Estimate, MethodOptions, OdometryBuffer, method_module
 from fgloc.estimators.base import HealthMonitor
@@ -48,6 +57,7 @@ log = logging.getLogger(__name__)
 
 KIND_RANK = {OdomRecord: 0, ImuRecord: 1, ScanRecord: 2}
 PERIOD_SAMPLES = 20  # intervals of a stream from which its shortest is taken
+SWEEP_KEEP_NS = 2_000_000_000  # odometry / IMU kept behind the newest released record, for deskewing
 KIND_NAME = {"odom": OdomRecord, "imu": ImuRecord, "scan": ScanRecord}
 
 
@@ -113,6 +123,9 @@ class LocalizerLogic:
         self._restart = False
         self._last_of: dict[type, Record] = {}  # the newest released record of each kind
         self._odom = OdometryBuffer()
+        self.deskew = self.options.deskew and getattr(getattr(self.config, "input", None), "deskew", True)
+        self._recent: dict[type, deque] = {OdomRecord: deque(), ImuRecord: deque()}  # released, for deskewing
+        self._still_rate = [0.0, 0]  # sum and count of the gyro's z rate at standstill (its bias)
 
     # ---------------------------------------------------------------- inputs besides records
     def set_map(self, grid) -> None:
@@ -178,9 +191,22 @@ class LocalizerLogic:
             log.debug("silent %s (received %.3f, handled %s): %s", [k.__name__ for k in self._last_in if k not in live],
                       received, now_s, {k.__name__: round(received - self._arrived[k], 3) for k in self._last_in})
         out: list[PoseOutput] = []
-        while self._queue and self._queue[0][0] <= watermark:
+        while self._queue and self._queue[0][0] <= watermark and self._sweep_covered(self._queue[0][3], live):
             out += self._release(heapq.heappop(self._queue)[3])
         return out
+
+    def _sweep_covered(self, record: Record, live: list[type]) -> bool:
+        """False while `record` is a scan to deskew whose sweep the odometry (and a subscribed
+        IMU) has not reached yet, from a stream that still sends."""
+        end = self._sweep_end(record)
+        if end is None:
+            return True
+        return all(self._last_in.get(k, -1) >= end for k in (OdomRecord, ImuRecord) if k in live and k in self._subscribed)
+
+    def _sweep_end(self, record: Record) -> int | None:
+        if not (self.deskew and isinstance(record, ScanRecord) and record.time_increment > 0.0 and record.beam_angles is None):
+            return None
+        return record.stamp_ns + int(round((len(record.ranges) - 1) * float(record.time_increment) * 1e9))
 
     def _silence_s(self, kind: type) -> float:
         """Nothing received from a stream for this long: it went silent (its longest recent
@@ -252,6 +278,10 @@ class LocalizerLogic:
         self._released = record.stamp_ns
         if isinstance(record, OdomRecord):
             self._odom.add(record.stamp_ns, record.position, record.orientation)
+        if self.deskew and type(record) in self._recent:
+            self._remember(record)
+        elif self._sweep_end(record) is not None:
+            record = self._deskewed(record)
         if self._restart:
             log.info("%s: restarting (new initial pose or map)", self.method)
             self._build({k: [r] for k, r in self._last_of.items()})
@@ -271,6 +301,50 @@ class LocalizerLogic:
         while self._early:
             out += self._feed(self._early.popleft())
         return out
+
+    def _remember(self, record: Record) -> None:
+        """Keep a released odometry / IMU record for the sweeps to come (and, at standstill by
+        the odometry, the gyro's rate towards its bias)."""
+        recent = self._recent[type(record)]
+        recent.append(record)
+        while recent[-1].stamp_ns - recent[0].stamp_ns > SWEEP_KEEP_NS:
+            recent.popleft()
+        odom = self._recent[OdomRecord]
+        if isinstance(record, ImuRecord) and len(odom) >= 2 and record.frame_id in self._known_frames():
+            stamps, xyyaw = odometry_track([odom[-2], odom[-1]])
+            dt = max((stamps[1] - stamps[0]) / 1e9, 1e-9)
+            if np.hypot(*(xyyaw[1, :2] - xyyaw[0, :2])) / dt < STILL_SPEED and abs(xyyaw[1, 2] - xyyaw[0, 2]) / dt < STILL_SPEED:
+                self._still_rate[0] += float((self._extrinsic(record.frame_id)[:3, :3] @ record.angular_velocity)[2])
+                self._still_rate[1] += 1
+
+    def _known_frames(self) -> set[str]:
+        return {"", self.base_frame} | set(self.extrinsics)
+
+    def _extrinsic(self, frame: str) -> np.ndarray:
+        return np.eye(4) if frame in ("", self.base_frame) else self.extrinsics[frame]
+
+    def _deskewed(self, scan: ScanRecord) -> ScanRecord:
+        """`scan` deskewed with the odometry (released and queued) over its sweep, the rotation
+        from the gyro when the IMU covers it (fgloc.deskew.deskew_scan)."""
+        if scan.frame_id not in self._known_frames():
+            return scan  # no extrinsic yet: the estimator drops such a scan anyway
+        queued = sorted((r for *_, r in self._queue if type(r) in self._recent), key=lambda r: r.stamp_ns)
+        odom = list(self._recent[OdomRecord]) + [r for r in queued if isinstance(r, OdomRecord)]
+        if len(odom) < 2:
+            return scan
+        stamps, xyyaw = odometry_track(odom)
+        gyro = None
+        imu = list(self._recent[ImuRecord]) + [r for r in queued if isinstance(r, ImuRecord)]
+        rotation = getattr(getattr(self.config, "input", None), "deskew_rotation", "imu")
+        if rotation == "imu" and len(imu) >= 2 and imu[0].frame_id in self._known_frames():
+            t = np.fromiter((r.stamp_ns for r in imu), dtype=np.int64, count=len(imu))
+            wz = (np.stack([r.angular_velocity for r in imu]) @ self._extrinsic(imu[0].frame_id)[:3, :3].T)[:, 2]
+            total, n = self._still_rate
+            if n >= MIN_STILL_SAMPLES:
+                wz = wz - total / n
+            ts = (t - t[0]) / 1e9
+            gyro = (t, np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(ts))]))
+        return deskew_scan(scan, stamps, xyyaw, self._extrinsic(scan.frame_id), gyro)
 
     def _feed(self, record: Record) -> list[PoseOutput]:
         if not self.estimator.uses(record):

@@ -141,7 +141,8 @@ def _make_node(settings: NodeSettings):
             initial = None
             if p["set_initial_pose"]:
                 initial = (p["initial_pose.x"], p["initial_pose.y"], p["initial_pose.yaw"])
-            options = MethodOptions(initial_pose=initial, global_start=p["global_localization"], grid=grid, mode=p["mode"])
+            options = MethodOptions(initial_pose=initial, global_start=p["global_localization"], grid=grid, mode=p["mode"],
+                                    deskew=p["deskew"])
             self.static_tfs: dict[tuple[str, str], StaticTransform] = {}
             self.param_tfs = [StaticTransform.from_words(words.split()) for words in p["static_tf"]]
             use_map = module.MAP != "none" and (grid is not None or bool(p["map_topic"]))
@@ -191,7 +192,7 @@ def _make_node(settings: NodeSettings):
                 "method": settings.method, "mode": settings.mode, "config": settings.config, "map_yaml": settings.map_yaml,
                 "global_frame_id": "map", "odom_frame_id": "odom", "base_frame_id": "base_link",
                 "scan_topic": "scan", "odom_topic": "odom", "odom_from_tf": False, "imu_topic": "imu", "map_topic": "map", "pose_topic": "amcl_pose",
-                "use_imu": True, "set_initial_pose": settings.initial_pose is not None,
+                "use_imu": True, "deskew": True, "set_initial_pose": settings.initial_pose is not None,
                 "initial_pose.x": 0.0, "initial_pose.y": 0.0, "initial_pose.z": 0.0, "initial_pose.yaw": 0.0,
                 "global_localization": settings.global_localization, "tf_broadcast": True, "transform_tolerance": 1.0,
                 "first_map_only": False, "static_tf": list(settings.static_tf) or [""], "reorder_s": 0.1, "wait_s": 1.0,
