@@ -296,3 +296,29 @@ def test_evaluate_with_a_pose_at_1e300_is_an_error_without_numpy_warnings(tmp_pa
     res = cli("evaluate", gt, est)
     assert_one_line_error(res, est)
     assert "line 6" in res.stderr and "RuntimeWarning" not in res.stderr
+
+
+def _zstd_file_bag(path: Path, padding: int) -> Path:
+    """A ROS 2 bag compressed per file (`compression_mode: file`), its storage file padded with
+    `padding` zero bytes before compression (a bomb when large)."""
+    zstd = _zstd()
+    b = ros2_bag(path, tiny_records())
+    db = next(b.glob("*.db3"))
+    (b / (db.name + ".zstd")).write_bytes(zstd.compress(db.read_bytes() + b"\0" * padding))
+    db.unlink()
+    meta = b / "metadata.yaml"
+    text = meta.read_text().replace("compression_format: ''", "compression_format: zstd").replace("compression_mode: ''", "compression_mode: file")
+    meta.write_text(text.replace(f"- {db.name}", f"- {db.name}.zstd"))
+    return b
+
+
+def test_a_file_compressed_bag_reads_and_a_file_bomb_is_refused(tmp_path, monkeypatch):
+    ok = _zstd_file_bag(tmp_path / "ok", 0)
+    res = cli("localize", ok, "--method", "odom", "--out", tmp_path / "ok.tum")
+    assert res.code == 0, res.stderr
+    monkeypatch.setattr(baglimits, "MAX_INFLATED_BYTES", 2_000_000)  # the mechanism, at a test's scale
+    bomb = _zstd_file_bag(tmp_path / "bomb", 30_000_000)
+    assert sum(f.stat().st_size for f in bomb.iterdir()) < 100_000
+    res = cli("localize", bomb, "--method", "odom", "--out", tmp_path / "e.tum")
+    assert_one_line_error(res, bomb)
+    assert "inflates to more than" in res.stderr

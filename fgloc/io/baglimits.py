@@ -8,11 +8,15 @@
   message mode) or an MCAP chunk (zstd, lz4) that would inflate past MAX_INFLATED_BYTES is
   refused while it is decompressed, before the memory is taken. rosbags calls its
   decompressors through module-level tables; `install_caps` puts capped ones in them.
+- A ROS 2 bag compressed per file (`compression_mode: file`) is inflated by rosbags into a
+  temporary file: it is refused once it inflates past FILE_RATIO times its compressed size
+  (at least MAX_INFLATED_BYTES), before the disk fills.
 """
 
 from __future__ import annotations
 
 import bz2
+import os
 import stat
 from pathlib import Path
 
@@ -26,6 +30,8 @@ __all__ = ["MAX_INFLATED_BYTES", "check_bag_files", "install_caps", "inflate_bz2
 # any real chunk, and far below what a compression bomb asks for.
 MAX_INFLATED_BYTES = 64_000_000
 _STEP = 1 << 20
+# sqlite storage of sensor messages compresses by 2-10x; a compression bomb by 1000x and more
+FILE_RATIO = 50
 
 
 class InflateError(ValueError):
@@ -96,6 +102,27 @@ def inflate_lz4(data: bytes, cap: int | None = None) -> bytes:
 _installed = False
 
 
+class _CappedStream:
+    """A decompressing reader that raises InflateError past `cap` bytes read."""
+
+    def __init__(self, stream, cap: int) -> None:
+        self.stream, self.cap, self.total = stream, cap, 0
+
+    def read(self, size: int = -1) -> bytes:
+        want = self.cap + 1 - self.total if size is None or size < 0 else min(size, self.cap + 1 - self.total)
+        data = self.stream.read(max(want, 1))
+        self.total += len(data)
+        if self.total > self.cap:
+            raise _too_big(self.cap)
+        return data
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stream.close()
+
+
 def install_caps() -> None:
     """Put the capped decompressors into rosbags' tables (once; idempotent)."""
     global _installed
@@ -109,6 +136,11 @@ def install_caps() -> None:
 
     class _Zstd:  # rosbag2's message mode calls `zstd.decompress`; file mode streams `zstd.open` to disk
         decompress = staticmethod(inflate_zstd)
+
+        @staticmethod
+        def open(fileobj, mode="rb", **kwargs):
+            size = os.fstat(fileobj.fileno()).st_size if hasattr(fileobj, "fileno") else 0
+            return _CappedStream(_real_zstd.open(fileobj, mode, **kwargs), max(MAX_INFLATED_BYTES, FILE_RATIO * size))
 
         def __getattr__(self, name):
             return getattr(_real_zstd, name)
