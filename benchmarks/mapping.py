@@ -1,9 +1,17 @@
-"""Mapping on the Freiburg logs: relations error (nearest pose within 50 ms) of `build_map`'s
-trajectory and of the raw odometry, loop closures, run time; maps (YAML + PGM + PNG) and the
-trajectories (TUM) under /tmp/fgloc-maps.
+"""Mapping on the Freiburg logs: relations error of `build_map`'s trajectory and of the raw
+odometry, split into local relations (stamps at most 10 s apart) and long-range ones (further
+apart: revisits, loop closures), with loop closures, front-end fallbacks, run time; maps (YAML +
+PGM + PNG) and the trajectories (TUM) under /tmp/fgloc-maps.
 
-    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [LOG ...]
-        (default: mit-csail aces fr079 intel; the config's `map:` section sets the mapper)
+    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [--thin S | --thin-m M] [--json OUT] [LOG ...]
+        (default: mit-csail aces fr079 intel; the config's `map:` section sets the mapper;
+        --thin S keeps one scan per S seconds, --thin-m M one per M metres of odometry path:
+        the sparse-scan regime of slower lasers)
+
+Both trajectories are scored at the scan stamps (nearest pose within 50 ms). Thinned, the kept
+scans are those due (one to two times the spacing after the last) nearest the relations' stamps,
+and each relation's ends are moved onto kept scans through chains of the reference's own
+relations (`fgloc.maps.thin.anchor_relations`); at full rate the relations are used as they are.
 
 One mapper parameter set for every log. The only per-log input is the laser mounting, which is
 sensor data, not a tuning: fr079's bag says base_link -> laser = (+0.04, 0, 0) m, but the
@@ -16,6 +24,7 @@ laser-derived base pose, see benchmarks/mapping.md). The other three logs have o
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -27,7 +36,7 @@ from fgloc.io import read_log
 from fgloc.io.mapfile import write_map
 from fgloc.io.relations import read_relations
 from fgloc.maps.build import build_map
-from fgloc.types import Trajectory, interpolate_poses
+from fgloc.maps.thin import anchor_relations, odometry_trajectory, thin_scans
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BAGS = {
@@ -40,6 +49,7 @@ OUT = Path("/tmp/fgloc-maps")
 STATIC_TF = {  # the original logs' robot_frontlaser_offset where the bag's /tf_static disagrees
     "fr079": ["base_link", "laser", "-0.04", "0", "0", "0", "0", "0"],
 }
+LOCAL_S = 10.0  # relations whose stamps are at most this far apart are "local"
 
 
 def png(grid, path: Path) -> None:
@@ -51,7 +61,19 @@ def png(grid, path: Path) -> None:
     Image.fromarray(img[::-1]).save(path)
 
 
-def main(names: list[str], config_path: str | None = None) -> None:
+def score(relations, trajectory) -> dict:
+    """Mean translation (m) / rotation (deg) error over all, local and long-range relations."""
+    ev = evaluate_relations(relations, trajectory)
+    dt = np.abs(relations.t2_ns - relations.t1_ns)[ev.matched_index] / 1e9
+    out = {"n": ev.matched}
+    for name, sel in (("all", np.ones(len(dt), bool)), ("local", dt <= LOCAL_S), ("long", dt > LOCAL_S)):
+        out[name] = {"n": int(sel.sum()), "m": float(ev.translation_error_m[sel].mean()) if sel.any() else float("nan"),
+                     "deg": float(np.degrees(ev.rotation_error_rad[sel]).mean()) if sel.any() else float("nan")}
+    return out
+
+
+def main(names: list[str], config_path: str | None = None, thin: tuple[str, float] | None = None,
+         json_out: str | None = None) -> None:
     from fgloc.config import load_config
     from fgloc.io.frames import StaticTransform
     from fgloc.io.tum import write_tum
@@ -59,38 +81,49 @@ def main(names: list[str], config_path: str | None = None) -> None:
     cfg = load_config(config_path).map if config_path else None
     OUT.mkdir(parents=True, exist_ok=True)
     rows = []
+    tag = "" if thin is None else f"-thin{thin[1]:g}{'s' if thin[0] == 'period' else 'm'}"
     for name in names:
         bag = DATA / BAGS[name]
         relations = read_relations(bag.parent / f"{name}.relations")
         tfs = [StaticTransform.from_words(STATIC_TF[name])] if name in STATIC_TF else []
         log = read_log(bag, require=("odom", "scan"), static_tfs=tfs)
+        if thin is not None:
+            ref = np.concatenate([relations.t1_ns, relations.t2_ns])
+            log = thin_scans(log, **{"period_s" if thin[0] == "period" else "distance_m": thin[1]}, prefer_ns=ref)
+            relations = anchor_relations(relations, np.array([s.stamp_ns for s in log.scans]))
         t0 = time.perf_counter()
         result = build_map(log, cfg)
         wall = time.perf_counter() - t0
-        ev = evaluate_relations(relations, result.trajectory)
-        stamps = result.trajectory.stamps_ns
-        odom = Trajectory(stamps, interpolate_poses(
-            np.array([o.stamp_ns for o in log.odom]), np.stack([o.matrix for o in log.odom]), stamps))
-        ev_odom = evaluate_relations(relations, odom)
-        write_map(result.grid, OUT / f"{name}.yaml")
-        png(result.grid, OUT / f"{name}.png")
-        write_tum(result.trajectory, OUT / f"{name}.tum")
-        rows.append((name, ev, ev_odom, result.n_loop_closures, len(result.keyframe_poses), wall))
-        print(f"{name}: {ev.translation.mean:.4f} m, {ev.rotation_deg.mean:.3f} deg, {result.n_loop_closures} loops, {wall:.0f} s", flush=True)
+        ev = score(relations, result.trajectory)
+        ev_odom = score(relations, odometry_trajectory(log, result.trajectory.stamps_ns))
+        write_map(result.grid, OUT / f"{name}{tag}.yaml")
+        png(result.grid, OUT / f"{name}{tag}.png")
+        write_tum(result.trajectory, OUT / f"{name}{tag}.tum")
+        row = {"log": name + tag, "scans": len(log.scans), "mapper": ev, "odometry": ev_odom, "wall_s": wall,
+               "keyframes": len(result.keyframe_poses), "summary": getattr(result, "summary", {}), "loops": result.n_loop_closures}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
     print()
-    print("| log | trans. mean (m) | trans. std (m) | rot. mean (deg) | rot. std (deg) | loops | keyframes | run time (s) | odometry trans. mean / std (m) | odometry rot. mean / std (deg) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, ev, eo, loops, kfs, wall in rows:
-        print(f"| {name} | {ev.translation.mean:.4f} | {ev.translation.std:.4f} | {ev.rotation_deg.mean:.3f} | {ev.rotation_deg.std:.3f} "
-              f"| {loops} | {kfs} | {wall:.0f} | {eo.translation.mean:.3f} / {eo.translation.std:.3f} | {eo.rotation_deg.mean:.2f} / {eo.rotation_deg.std:.2f} |")
+    print("| log | scans | mapper local m / deg | odometry local m / deg | mapper long-range m / deg | odometry long-range m / deg "
+          "| mapper all m | loops accepted / rejected | front-end fallbacks | run time s |")
+    print("|---|---:|---|---|---|---|---|---|---|---:|")
+    for r in rows:
+        m, o, s = r["mapper"], r["odometry"], r["summary"]
+        print(f"| {r['log']} | {r['scans']} | {m['local']['m']:.4f} / {m['local']['deg']:.2f} | {o['local']['m']:.4f} / {o['local']['deg']:.2f} "
+              f"| {m['long']['m']:.3f} / {m['long']['deg']:.2f} | {o['long']['m']:.3f} / {o['long']['deg']:.2f} | {m['all']['m']:.4f} "
+              f"| {s.get('loops_accepted', '-')} / {s.get('loops_rejected', '-')} | {s.get('frontend_fallbacks', '-')} | {r['wall_s']:.0f} |")
     print(f"\nmaps (YAML + PGM + PNG) in {OUT}")
+    if json_out:
+        Path(json_out).write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    config = None
-    if "--config" in args:
-        i = args.index("--config")
-        config = args[i + 1]
-        del args[i:i + 2]
-    main(args or list(BAGS), config)
+    opts: dict[str, str] = {}
+    for flag in ("--config", "--thin", "--thin-m", "--json"):
+        if flag in args:
+            i = args.index(flag)
+            opts[flag] = args[i + 1]
+            del args[i:i + 2]
+    thin = ("period", float(opts["--thin"])) if "--thin" in opts else ("distance", float(opts["--thin-m"])) if "--thin-m" in opts else None
+    main(args or list(BAGS), opts.get("--config"), thin, opts.get("--json"))
