@@ -18,6 +18,7 @@ import numpy as np
 from fgloc.errors import DataError
 from fgloc.maps.config import MappingConfig
 from fgloc.maps.grid import OccupancyGrid
+from fgloc.maps.slam.checks import OdometryGate, loop_innovation_chi2
 from fgloc.maps.slam.graph import KeyframeGraph, robust_noise
 from fgloc.maps.slam.matcher import (
     LikelihoodGrid,
@@ -31,7 +32,7 @@ from fgloc.maps.slam.matcher import (
 from fgloc.maps.slam.raycast import occupancy_from_scans
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
-__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement"]
+__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement", "summary_line"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,7 @@ class MappingResult:
     loop_closures: list[tuple[int, int]] = field(default_factory=list)
     wall_s: float = 0.0
     frontend: Trajectory | None = None  # the scan-to-submap odometry alone, before the pose graph
+    summary: dict = field(default_factory=dict)  # what the mapper accepted and rejected (`summary_line`)
 
     @property
     def n_loop_closures(self) -> int:
@@ -106,6 +108,10 @@ def build_map(
     submap: Submap | None = None
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
+    counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0}
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
+    fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
+    loop_log: dict = {"accepted": [], "rejected": []}
     path_m = 0.0
     last_loop_kf = -10**9
     noise_scan = robust_noise(np.array(cfg.scan_sigma), "huber", 1.345)
@@ -140,8 +146,22 @@ def build_map(
                     if alt.inlier_ratio > res.inlier_ratio + 0.05:
                         n_recovered += 1
                         res = alt
-                if res.inlier_ratio >= cfg.min_inlier_ratio:
+                if res.inlier_ratio < cfg.min_inlier_ratio:
+                    counts["fallback_weak"] += 1
+                    fallback_since_kf = True
+                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0]:
+                    if _refutes_odometry(submap, pts, pred, res, cfg):
+                        counts["refuted"] += 1
+                        counts["matched"] += 1
+                        pose = res.pose
+                        gate.observe(pred, res.pose, res.information, d_odom)
+                    else:
+                        counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
+                        fallback_since_kf = True
+                else:
+                    counts["matched"] += 1
                     pose = res.pose
+                    gate.observe(pred, res.pose, res.information, d_odom)
         front[i] = pose
         new_kf = not kf_front
         if kf_front:
@@ -151,10 +171,12 @@ def build_map(
             k = graph.add_keyframe(pose if not kf_front else compose(graph.estimates[-1], relative(kf_front[-1], pose)))
             if k > 0:
                 path_m += float(np.hypot(*relative(kf_front[-1], pose)[:2]))
-                graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise_scan)
+                if not fallback_since_kf:  # a step from the odometry alone is no scan-match evidence
+                    graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise_scan)
                 d_odom = relative(odom_at_scan[kf_scan[-1]], odom_at_scan[i])
                 sig = np.array([0.02 + cfg.odom_sigma[0] * np.hypot(*d_odom[:2])] * 2 + [0.01 + cfg.odom_sigma[1] * abs(d_odom[2])])
                 graph.add_between(k - 1, k, d_odom, robust_noise(sig, "huber", 1.345))
+            fallback_since_kf = False
             kf_scan.append(i)
             kf_front.append(pose.copy())
             kf_points.append(pts)
@@ -167,7 +189,8 @@ def build_map(
             found = False
             if k > 0 and k % cfg.loop_every == 0:
                 graph.update()
-                found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes)
+                found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes,
+                                     loop_log=loop_log)
             graph.update(full=found, extra_iterations=3 if found else 0)
             if found:
                 last_loop_kf = k
@@ -181,8 +204,21 @@ def build_map(
     poses = np.array([compose(est[scan_kf[i]], relative(kf_front_arr[scan_kf[i]], front[i])) for i in range(len(scans))])
     sensor_poses = np.array([compose(p, sensor_pose) for p in est])
     grid = occupancy_from_scans(sensor_poses, ray_data, resolution=cfg.resolution, max_range_m=cfg.map_max_range_m)
-    log.info("mapping: %d scans, %d keyframes, %d loop closures, %d front-end recoveries",
-             len(scans), len(est), len(graph.loop_closures), n_recovered)
+    summary = {
+        "scans": len(scans), "keyframes": len(est),
+        "steps_matched": counts["matched"], "steps_odometry_inconsistent": counts["fallback_inconsistent"],
+        "steps_odometry_weak_match": counts["fallback_weak"], "steps_recovered_by_search": n_recovered,
+        "steps_odometry_refuted_by_scan": counts["refuted"],
+        "odometry_error_scale": [round(v, 3) for v in gate.scale()],
+        "loops_accepted": len(graph.loop_closures), "loops_rejected": len(loop_log["rejected"]),
+        "loops_accepted_chi2_p50_p90_max": [round(float(v), 1) for v in np.percentile([c for *_, c in loop_log["accepted"]], [50, 90, 100])]
+        if loop_log["accepted"] else [],
+        "loops_rejected_list": [
+            {"keyframes": [a, b], "stamps_ns": [int(scan_stamps[kf_scan[a]]), int(scan_stamps[kf_scan[b]])], "chi2": round(c, 1)}
+            for a, b, c in loop_log["rejected"]
+        ],
+    }
+    log.info("mapping: %s", summary_line(summary))
     return MappingResult(
         grid=grid,
         trajectory=Trajectory.from_planar(scan_stamps, poses),
@@ -191,7 +227,28 @@ def build_map(
         loop_closures=list(graph.loop_closures),
         wall_s=time.perf_counter() - t_start,
         frontend=Trajectory.from_planar(scan_stamps, front),
+        summary=summary,
     )
+
+
+def summary_line(summary: dict) -> str:
+    """One line of what the mapper accepted and rejected."""
+    fb = summary["steps_odometry_inconsistent"] + summary["steps_odometry_weak_match"]
+    return (f"{summary['steps_matched']} scan steps matched ({summary['steps_odometry_refuted_by_scan']} against the odometry, "
+            f"which the scan refuted), {fb} from odometry "
+            f"({summary['steps_odometry_inconsistent']} matches inconsistent with it, {summary['steps_odometry_weak_match']} too weak); "
+            f"{summary['loops_accepted']} loop closures accepted, {summary['loops_rejected']} rejected as inconsistent with the graph")
+
+
+def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cfg: MappingConfig) -> bool:
+    """A registration that disagrees with the odometry is kept only when the scan itself
+    refutes the odometry's prediction: at the predicted pose clearly fewer of its points lie
+    on the submap than at the registered one (wheels slip, stall and jump; a scan that fits
+    as well at the prediction, as along a corridor or in repeated structure, gives no reason
+    to leave it)."""
+    at_pred = icp_point_to_line(submap, pts, pred, max_iterations=0)
+    log.debug("inconsistent step: inliers %.2f at the match, %.2f at the odometry", res.inlier_ratio, at_pred.inlier_ratio)
+    return res.inlier_ratio - at_pred.inlier_ratio >= cfg.step_refute_inliers
 
 
 def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -205,7 +262,7 @@ def _ramp(params: Sequence[float], x: float) -> float:
 
 
 def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig,
-                 *, recent_loop: bool = False) -> bool:
+                 *, recent_loop: bool = False, loop_log: dict | None = None) -> bool:
     """Place search for keyframe k: candidates near its current estimate, at least
     loop_min_path_m back along the path, searched within a radius and a correlative window
     that grow with the path travelled between them; verified by ICP before they enter."""
@@ -254,12 +311,26 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
         if res.inlier_ratio < cfg.loop_min_inliers or res.rms_m > cfg.loop_max_rms_m:
             log.debug("loop %d-%d rejected: inliers %.2f rms %.3f", j, k, res.inlier_ratio, res.rms_m)
             continue
-        graph.loop_stats.append((j, k, translation_constraint(res.information)))
         if cfg.loop_noise == "shaped":
+            info = shaped_loop_information(res.information, res.pose[2], cfg.loop_sigma)
             noise = shaped_loop_noise(res.information, res.pose[2], cfg.loop_sigma, cfg.loop_kernel_k)
         else:
+            info = np.diag(1.0 / np.asarray(cfg.loop_sigma, float) ** 2)
             noise = robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k)
-        graph.add_loop(j, k, relative(est[j], res.pose), noise)
+        measured = relative(est[j], res.pose)
+        if cfg.loop_gate_chi2 > 0:  # global check: does the graph, as it stands, allow this loop?
+            from gtsam.symbol_shorthand import X
+
+            chi2 = loop_innovation_chi2(graph.isam, X(j), X(k), est[j], est[k], measured, info)
+            if chi2 > cfg.loop_gate_chi2:
+                log.debug("loop %d-%d rejected by the graph: chi2 %.1f", j, k, chi2)
+                if loop_log is not None:
+                    loop_log["rejected"].append((int(j), int(k), float(chi2)))
+                continue
+            if loop_log is not None:
+                loop_log["accepted"].append((int(j), int(k), float(chi2)))
+        graph.loop_stats.append((j, k, translation_constraint(res.information)))
+        graph.add_loop(j, k, measured, noise)
         found = True
     return found
 

@@ -1,0 +1,118 @@
+"""Consistency checks of the mapper: every front-end registration against the odometry's own
+prediction, and every loop closure against what the pose graph already knows.
+
+Both are chi-square tests of an innovation (registration minus prediction) against the sum of
+the prediction's covariance and the measurement's. A scan match is only informative in the
+directions its geometry constrains (a corridor leaves the motion along it free): its covariance
+is the inverse of its information with the weak directions' variance left large, so those
+directions never fail the test, they are carried by the prediction instead.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["OdometryGate", "information_covariance", "loop_innovation_chi2"]
+
+_MIN_INFO = 1e-6  # information below this (per unit^2) counts as none: variance 1e6
+
+
+def _wrap(t: float) -> float:
+    return float((t + np.pi) % (2 * np.pi) - np.pi)
+
+
+def information_covariance(information: np.ndarray) -> np.ndarray:
+    """Covariance of a measurement from its (possibly rank-deficient) information matrix: the
+    eigen-directions with (almost) no information get a variance of 1e6."""
+    H = 0.5 * (np.asarray(information, float) + np.asarray(information, float).T)
+    lam, vec = np.linalg.eigh(H)
+    return (vec / np.maximum(lam, _MIN_INFO)) @ vec.T
+
+
+class OdometryGate:
+    """Is a registered scan pose consistent with the odometry's prediction?
+
+    The odometry step's standard deviations follow the model `xy` (a + b * distance, m) and
+    `yaw` (a + b * |turn| + c * distance, rad), scaled by how large this robot's odometry
+    errors really are: a robust (median-based) scale of the recent innovations of the accepted
+    registrations, normalised by the model, never below 1. So a robot with poor wheels does not
+    have its good matches refused, and a registration that jumps far outside what the wheels
+    have been doing is refused on every robot."""
+
+    def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
+                 min_history: int = 20) -> None:
+        self.xy = tuple(float(v) for v in xy)
+        self.yaw = tuple(float(v) for v in yaw)
+        self.chi2 = float(chi2)
+        self.min_history = min_history
+        self._z_xy: deque[float] = deque(maxlen=history)
+        self._z_yaw: deque[float] = deque(maxlen=history)
+
+    def model_sigmas(self, d_odom: np.ndarray) -> np.ndarray:
+        dist = float(np.hypot(d_odom[0], d_odom[1]))
+        sxy = self.xy[0] + self.xy[1] * dist
+        syaw = self.yaw[0] + self.yaw[1] * abs(float(d_odom[2])) + (self.yaw[2] if len(self.yaw) > 2 else 0.0) * dist
+        return np.array([sxy, sxy, syaw])
+
+    def scale(self) -> tuple[float, float]:
+        """The odometry's error scale (xy, yaw) over the model, from the recent innovations."""
+        def robust(z: deque) -> float:
+            return max(1.0, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
+        return robust(self._z_xy), robust(self._z_yaw)
+
+    def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
+        s_xy, s_yaw = self.scale()
+        return self.model_sigmas(d_odom) * np.array([s_xy, s_xy, s_yaw])
+
+    def check(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> tuple[bool, float]:
+        """(consistent, chi-square) of world pose `pose` (a registration with information
+        `information` over world x, y, yaw) against the odometry prediction `pred`."""
+        e, R = self._innovation(pred, pose)
+        S = R @ np.diag(self.sigmas(d_odom) ** 2) @ R.T + information_covariance(information)
+        d2 = float(e @ np.linalg.solve(S, e))
+        return d2 <= self.chi2, d2
+
+    def observe(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> None:
+        """Feed the error scale with an accepted registration's innovation, in the directions
+        the match pins down (the others say nothing about the odometry's error)."""
+        e, R = self._innovation(pred, pose)
+        model = self.model_sigmas(d_odom)
+        body = R.T @ e
+        cov = information_covariance(information)
+        if cov[0, 0] < model[0] ** 2 and cov[1, 1] < model[1] ** 2:
+            self._z_xy.append(float(np.hypot(body[0], body[1])) / model[0] / np.sqrt(2.0))
+        if cov[2, 2] < model[2] ** 2:
+            self._z_yaw.append(abs(body[2]) / model[2])
+
+    @staticmethod
+    def _innovation(pred: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        e = np.asarray(pose, float) - np.asarray(pred, float)
+        e[2] = _wrap(e[2])
+        c, s = np.cos(pred[2]), np.sin(pred[2])
+        return e, np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # world innovation, body -> world
+
+
+def loop_innovation_chi2(isam, key_a: int, key_b: int, est_a: np.ndarray, est_b: np.ndarray, measured: np.ndarray,
+                         loop_information: np.ndarray) -> float:
+    """Chi-square of a loop closure's measured relative pose a -> b (Pose2 between, `measured`)
+    against the graph's current estimate of it, with the joint marginal covariance of the two
+    poses from ISAM2 plus the loop measurement's own covariance (from its 3 x 3 information in
+    the between factor's frame; weak directions count as unmeasured)."""
+    import gtsam
+
+    pa = gtsam.Pose2(*map(float, est_a))
+    pb = gtsam.Pose2(*map(float, est_b))
+    z_hat = pa.between(pb)
+    z = gtsam.Pose2(*map(float, measured))
+    e = gtsam.Pose2.Logmap(z_hat.between(z))  # in the frame of the predicted relative pose
+    keys = gtsam.KeyVector()
+    keys.append(key_a)
+    keys.append(key_b)
+    joint = isam.jointMarginalCovariance(keys)
+    C = np.block([[joint.at(key_a, key_a), joint.at(key_a, key_b)], [joint.at(key_b, key_a), joint.at(key_b, key_b)]])
+    J = np.hstack([-z_hat.inverse().AdjointMap(), np.eye(3)])  # d between / d (a, b) in tangent coordinates
+    S = J @ C @ J.T + information_covariance(loop_information)
+    return float(e @ np.linalg.solve(S, e))
