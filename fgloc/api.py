@@ -390,6 +390,12 @@ def map_bag(
     else:
         result = build_map(sensor_log, config)
     write_map(result.grid, out_yaml)
+    write_mapping_summary(result.summary, Path(out_yaml).with_suffix(".mapping.json"))
     if trajectory_path is not None:
         write_tum(result.trajectory, trajectory_path)
     return result
+
+
+def write_mapping_summary(summary: dict, path: str | Path) -> None:
+    """The mapper's summary (`MappingResult.summary`) as JSON beside the map."""
+    Path(path).write_text(json.dumps(summary, indent=1) + "\n")

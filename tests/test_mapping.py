@@ -148,6 +148,12 @@ def test_cli_writes_map_and_trajectory(tmp_path):
     assert out.with_suffix(".pgm").exists()
     traj = read_tum(tum)
     assert len(traj) == len(sim.scans)
+    import json  # the mapper's summary: printed as one line, written beside the map
+
+    summary = json.loads(out.with_suffix(".mapping.json").read_text())
+    assert summary["scans"] == len(sim.scans)
+    assert summary["steps_matched"] + summary["steps_odometry_inconsistent"] + summary["steps_odometry_weak_match"] == len(sim.scans) - 1
+    assert f"{summary['loops_accepted']} loop closures accepted" in result.stdout
 
 
 def test_cli_missing_bag(tmp_path):

@@ -25,14 +25,20 @@ def map_command(
 ) -> None:
     """Build a map with pose-graph SLAM (scan-to-submap odometry, ISAM2, loop closures).
 
+    Writes MAP.yaml + MAP.pgm and MAP.mapping.json: what the mapper accepted and rejected
+    (scan steps matched or taken from the odometry, loop closures accepted or rejected).
+
     Example: fgloc map mit-csail.sort.bag --out maps/mit-csail.yaml --trajectory slam.tum
     """
     from fgloc.config import load_config
     from fgloc.api import map_bag
     from fgloc.io.outputs import check_outputs
+    from fgloc.maps.build import summary_line
 
+    summary_path = out.with_suffix(".mapping.json")
     check_outputs({"input bag": bag, "config": config},
-                  {"--out": out, "--out's image": out.with_suffix(".pgm"), "--trajectory": trajectory})
+                  {"--out": out, "--out's image": out.with_suffix(".pgm"), "--out's mapping summary": summary_path,
+                   "--trajectory": trajectory})
 
     map_config = load_config(config).map if config is not None else None
     result = map_bag(
@@ -46,6 +52,7 @@ def map_command(
         f"map: {len(result.trajectory)} scans, {len(result.keyframe_poses)} keyframes, {note}; "
         f"{g.width} x {g.height} cells at {g.resolution} m -> {out} ({result.wall_s:.1f} s)"
     )
+    print(f"mapper: {summary_line(result.summary)} -> {summary_path}")
     if trajectory is not None:
         print(f"trajectory: {len(result.trajectory)} poses -> {trajectory}")
     if not loops:
