@@ -25,6 +25,7 @@ from fgloc.maps.slam.matcher import (
     Submap,
     compose,
     correlative_search,
+    inverse as inverse_pose,
     icp_point_to_line,
     relative,
     voxel_downsample,
@@ -109,9 +110,10 @@ def build_map(
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
     counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0}
-    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2, floor=cfg.odom_scale_floor)
+    last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
-    loop_log: dict = {"accepted": [], "rejected": []}
+    loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}
     path_m = 0.0
     last_loop_kf = -10**9
     noise_scan = robust_noise(np.array(cfg.scan_sigma), "huber", 1.345)
@@ -126,9 +128,7 @@ def build_map(
             pred = compose(front[i - 1], d_odom)
             pose = pred
             if submap is not None and len(pts) >= 10:
-                dist = float(np.hypot(*d_odom[:2]))
-                sig = np.array([cfg.odom_prior_xy[0] + cfg.odom_prior_xy[1] * dist] * 2
-                               + [cfg.odom_prior_yaw[0] + cfg.odom_prior_yaw[1] * abs(d_odom[2])])
+                sig = gate.sigmas(d_odom)  # the odometry's error model, scaled by its measured errors
                 res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
                 if i >= 2:  # odometry can stall and then jump: also try the constant-velocity seed
                     cv = compose(front[i - 1], relative(front[i - 2], front[i - 1]))
@@ -149,18 +149,14 @@ def build_map(
                 if res.inlier_ratio < cfg.min_inlier_ratio:
                     counts["fallback_weak"] += 1
                     fallback_since_kf = True
-                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0]:
-                    if _refutes_odometry(submap, pts, pred, res, cfg):
-                        counts["refuted"] += 1
-                        counts["matched"] += 1
-                        pose = res.pose
-                        gate.observe(pred, res.pose, res.information, d_odom)
-                    else:
-                        counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
-                        fallback_since_kf = True
+                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0] \
+                        and not _refutes_odometry(submap, pts, pred, res, cfg, counts):
+                    counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
+                    fallback_since_kf = True
                 else:
                     counts["matched"] += 1
                     pose = res.pose
+                    last_info = res.information
                     gate.observe(pred, res.pose, res.information, d_odom)
         front[i] = pose
         new_kf = not kf_front
@@ -172,7 +168,10 @@ def build_map(
             if k > 0:
                 path_m += float(np.hypot(*relative(kf_front[-1], pose)[:2]))
                 if not fallback_since_kf:  # a step from the odometry alone is no scan-match evidence
-                    graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise_scan)
+                    noise = noise_scan
+                    if cfg.scan_factor == "shaped" and last_info is not None:  # weak where the match is (corridors)
+                        noise = shaped_loop_noise(last_info, pose[2], cfg.scan_sigma, 1.345, kernel="huber")
+                    graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise)
                 d_odom = relative(odom_at_scan[kf_scan[-1]], odom_at_scan[i])
                 sig = np.array([0.02 + cfg.odom_sigma[0] * np.hypot(*d_odom[:2])] * 2 + [0.01 + cfg.odom_sigma[1] * abs(d_odom[2])])
                 graph.add_between(k - 1, k, d_odom, robust_noise(sig, "huber", 1.345))
@@ -191,6 +190,9 @@ def build_map(
                 graph.update()
                 found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes,
                                      loop_log=loop_log)
+                for p in [p for p in loop_log["pending"] if k - p[1] > cfg.loop_pair_keyframes]:  # never confirmed
+                    loop_log["pending"].remove(p)
+                    loop_log["rejected"].append((p[0], p[1], p[5]))
             graph.update(full=found, extra_iterations=3 if found else 0)
             if found:
                 last_loop_kf = k
@@ -198,6 +200,7 @@ def build_map(
         if on_progress is not None:
             on_progress(i + 1, len(scans), len(graph.loop_closures))
 
+    loop_log["rejected"] += [(p[0], p[1], p[5]) for p in loop_log.pop("pending")]
     graph.update(full=True, extra_iterations=2)
     est = graph.estimates
     kf_front_arr = np.array(kf_front)
@@ -211,6 +214,7 @@ def build_map(
         "steps_odometry_refuted_by_scan": counts["refuted"],
         "odometry_error_scale": [round(v, 3) for v in gate.scale()],
         "loops_accepted": len(graph.loop_closures), "loops_rejected": len(loop_log["rejected"]),
+        "loops_accepted_as_consistent_pairs": loop_log["paired"],
         "loops_accepted_chi2_p50_p90_max": [round(float(v), 1) for v in np.percentile([c for *_, c in loop_log["accepted"]], [50, 90, 100])]
         if loop_log["accepted"] else [],
         "loops_rejected_list": [
@@ -240,7 +244,7 @@ def summary_line(summary: dict) -> str:
             f"{summary['loops_accepted']} loop closures accepted, {summary['loops_rejected']} rejected as inconsistent with the graph")
 
 
-def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cfg: MappingConfig) -> bool:
+def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cfg: MappingConfig, counts: dict) -> bool:
     """A registration that disagrees with the odometry is kept only when the scan itself
     refutes the odometry's prediction: at the predicted pose clearly fewer of its points lie
     on the submap than at the registered one (wheels slip, stall and jump; a scan that fits
@@ -248,7 +252,9 @@ def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cf
     to leave it)."""
     at_pred = icp_point_to_line(submap, pts, pred, max_iterations=0)
     log.debug("inconsistent step: inliers %.2f at the match, %.2f at the odometry", res.inlier_ratio, at_pred.inlier_ratio)
-    return res.inlier_ratio - at_pred.inlier_ratio >= cfg.step_refute_inliers
+    refuted = res.inlier_ratio - at_pred.inlier_ratio >= cfg.step_refute_inliers
+    counts["refuted"] += int(refuted)
+    return refuted
 
 
 def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -262,7 +268,7 @@ def _ramp(params: Sequence[float], x: float) -> float:
 
 
 def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig,
-                 *, recent_loop: bool = False, loop_log: dict | None = None) -> bool:
+                 *, recent_loop: bool, loop_log: dict) -> bool:
     """Place search for keyframe k: candidates near its current estimate, at least
     loop_min_path_m back along the path, searched within a radius and a correlative window
     that grow with the path travelled between them; verified by ICP before they enter."""
@@ -323,16 +329,44 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
 
             chi2 = loop_innovation_chi2(graph.isam, X(j), X(k), est[j], est[k], measured, info)
             if chi2 > cfg.loop_gate_chi2:
-                log.debug("loop %d-%d rejected by the graph: chi2 %.1f", j, k, chi2)
-                if loop_log is not None:
-                    loop_log["rejected"].append((int(j), int(k), float(chi2)))
-                continue
-            if loop_log is not None:
-                loop_log["accepted"].append((int(j), int(k), float(chi2)))
+                # the graph may be what is wrong (a long stretch without loops): a second loop
+                # close by that agrees with this one around their cycle confirms both
+                partner = _confirming_loop(loop_log["pending"], int(j), k, measured, info, est, path, cfg)
+                if partner is None:
+                    log.debug("loop %d-%d inconsistent with the graph (chi2 %.1f): pending", j, k, chi2)
+                    loop_log["pending"].append((int(j), k, measured, info, noise, float(chi2), res.information))
+                    continue
+                loop_log["pending"].remove(partner)
+                pj, pk, pz, _, pnoise, pchi2, pinfo = partner
+                graph.loop_stats.append((pj, pk, translation_constraint(pinfo)))
+                graph.add_loop(pj, pk, pz, pnoise)
+                loop_log["accepted"].append((pj, pk, pchi2))
+                loop_log["paired"] += 2
+            loop_log["accepted"].append((int(j), int(k), float(chi2)))
         graph.loop_stats.append((j, k, translation_constraint(res.information)))
         graph.add_loop(j, k, measured, noise)
         found = True
     return found
+
+
+def _confirming_loop(pending: list, j: int, k: int, measured: np.ndarray, info: np.ndarray, est: np.ndarray,
+                     path: np.ndarray, cfg: MappingConfig):
+    """A pending loop (j2, k2) from the last `loop_pair_keyframes` keyframes that agrees with
+    the loop (j, k) around the cycle j -> k -> k2 -> j2 -> j, whose two short graph legs
+    (k to k2, j2 to j) carry the odometry's error over their path; None when there is none."""
+    from fgloc.maps.slam.checks import information_covariance
+
+    for p in pending:
+        j2, k2, z2, info2 = p[0], p[1], p[2], p[3]
+        if k - k2 > cfg.loop_pair_keyframes or j2 == j:
+            continue
+        cycle = compose(compose(compose(measured, relative(est[k], est[k2])), inverse_pose(z2)), relative(est[j2], est[j]))
+        legs = abs(path[k] - path[k2]) + abs(path[j] - path[j2])
+        sxy, syaw = 0.02 + cfg.odom_sigma[0] * legs, 0.01 + 0.02 * legs
+        S = np.diag([sxy**2, sxy**2, syaw**2]) + information_covariance(info) + information_covariance(info2)
+        if float(cycle @ np.linalg.solve(S, cycle)) <= cfg.loop_gate_chi2:
+            return p
+    return None
 
 
 def translation_constraint(information: np.ndarray) -> float:
@@ -370,11 +404,12 @@ def shaped_loop_information(information: np.ndarray, yaw: float, sigmas: Sequenc
     return info
 
 
-def shaped_loop_noise(information: np.ndarray, yaw: float, sigmas: Sequence[float], kernel_k: float):
+def shaped_loop_noise(information: np.ndarray, yaw: float, sigmas: Sequence[float], kernel_k: float, *, kernel: str = "cauchy"):
     import gtsam
 
     base = gtsam.noiseModel.Gaussian.Information(shaped_loop_information(information, yaw, sigmas))
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(kernel_k), base)
+    est = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy, "huber": gtsam.noiseModel.mEstimator.Huber}[kernel]
+    return gtsam.noiseModel.Robust.Create(est.Create(kernel_k), base)
 
 
 def map_agreement(built: OccupancyGrid, truth: OccupancyGrid, *, tolerance_cells: int = 1) -> float:
