@@ -149,6 +149,7 @@ def test_a_false_loop_closure_is_rejected_by_the_graph():
     chi_true = loop_innovation_chi2(g.isam, X(0), X(k), g.estimates[0], g.estimates[k], true_loop, info)
     chi_false = loop_innovation_chi2(g.isam, X(0), X(k), g.estimates[0], g.estimates[k], false_loop, info)
     gate = MappingConfig().loop_gate_chi2
+    # measured: 1.6 for the true loop, 183 for the false one (gate 16.27)
     assert chi_true < gate < chi_false, (chi_true, gate, chi_false)
 
 
@@ -172,4 +173,5 @@ def test_thinned_real_log_mapper_not_worse_than_odometry_locally():
     assert sel.sum() > 80
     mapper, odom = ev.translation_error_m[sel].mean(), eo.translation_error_m[sel].mean()
     # measured: mapper 0.0xx m, odometry 0.0xx m
+    print(sel.sum(), mapper, odom)
     assert mapper <= odom, (mapper, odom)

@@ -24,8 +24,7 @@ class MappingConfig(BaseModel):
     submap_keyframes: int = 30  # the front end matches against the last N keyframes
     odom_prior_xy: tuple[float, float] = (0.02, 0.2)  # ICP prior sigma on the odometry prediction: a + b * distance (m)
     odom_prior_yaw: tuple[float, float] = (0.01, 0.2)  # a + b * |turn| (rad)
-    odom_scale_floor: float = 1.0  # the odometry error model above is scaled by the errors measured where the scan pins the motion, never below this factor (1: the model is a lower bound)
-    scan_factor: Literal["diagonal", "shaped"] = "diagonal"  # shaped: the keyframe scan-match factor is weak along the match's weak direction (corridors), so the odometry carries it there
+    scan_factor: Literal["diagonal", "shaped"] = "shaped"  # shaped: the keyframe scan-match factor is weak along the match's weak direction (corridors), so the odometry carries it there
     min_inlier_ratio: float = 0.3  # front-end matches below this fall back to odometry
     step_refute_inliers: float = 0.15  # ... unless the scan refutes the odometry: this much larger a share of its points on the submap at the match than at the odometry's prediction
     step_gate_chi2: float = 16.27  # a match whose step differs from the odometry's by more than this chi-square (3 dof; 99.9 %) under the odometry's error (odom_prior_*, scaled by its measured errors) plus the match's own falls back to odometry (0: off)

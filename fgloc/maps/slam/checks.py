@@ -43,12 +43,11 @@ class OdometryGate:
     have been doing is refused on every robot."""
 
     def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
-                 min_history: int = 20, floor: float = 1.0) -> None:
+                 min_history: int = 20) -> None:
         self.xy = tuple(float(v) for v in xy)
         self.yaw = tuple(float(v) for v in yaw)
         self.chi2 = float(chi2)
         self.min_history = min_history
-        self.floor = float(floor)  # the scale never goes below this (1: the model is a lower bound)
         self._z_xy: deque[float] = deque(maxlen=history)
         self._z_yaw: deque[float] = deque(maxlen=history)
 
@@ -61,7 +60,7 @@ class OdometryGate:
     def scale(self) -> tuple[float, float]:
         """The odometry's error scale (xy, yaw) over the model, from the recent innovations."""
         def robust(z: deque) -> float:
-            return max(self.floor, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
+            return max(1.0, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
         return robust(self._z_xy), robust(self._z_yaw)
 
     def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
