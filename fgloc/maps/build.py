@@ -110,7 +110,7 @@ def build_map(
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
     counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0}
-    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2, scale_min=cfg.step_gate_scale_min)
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
     last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
     loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}

@@ -26,7 +26,6 @@ class MappingConfig(BaseModel):
     odom_prior_yaw: tuple[float, float] = (0.01, 0.2)  # a + b * |turn| (rad)
     scan_factor: Literal["diagonal", "shaped"] = "shaped"  # shaped: the keyframe scan-match factor is weak along the match's weak direction (corridors), so the odometry carries it there
     min_inlier_ratio: float = 0.3  # front-end matches below this fall back to odometry
-    step_gate_scale_min: float = 1.0  # < 1: the gate's odometry sigmas may shrink below the model down to this factor when the measured errors are smaller (the ICP prior never does)
     step_refute_inliers: float = 0.15  # ... unless the scan refutes the odometry: this much larger a share of its points on the submap at the match than at the odometry's prediction
     step_gate_chi2: float = 16.27  # a match whose step differs from the odometry's by more than this chi-square (3 dof; 99.9 %) under the odometry's error (odom_prior_*, scaled by its measured errors) plus the match's own falls back to odometry (0: off)
     recover_below_inliers: float = 0.6  # below this the front end also tries a correlative search ...

@@ -43,12 +43,11 @@ class OdometryGate:
     have been doing is refused on every robot."""
 
     def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
-                 min_history: int = 20, scale_min: float = 1.0) -> None:
+                 min_history: int = 20) -> None:
         self.xy = tuple(float(v) for v in xy)
         self.yaw = tuple(float(v) for v in yaw)
         self.chi2 = float(chi2)
         self.min_history = min_history
-        self.scale_min = float(scale_min)  # the gate's scale floor (< 1: wheels better than the model are trusted so)
         self._z_xy: deque[float] = deque(maxlen=history)
         self._z_yaw: deque[float] = deque(maxlen=history)
 
@@ -58,23 +57,21 @@ class OdometryGate:
         syaw = self.yaw[0] + self.yaw[1] * abs(float(d_odom[2])) + (self.yaw[2] if len(self.yaw) > 2 else 0.0) * dist
         return np.array([sxy, sxy, syaw])
 
-    def scale(self, floor: float = 1.0) -> tuple[float, float]:
-        """The odometry's error scale (xy, yaw) over the model, from the recent innovations,
-        never below `floor` (1 until enough registrations were seen)."""
+    def scale(self) -> tuple[float, float]:
+        """The odometry's error scale (xy, yaw) over the model, from the recent innovations."""
         def robust(z: deque) -> float:
-            return max(floor, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
+            return max(1.0, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
         return robust(self._z_xy), robust(self._z_yaw)
 
-    def sigmas(self, d_odom: np.ndarray, floor: float = 1.0) -> np.ndarray:
-        """The odometry step's sigmas: the model scaled by the measured errors (at least `floor`)."""
-        s_xy, s_yaw = self.scale(floor)
+    def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
+        s_xy, s_yaw = self.scale()
         return self.model_sigmas(d_odom) * np.array([s_xy, s_xy, s_yaw])
 
     def check(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> tuple[bool, float]:
         """(consistent, chi-square) of world pose `pose` (a registration with information
         `information` over world x, y, yaw) against the odometry prediction `pred`."""
         e, R = self._innovation(pred, pose)
-        S = R @ np.diag(self.sigmas(d_odom, self.scale_min) ** 2) @ R.T + information_covariance(information)
+        S = R @ np.diag(self.sigmas(d_odom) ** 2) @ R.T + information_covariance(information)
         d2 = float(e @ np.linalg.solve(S, e))
         return d2 <= self.chi2, d2
 
