@@ -5,7 +5,6 @@ graph cannot absorb is rejected; on a thinned real log the mapper is not worse t
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from conftest import data_file
 from fgloc.io import read_log
