@@ -18,12 +18,14 @@ import numpy as np
 from fgloc.errors import DataError
 from fgloc.maps.config import MappingConfig
 from fgloc.maps.grid import OccupancyGrid
+from fgloc.maps.slam.checks import OdometryGate, loop_innovation_chi2
 from fgloc.maps.slam.graph import KeyframeGraph, robust_noise
 from fgloc.maps.slam.matcher import (
     LikelihoodGrid,
     Submap,
     compose,
     correlative_search,
+    inverse as inverse_pose,
     icp_point_to_line,
     relative,
     voxel_downsample,
@@ -31,7 +33,7 @@ from fgloc.maps.slam.matcher import (
 from fgloc.maps.slam.raycast import occupancy_from_scans
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
-__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement"]
+__all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement", "summary_line"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +47,7 @@ class MappingResult:
     loop_closures: list[tuple[int, int]] = field(default_factory=list)
     wall_s: float = 0.0
     frontend: Trajectory | None = None  # the scan-to-submap odometry alone, before the pose graph
+    summary: dict = field(default_factory=dict)  # what the mapper accepted and rejected (`summary_line`)
 
     @property
     def n_loop_closures(self) -> int:
@@ -106,6 +109,11 @@ def build_map(
     submap: Submap | None = None
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
+    counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0}
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
+    last_info: np.ndarray | None = None  # information of the registration behind the newest pose
+    fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
+    loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}
     path_m = 0.0
     last_loop_kf = -10**9
     noise_scan = robust_noise(np.array(cfg.scan_sigma), "huber", 1.345)
@@ -120,9 +128,7 @@ def build_map(
             pred = compose(front[i - 1], d_odom)
             pose = pred
             if submap is not None and len(pts) >= 10:
-                dist = float(np.hypot(*d_odom[:2]))
-                sig = np.array([cfg.odom_prior_xy[0] + cfg.odom_prior_xy[1] * dist] * 2
-                               + [cfg.odom_prior_yaw[0] + cfg.odom_prior_yaw[1] * abs(d_odom[2])])
+                sig = gate.sigmas(d_odom)  # the odometry's error model, scaled by its measured errors
                 res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
                 if i >= 2:  # odometry can stall and then jump: also try the constant-velocity seed
                     cv = compose(front[i - 1], relative(front[i - 2], front[i - 1]))
@@ -140,8 +146,18 @@ def build_map(
                     if alt.inlier_ratio > res.inlier_ratio + 0.05:
                         n_recovered += 1
                         res = alt
-                if res.inlier_ratio >= cfg.min_inlier_ratio:
+                if res.inlier_ratio < cfg.min_inlier_ratio:
+                    counts["fallback_weak"] += 1
+                    fallback_since_kf = True
+                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0] \
+                        and not _refutes_odometry(submap, pts, pred, res, cfg, counts):
+                    counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
+                    fallback_since_kf = True
+                else:
+                    counts["matched"] += 1
                     pose = res.pose
+                    last_info = res.information
+                    gate.observe(pred, res.pose, res.information, d_odom)
         front[i] = pose
         new_kf = not kf_front
         if kf_front:
@@ -151,10 +167,15 @@ def build_map(
             k = graph.add_keyframe(pose if not kf_front else compose(graph.estimates[-1], relative(kf_front[-1], pose)))
             if k > 0:
                 path_m += float(np.hypot(*relative(kf_front[-1], pose)[:2]))
-                graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise_scan)
+                if not fallback_since_kf:  # a step from the odometry alone is no scan-match evidence
+                    noise = noise_scan
+                    if cfg.scan_factor == "shaped" and last_info is not None:  # weak where the match is (corridors)
+                        noise = shaped_loop_noise(last_info, pose[2], cfg.scan_sigma, 1.345, kernel="huber")
+                    graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise)
                 d_odom = relative(odom_at_scan[kf_scan[-1]], odom_at_scan[i])
                 sig = np.array([0.02 + cfg.odom_sigma[0] * np.hypot(*d_odom[:2])] * 2 + [0.01 + cfg.odom_sigma[1] * abs(d_odom[2])])
                 graph.add_between(k - 1, k, d_odom, robust_noise(sig, "huber", 1.345))
+            fallback_since_kf = False
             kf_scan.append(i)
             kf_front.append(pose.copy())
             kf_points.append(pts)
@@ -167,7 +188,11 @@ def build_map(
             found = False
             if k > 0 and k % cfg.loop_every == 0:
                 graph.update()
-                found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes)
+                found = _search_loop(graph, k, kf_points, kf_path, cfg, recent_loop=k - last_loop_kf <= cfg.loop_recent_keyframes,
+                                     loop_log=loop_log)
+                for p in [p for p in loop_log["pending"] if k - p[1] > cfg.loop_pair_keyframes]:  # never confirmed
+                    loop_log["pending"].remove(p)
+                    loop_log["rejected"].append((p[0], p[1], p[5]))
             graph.update(full=found, extra_iterations=3 if found else 0)
             if found:
                 last_loop_kf = k
@@ -175,14 +200,29 @@ def build_map(
         if on_progress is not None:
             on_progress(i + 1, len(scans), len(graph.loop_closures))
 
+    loop_log["rejected"] += [(p[0], p[1], p[5]) for p in loop_log.pop("pending")]
     graph.update(full=True, extra_iterations=2)
     est = graph.estimates
     kf_front_arr = np.array(kf_front)
     poses = np.array([compose(est[scan_kf[i]], relative(kf_front_arr[scan_kf[i]], front[i])) for i in range(len(scans))])
     sensor_poses = np.array([compose(p, sensor_pose) for p in est])
     grid = occupancy_from_scans(sensor_poses, ray_data, resolution=cfg.resolution, max_range_m=cfg.map_max_range_m)
-    log.info("mapping: %d scans, %d keyframes, %d loop closures, %d front-end recoveries",
-             len(scans), len(est), len(graph.loop_closures), n_recovered)
+    summary = {
+        "scans": len(scans), "keyframes": len(est),
+        "steps_matched": counts["matched"], "steps_odometry_inconsistent": counts["fallback_inconsistent"],
+        "steps_odometry_weak_match": counts["fallback_weak"], "steps_recovered_by_search": n_recovered,
+        "steps_odometry_refuted_by_scan": counts["refuted"],
+        "odometry_error_scale": [round(v, 3) for v in gate.scale()],
+        "loops_accepted": len(graph.loop_closures), "loops_rejected": len(loop_log["rejected"]),
+        "loops_accepted_as_consistent_pairs": loop_log["paired"],
+        "loops_accepted_chi2_p50_p90_max": [round(float(v), 1) for v in np.percentile([c for *_, c in loop_log["accepted"]], [50, 90, 100])]
+        if loop_log["accepted"] else [],
+        "loops_rejected_list": [
+            {"keyframes": [a, b], "stamps_ns": [int(scan_stamps[kf_scan[a]]), int(scan_stamps[kf_scan[b]])], "chi2": round(c, 1)}
+            for a, b, c in loop_log["rejected"]
+        ],
+    }
+    log.info("mapping: %s", summary_line(summary))
     return MappingResult(
         grid=grid,
         trajectory=Trajectory.from_planar(scan_stamps, poses),
@@ -191,7 +231,30 @@ def build_map(
         loop_closures=list(graph.loop_closures),
         wall_s=time.perf_counter() - t_start,
         frontend=Trajectory.from_planar(scan_stamps, front),
+        summary=summary,
     )
+
+
+def summary_line(summary: dict) -> str:
+    """One line of what the mapper accepted and rejected."""
+    fb = summary["steps_odometry_inconsistent"] + summary["steps_odometry_weak_match"]
+    return (f"{summary['steps_matched']} scan steps matched ({summary['steps_odometry_refuted_by_scan']} against the odometry, "
+            f"which the scan refuted), {fb} from odometry "
+            f"({summary['steps_odometry_inconsistent']} matches inconsistent with it, {summary['steps_odometry_weak_match']} too weak); "
+            f"{summary['loops_accepted']} loop closures accepted, {summary['loops_rejected']} rejected as inconsistent with the graph")
+
+
+def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cfg: MappingConfig, counts: dict) -> bool:
+    """A registration that disagrees with the odometry is kept only when the scan itself
+    refutes the odometry's prediction: at the predicted pose clearly fewer of its points lie
+    on the submap than at the registered one (wheels slip, stall and jump; a scan that fits
+    as well at the prediction, as along a corridor or in repeated structure, gives no reason
+    to leave it)."""
+    at_pred = icp_point_to_line(submap, pts, pred, max_iterations=0)
+    log.debug("inconsistent step: inliers %.2f at the match, %.2f at the odometry", res.inlier_ratio, at_pred.inlier_ratio)
+    refuted = res.inlier_ratio - at_pred.inlier_ratio >= cfg.step_refute_inliers
+    counts["refuted"] += int(refuted)
+    return refuted
 
 
 def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -205,7 +268,7 @@ def _ramp(params: Sequence[float], x: float) -> float:
 
 
 def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_path: list[float], cfg: MappingConfig,
-                 *, recent_loop: bool = False) -> bool:
+                 *, recent_loop: bool, loop_log: dict) -> bool:
     """Place search for keyframe k: candidates near its current estimate, at least
     loop_min_path_m back along the path, searched within a radius and a correlative window
     that grow with the path travelled between them; verified by ICP before they enter."""
@@ -254,14 +317,56 @@ def _search_loop(graph: KeyframeGraph, k: int, kf_points: list[np.ndarray], kf_p
         if res.inlier_ratio < cfg.loop_min_inliers or res.rms_m > cfg.loop_max_rms_m:
             log.debug("loop %d-%d rejected: inliers %.2f rms %.3f", j, k, res.inlier_ratio, res.rms_m)
             continue
-        graph.loop_stats.append((j, k, translation_constraint(res.information)))
         if cfg.loop_noise == "shaped":
+            info = shaped_loop_information(res.information, res.pose[2], cfg.loop_sigma)
             noise = shaped_loop_noise(res.information, res.pose[2], cfg.loop_sigma, cfg.loop_kernel_k)
         else:
+            info = np.diag(1.0 / np.asarray(cfg.loop_sigma, float) ** 2)
             noise = robust_noise(np.array(cfg.loop_sigma), "cauchy", cfg.loop_kernel_k)
-        graph.add_loop(j, k, relative(est[j], res.pose), noise)
+        measured = relative(est[j], res.pose)
+        if cfg.loop_gate_chi2 > 0:  # global check: does the graph, as it stands, allow this loop?
+            from gtsam.symbol_shorthand import X
+
+            chi2 = loop_innovation_chi2(graph.isam, X(j), X(k), est[j], est[k], measured, info)
+            if chi2 > cfg.loop_gate_chi2:
+                # the graph may be what is wrong (a long stretch without loops): a second loop
+                # close by that agrees with this one around their cycle confirms both
+                partner = _confirming_loop(loop_log["pending"], int(j), k, measured, info, est, path, cfg)
+                if partner is None:
+                    log.debug("loop %d-%d inconsistent with the graph (chi2 %.1f): pending", j, k, chi2)
+                    loop_log["pending"].append((int(j), k, measured, info, noise, float(chi2), res.information))
+                    continue
+                loop_log["pending"].remove(partner)
+                pj, pk, pz, _, pnoise, pchi2, pinfo = partner
+                graph.loop_stats.append((pj, pk, translation_constraint(pinfo)))
+                graph.add_loop(pj, pk, pz, pnoise)
+                loop_log["accepted"].append((pj, pk, pchi2))
+                loop_log["paired"] += 2
+            loop_log["accepted"].append((int(j), int(k), float(chi2)))
+        graph.loop_stats.append((j, k, translation_constraint(res.information)))
+        graph.add_loop(j, k, measured, noise)
         found = True
     return found
+
+
+def _confirming_loop(pending: list, j: int, k: int, measured: np.ndarray, info: np.ndarray, est: np.ndarray,
+                     path: np.ndarray, cfg: MappingConfig):
+    """A pending loop (j2, k2) from the last `loop_pair_keyframes` keyframes that agrees with
+    the loop (j, k) around the cycle j -> k -> k2 -> j2 -> j, whose two short graph legs
+    (k to k2, j2 to j) carry the odometry's error over their path; None when there is none."""
+    from fgloc.maps.slam.checks import information_covariance
+
+    for p in pending:
+        j2, k2, z2, info2 = p[0], p[1], p[2], p[3]
+        if k - k2 > cfg.loop_pair_keyframes or j2 == j:
+            continue
+        cycle = compose(compose(compose(measured, relative(est[k], est[k2])), inverse_pose(z2)), relative(est[j2], est[j]))
+        legs = abs(path[k] - path[k2]) + abs(path[j] - path[j2])
+        sxy, syaw = 0.02 + cfg.odom_sigma[0] * legs, 0.01 + 0.02 * legs
+        S = np.diag([sxy**2, sxy**2, syaw**2]) + information_covariance(info) + information_covariance(info2)
+        if float(cycle @ np.linalg.solve(S, cycle)) <= cfg.loop_gate_chi2:
+            return p
+    return None
 
 
 def translation_constraint(information: np.ndarray) -> float:
@@ -299,11 +404,12 @@ def shaped_loop_information(information: np.ndarray, yaw: float, sigmas: Sequenc
     return info
 
 
-def shaped_loop_noise(information: np.ndarray, yaw: float, sigmas: Sequence[float], kernel_k: float):
+def shaped_loop_noise(information: np.ndarray, yaw: float, sigmas: Sequence[float], kernel_k: float, *, kernel: str = "cauchy"):
     import gtsam
 
     base = gtsam.noiseModel.Gaussian.Information(shaped_loop_information(information, yaw, sigmas))
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(kernel_k), base)
+    est = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy, "huber": gtsam.noiseModel.mEstimator.Huber}[kernel]
+    return gtsam.noiseModel.Robust.Create(est.Create(kernel_k), base)
 
 
 def map_agreement(built: OccupancyGrid, truth: OccupancyGrid, *, tolerance_cells: int = 1) -> float:
