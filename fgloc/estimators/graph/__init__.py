@@ -63,26 +63,40 @@ def build(sensor_log, cfg: FgSettings, options):
             raise FglocError("fg with --map needs --initial-pose X Y YAW (or --global)")
         if not sensor_log.scans:
             raise DataError("fg with --map needs laser scans and the log has none", sensor_log.source)
+        try:
+            imu_T, rate = _imu_of(sensor_log, graph_cfg)
+        except DataError as err:  # the map-based graph runs without the IMU (it did before it had one)
+            sensor_log.warn(f"{err}; fg with --map goes on without the IMU")
+            imu_T, rate = None, 100.0
+        imu = None
+        if imu_T is not None:
+            from fgloc.estimators.graph.imu_link import ImuLink
+
+            imu = ImuLink(graph_cfg, imu_T, rate_hz=rate, first_imu=sensor_log.imu[0], calibration=options.calibration, warn=sensor_log.warn)
         return MapGraph(options.grid, sensor_log.extrinsics, graph_cfg, initial_pose=None if options.global_start else initial,
-                        mode=mode, global_start=options.global_start)
+                        mode=mode, global_start=options.global_start, imu=imu)
     from fgloc.estimators.graph.mapless import MaplessGraph
 
     initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose
-    imu_T = None
-    if graph_cfg.use_imu and sensor_log.imu:
-        frame = sensor_log.imu[0].frame_id
-        try:
-            imu_T = sensor_log.extrinsic(frame)
-        except KeyError as err:
-            raise DataError(f"no extrinsic for IMU frame {frame!r}: give --static-tf base_link {frame} X Y Z ROLL PITCH YAW", sensor_log.source) from err
-    rate = 100.0
-    if imu_T is not None:
-        import numpy as np
-
-        stamps = np.array([r.stamp_ns for r in sensor_log.imu[:1000]], dtype=np.int64)
-        steps = np.diff(stamps)
-        steps = steps[steps > 0]
-        rate = 1e9 / float(np.median(steps)) if len(steps) else 100.0
+    imu_T, rate = _imu_of(sensor_log, graph_cfg)
     return MaplessGraph(graph_cfg, imu_T=imu_T, initial_pose=initial, mode=mode, output_at_scans=bool(sensor_log.scans),
                         imu_rate_hz=rate, first_imu=sensor_log.imu[0] if imu_T is not None else None,
                         calibration=options.calibration, warn=sensor_log.warn)
+
+
+def _imu_of(sensor_log, graph_cfg) -> tuple:
+    """(base_link <- IMU extrinsic, IMU rate in Hz) of the log's IMU; (None, 100) without one or
+    with graph.use_imu off."""
+    if not (graph_cfg.use_imu and sensor_log.imu):
+        return None, 100.0
+    import numpy as np
+
+    frame = sensor_log.imu[0].frame_id
+    try:
+        imu_T = sensor_log.extrinsic(frame)
+    except KeyError as err:
+        raise DataError(f"no extrinsic for IMU frame {frame!r}: give --static-tf base_link {frame} X Y Z ROLL PITCH YAW", sensor_log.source) from err
+    stamps = np.array([r.stamp_ns for r in sensor_log.imu[:1000]], dtype=np.int64)
+    steps = np.diff(stamps)
+    steps = steps[steps > 0]
+    return imu_T, (1e9 / float(np.median(steps)) if len(steps) else 100.0)

@@ -156,7 +156,7 @@ class GraphConfig(_Section):
     odom: OdomNoise = Field(default_factory=OdomNoise)
     match: MatchConfig = Field(default_factory=MatchConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
-    use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
+    use_imu: bool = True  # when the log has an IMU: mapless, its preintegration; with --map, the gyro's yaw and bias (graph/imu_link.py)
     imu: ImuNoise = Field(default_factory=ImuNoise)
     imu_check: ImuCheck = Field(default_factory=ImuCheck)
     # mapless: planar (z, roll, pitch held near 0 by a prior) or 3D. auto: 3D when the IMU's own

@@ -27,7 +27,7 @@ from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rul
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
 from fgloc.match.search import GlobalSearch, correlative_search, scan_log_likelihood, shared_field
-from fgloc.types import OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
+from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
 __all__ = ["MapGraph"]
 
@@ -44,8 +44,10 @@ class MapGraph(Estimator):
 
     name = "fg"
 
-    def __init__(self, grid, extrinsics: dict, cfg: GraphConfig, *, initial_pose=None, mode: str, global_start: bool = False) -> None:
+    def __init__(self, grid, extrinsics: dict, cfg: GraphConfig, *, initial_pose=None, mode: str, global_start: bool = False,
+                 imu=None) -> None:
         self.cfg, self.mode, self.grid, self.extrinsics = cfg, mode, grid, extrinsics
+        self.imu = imu  # graph/imu_link.py ImuLink (None: no IMU, or graph.use_imu off)
         m, r = cfg.match, cfg.recovery
         self.field = shared_field(grid)
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
@@ -55,12 +57,14 @@ class MapGraph(Estimator):
         self.rules = Rules(lost_after=r.lost_after, lead=r.lead, hold_s=r.hold_s, confirm_s=r.confirm_s,
                            degenerate_after=m.degenerate_degraded_after)
         self.backend = make_backend(mode)
-        self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend)
+        self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend,
+                               imu=imu)
         self.hyps = HypothesisSet(r.hypotheses)
         self.fit = FitLevel(m.local_fitness_ratio)
         # a pose "fits at all" when at least min_fitness of its returns hit a wall
         self._floor = m.min_fitness * math.log(1 - r.p_rand) + (1 - m.min_fitness) * math.log(r.p_rand)
         self._odom = OdometryBuffer()
+        self._odom_stamp: int | None = None  # the latest odometry stamp
         self._pending: list[ScanRecord] = []
         self._filter: GlobalInitializer | None = None
         self._search: GlobalSearch | None = None
@@ -83,15 +87,19 @@ class MapGraph(Estimator):
 
     # -- streaming -------------------------------------------------------------------------
     def uses(self, record: Record) -> bool:
-        return isinstance(record, (OdomRecord, ScanRecord))
+        return isinstance(record, (OdomRecord, ScanRecord)) or (self.imu is not None and isinstance(record, ImuRecord))
 
     def feed(self, record: Record) -> list[Estimate]:
         if isinstance(record, ScanRecord):
             self._pending.append(record)
         elif isinstance(record, OdomRecord):
             self._odom.add(record.stamp_ns, record.position, record.orientation)
+            self._odom_stamp = record.stamp_ns
+        elif isinstance(record, ImuRecord) and self.imu is not None:
+            self.imu.add(record)
         out: list[Estimate] = []
-        while self._pending and self._odom.covers(self._pending[0].stamp_ns):
+        while self._pending and self._odom.covers(self._pending[0].stamp_ns) and (
+                self.imu is None or self.imu.covers(self._pending[0].stamp_ns, self._odom_stamp)):
             out.extend(self._process(self._pending.pop(0)))
         return out
 
@@ -314,7 +322,8 @@ class MapGraph(Estimator):
 
     def config_in_effect(self) -> dict:
         stats = {**self.tracker.stats, **self.stats}
-        return {"method": "fg", "mode": self.mode, "map": True, "graph": self.cfg.model_dump(mode="json"), "stats": stats}
+        return {"method": "fg", "mode": self.mode, "map": True, "imu": None if self.imu is None else self.imu.summary(),
+                "graph": self.cfg.model_dump(mode="json"), "stats": stats}
 
 
 def _pose2(p):

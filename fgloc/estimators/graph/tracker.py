@@ -58,8 +58,10 @@ class MatchOutcome:
 class Tracker:
     """Tracks one pose with scan-to-map and odometry factors (module docstring)."""
 
-    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend) -> None:
+    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend, imu=None) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
+        self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
+        self._bias_key: int | None = None  # the last scan's gyro bias key (the chain goes on from it)
         self.smoother_kind, self.lag_s = smoother, lag_s
         self.backend = backend
         self.k = -1
@@ -121,6 +123,11 @@ class Tracker:
             guess = self._last_est.compose(delta)
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.odom_noise) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
+        gyro = None if self.imu is None else self.imu.gyro_between(self._last_stamp, stamp_ns)
+        slip = 1.0
+        if gyro is not None and not starts:  # the gyro turns the prediction; wheels that disagree with it count less
+            guess, q[2, 2], slip = self.imu.predict(gyro, self._last_est, delta, q[2, 2])
+            pred_cov = cov3_world(self._last_est, self._last_cov + q)
         dt = None if self._last_stamp is None else (stamp_ns - self._last_stamp) * 1e-9
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
         self._last_stamp = stamp_ns
@@ -144,15 +151,25 @@ class Tracker:
         self.stats["matches" if reason == "ok" else ("partial" if reason == "partial" else f"dropped_{reason}")] += 1
         self.stats["local_recoveries"] += int(local)
         if not starts:
-            graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.odom_noise, odom_scale))
+            graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.odom_noise, max(odom_scale, slip)))
         values.insert(X(k), gtsam.Pose2(*map(float, pose)) if accepted else guess)
+        bkey = None if self.imu is None else self.imu.add_factors(graph, values, k, starts, self._last_est, values.atPose2(X(k)), gyro,
+                                                                   stamp_ns, dt, self._bias_key is not None)
         self.k, self._last_odom = k, odom_T
         self.backend.add(graph, values, k)
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         stamps.insert((X(k), stamp_ns * 1e-9))
+        if bkey is not None:
+            stamps.insert((bkey, stamp_ns * 1e-9))
         self.smoother.update(graph, values, stamps)
         est = self.smoother.calculateEstimatePose2(X(k))
         self._last_est, self._last_cov = est, self.smoother.marginalCovariance(X(k))
+        if self.imu is not None:
+            if bkey is not None:
+                self.imu.update_bias(self.smoother, k, stamp_ns)
+            self._bias_key = bkey
+            self.imu.observe(stamp_ns, float(res.pose[2]) if reason == "ok" else None, 0.0 if starts else delta.theta(),
+                             0.0 if starts else float(np.hypot(delta.x(), delta.y())))
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
         return MatchOutcome(k, np.array([est.x(), est.y(), est.theta()]), self._last_cov, accepted, reason, why,
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
