@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 IMU_WAIT_S = 0.25  # a scan waits for the IMU to cover its stamp at most this long past the odometry
 MAX_GAP_PERIODS = 5.0  # a gap between IMU samples longer than this many periods: that step has no gyro factor
 REFEREE_S = 0.3  # a window end is refereed by scan matches this close to it
+KEEP_S = 60.0  # IMU samples kept between two scans at most
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,9 +68,10 @@ class GyroStep:
 class ScanRefereedMonitor(ImuMonitor):
     """The mapless ImuMonitor with the scans as the referee of a gyro-odometry disagreement
     (instead of the IMU's own orientation): the accepted scan matches' heading change over the
-    window. When it sides with the gyro the wheels slipped in that window (counted in
-    `slip_windows`, never a fault for good: slip comes and goes); when it does not, or no
-    matches cover the window, the gyro is at fault for the window."""
+    window. When it sides with the gyro (or lies nearer the gyro's turn than the wheels') the
+    wheels slipped in that window (counted in `slip_windows`, never a fault for good: slip
+    comes and goes); when it does not, or no matches cover the window, the gyro is at fault
+    for the window."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -86,6 +88,11 @@ class ScanRefereedMonitor(ImuMonitor):
         change = self._referee(t0, t1)
         self._yaw = [np.nan] if change is None else [0.0, float(change)]  # the base class sums the yaw differences
         res = super()._check_window()
+        if res.gyro_fault and change is not None:  # the scans nearer the gyro's turn than the wheels': the wheels are off
+            w = np.array(self._w)
+            gyro = float(np.sum(w[1:, 2] * np.diff(np.array(self._t, dtype=np.int64)) * 1e-9))
+            if abs(gyro - change) < abs(self._odom_yaw - change):
+                res.gyro_fault, res.odom_yaw_fault = "", res.gyro_fault
         if res.odom_yaw_fault:  # the scans side with the gyro: slip, in this window only
             self.slip_windows += 1
             res.odom_yaw_fault = ""
@@ -116,8 +123,9 @@ class ImuLink:
         self.densities = densities_from(self.noise, first_imu or ImuRecord(0, np.zeros(3), np.zeros(3)), rate_hz, calibration)
         self.monitor = ScanRefereedMonitor(cfg.imu_check, self.noise.gravity_mps2, self.imu_T[:3, :3], self._warn)
         self.monitor.set_referee(self._scan_turn)
-        self._samples: deque[tuple[int, float]] = deque()  # (stamp, cumulative yaw of the gyro at it)
-        self._queue: deque[ImuRecord] = deque()  # received, not yet given to the monitor
+        keep = int(KEEP_S * max(rate_hz, 1.0))  # while no graph runs (the pose searched) only the last KEEP_S are kept
+        self._samples: deque[tuple[int, float]] = deque(maxlen=keep)  # (stamp, cumulative yaw of the gyro at it)
+        self._queue: deque[ImuRecord] = deque(maxlen=keep)  # received, not yet given to the monitor
         self._cum = 0.0
         self._last_stamp: int | None = None
         self._matches: deque[tuple[int, float]] = deque(maxlen=200)  # (stamp, yaw) of accepted scan matches
@@ -187,10 +195,13 @@ class ImuLink:
     def gyro_between(self, t0: int | None, t1: int) -> GyroStep | None:
         """The gyro's yaw over [t0, t1] (None: not trusted yet, dropped, or not covered)."""
         self._feed_monitor(t1)
+        c0, c1 = (None, None) if t0 is None else (self._cum_at(t0), self._cum_at(t1))
+        gap_free = t0 is not None and self._gap_free(t0, t1)
+        while len(self._samples) > 2 and self._samples[1][0] <= t1:  # the next step starts at t1
+            self._samples.popleft()
         if t0 is None or not self.active or t1 <= t0:
             return None
-        c0, c1 = self._cum_at(t0), self._cum_at(t1)
-        if c0 is None or c1 is None or not self._gap_free(t0, t1):
+        if c0 is None or c1 is None or not gap_free:
             self.stats["no_coverage"] += 1
             return None
         dt = (t1 - t0) * 1e-9
@@ -200,8 +211,6 @@ class ImuLink:
     def _feed_monitor(self, t1: int) -> None:
         while self._queue and self._queue[0].stamp_ns <= t1:
             self.monitor.add_imu(self._queue.popleft(), None)
-        while len(self._samples) > 2 and self._samples[1][0] < t1 - int(5e9):  # keep 5 s
-            self._samples.popleft()
 
     def observe(self, stamp_ns: int, match_yaw: float | None, odom_dyaw: float, odom_dist: float) -> None:
         """After a scan's match: the accepted match's heading (None: no accepted match), the
