@@ -100,7 +100,8 @@ def test_gyro_in_the_batch_back_end():
     withimu, _, imu = _run(1.0, backend=backend)
     est = backend.finish()
     assert imu.active and len(est) == 0  # put() was not called: the back end has the factors only
-    assert backend.graph.size() > 3 * len(withimu)  # prior/match + odometry + gyro + bias walk per scan
+    assert imu.stats["gyro_factors"] >= len(withimu) - 15  # from the first verified turn (~1 s) on
+    assert backend.graph.size() >= 2 * len(withimu) + imu.stats["gyro_factors"]  # match + odometry + gyro per scan
     import gtsam
 
     result = gtsam.LevenbergMarquardtOptimizer(backend.graph, backend.values, gtsam.LevenbergMarquardtParams()).optimize()

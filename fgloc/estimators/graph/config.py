@@ -157,6 +157,11 @@ class GraphConfig(_Section):
     match: MatchConfig = Field(default_factory=MatchConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
     use_imu: bool = True  # when the log has an IMU: mapless, its preintegration; with --map, the gyro's yaw and bias (graph/imu_link.py)
+    # with --map: the gyro's yaw between two scans is trusted only within what a timing error
+    # between the scan and IMU stamps makes of it: the change of the yaw rate x this (None: one
+    # scan period, what a driver stamping a sweep's start, end or arrival can be off by), plus
+    # the scan stamps' own scatter x the yaw rate
+    imu_stamp_sigma_s: Union[float, None] = None
     imu: ImuNoise = Field(default_factory=ImuNoise)
     imu_check: ImuCheck = Field(default_factory=ImuCheck)
     # mapless: planar (z, roll, pitch held near 0 by a prior) or 3D. auto: 3D when the IMU's own

@@ -2,14 +2,17 @@
 blackouts and fast turns, and wheel slip seen where the gyro and the wheels disagree.
 
 The tracker's states are Pose2 X(k) at scan stamps (a planar robot); the IMU adds one scalar
-gyro z bias state B(k) (a Vector1, rad/s) per keyframe and, between keyframes k-1 and k:
+gyro z bias state B(j) (a Vector1, rad/s) and, between keyframes k-1 and k:
 
-- a yaw factor  theta_k - theta_{k-1} + b_{k-1} dt = integral of the gyro's yaw rate (base_link
-  z: the extrinsic's rotation applied), sigma = the gyro's white-noise density x sqrt(dt). The
+- a yaw factor  theta_k - theta_{k-1} + b_j dt = integral of the gyro's yaw rate (base_link
+  z: the extrinsic's rotation applied), sigma = the gyro's white-noise density x sqrt(dt) and
+  the timing: the scan stamps' scatter x the rate, and a stamp offset between lidar and IMU
+  (`graph.imu_stamp_sigma_s`, default one scan period) x the change of the rate. The
   factor is linear in the heading's tangent and the bias, so it is a built-in GTSAM
   JacobianFactor held in a LinearContainerFactor (exact at every linearization point: a Pose2's
   heading coordinate is additive), no Python in the solver's inner loop;
-- a bias random walk  BetweenFactorVector(B(k-1), B(k), 0, gyro_bias_walk x sqrt(dt));
+- a bias random walk  BetweenFactorVector(B(j-1), B(j), 0, gyro_bias_walk x sqrt(dt)), a bias
+  key per BIAS_PERIOD_S (1 s: the bias walks slowly, and a key per scan triples the cost);
 - the prediction of the next scan turns by the bias-corrected gyro instead of the wheels;
 - slip as a likelihood: the odometry's yaw increment against the gyro's (their variances
   summed) gives a chi2; the odometry step's sigmas are scaled by sqrt(chi2) when it exceeds 1
@@ -53,6 +56,7 @@ log = logging.getLogger(__name__)
 IMU_WAIT_S = 0.25  # a scan waits for the IMU to cover its stamp at most this long past the odometry
 MAX_GAP_PERIODS = 5.0  # a gap between IMU samples longer than this many periods: that step has no gyro factor
 REFEREE_S = 0.3  # a window end is refereed by scan matches this close to it
+BIAS_PERIOD_S = 1.0  # one gyro bias key per this long
 KEEP_S = 60.0  # IMU samples kept between two scans at most
 
 
@@ -131,8 +135,14 @@ class ImuLink:
         self._matches: deque[tuple[int, float]] = deque(maxlen=200)  # (stamp, yaw) of accepted scan matches
         self.bias = 0.0  # rad/s, gyro z bias (base frame): the graph's latest estimate
         self.bias_var = self.noise.gyro_bias_prior**2
-        self._bias_stamp: int | None = None
+        self._bkey: int | None = None  # the bias key in effect
+        self._bkey_stamp: int | None = None  # ... since
+        self._bj = -1
+        self._fresh = False
         self.dropped = False
+        self._intervals: deque[float] = deque(maxlen=100)  # s between consecutive scans
+        self._jitter_s, self._offset_s = 0.0, 0.1
+        self._rate: float | None = None  # the last step's mean yaw rate
         self.stats = {"gyro_factors": 0, "no_coverage": 0, "slip_inflated": 0}
 
     # -- data ------------------------------------------------------------------------------
@@ -195,18 +205,41 @@ class ImuLink:
     def gyro_between(self, t0: int | None, t1: int) -> GyroStep | None:
         """The gyro's yaw over [t0, t1] (None: not trusted yet, dropped, or not covered)."""
         self._feed_monitor(t1)
+        self._timing(t0, t1)
         c0, c1 = (None, None) if t0 is None else (self._cum_at(t0), self._cum_at(t1))
         gap_free = t0 is not None and self._gap_free(t0, t1)
         while len(self._samples) > 2 and self._samples[1][0] <= t1:  # the next step starts at t1
             self._samples.popleft()
         if t0 is None or not self.active or t1 <= t0:
+            self._rate = None
             return None
         if c0 is None or c1 is None or not gap_free:
             self.stats["no_coverage"] += 1
             return None
         dt = (t1 - t0) * 1e-9
-        sigma = math.sqrt(self.gyro_sigma**2 * dt + self.noise.integration_sigma**2 * dt * dt)
-        return GyroStep(float(c1 - c0), dt, sigma)
+        yaw = float(c1 - c0)
+        rate, prev = yaw / dt, self._rate
+        self._rate = rate
+        var = self.gyro_sigma**2 * dt + self.noise.integration_sigma**2 * dt * dt
+        var += 2.0 * (self._jitter_s * rate) ** 2  # each end's stamp scatters
+        if prev is not None:  # a stamp offset shifts the turn in time: the error follows the change of rate
+            var += (self._offset_s * (rate - prev)) ** 2
+        return GyroStep(yaw, dt, math.sqrt(var))
+
+    def _timing(self, t0: int | None, t1: int) -> None:
+        """The scan stamps' scatter (robust, from consecutive intervals) and the stamp offset
+        allowed (graph.imu_stamp_sigma_s, else the median scan period)."""
+        if t0 is not None and t1 > t0:
+            self._intervals.append((t1 - t0) * 1e-9)
+        if len(self._intervals) >= 10:
+            iv = np.asarray(self._intervals)
+            med = float(np.median(iv))
+            self._jitter_s = 1.4826 * float(np.median(np.abs(iv - med))) / math.sqrt(2.0)
+            period = med
+        else:
+            period = float(np.median(self._intervals)) if self._intervals else 0.1
+        cfg = self.cfg.imu_stamp_sigma_s
+        self._offset_s = period if cfg is None else float(cfg)
 
     def _feed_monitor(self, t1: int) -> None:
         while self._queue and self._queue[0].stamp_ns <= t1:
@@ -261,32 +294,45 @@ class ImuLink:
         return last.compose(step), 1.0 / (1.0 / (odom_var_yaw * slip * slip) + 1.0 / var), slip
 
     def add_factors(self, graph, values, k: int, starts: bool, prev_pose: gtsam.Pose2 | None, guess: gtsam.Pose2,
-                    g: GyroStep | None, stamp_ns: int, dt_s: float | None, has_prev_bias: bool) -> int | None:
-        """The bias state B(k) and this step's gyro factors on X(k-1), X(k) into (graph, values);
-        B(k) (the tracker stamps it and keeps the chain), or None without one. A new chain (a
+                    g: GyroStep | None, stamp_ns: int) -> int | None:
+        """This step's gyro factor on X(k-1), X(k) and the bias key in effect, into (graph,
+        values); the bias key to stamp now (None: no gyro). One bias key holds for
+        BIAS_PERIOD_S (a bias walks slowly; a key per scan would triple the smoother's cost),
+        the next follows by the random walk over the time between them. A new chain (a
         segment's start, or the gyro joining) starts with the bias carried from before, its
         variance grown by the walk."""
         if not self.active:
+            self._bkey = None
             return None
         walk = self.noise.gyro_bias_walk
-        chain = has_prev_bias and not starts
-        if chain:
-            dt = g.dt if g is not None else max(dt_s or 0.0, 1e-3)
-            graph.add(gtsam.BetweenFactorVector(B(k - 1), B(k), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, max(walk * math.sqrt(dt), 1e-9))))
-        else:
-            elapsed = 0.0 if self._bias_stamp is None else (stamp_ns - self._bias_stamp) * 1e-9
+        if starts or self._bkey is None:
+            elapsed = 0.0 if self._bkey_stamp is None else (stamp_ns - self._bkey_stamp) * 1e-9
             var = min(self.bias_var + walk**2 * elapsed, self.noise.gyro_bias_prior**2)
-            graph.add(gtsam.PriorFactorVector(B(k), np.array([self.bias]), gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var))))
-        values.insert(B(k), np.array([self.bias]))
-        if chain and g is not None and prev_pose is not None:
-            graph.add(yaw_factor(X(k - 1), X(k), B(k - 1), prev_pose, guess, self.bias, g))
+            self._new_bias_key(values, stamp_ns)
+            graph.add(gtsam.PriorFactorVector(self._bkey, np.array([self.bias]), gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(var))))
+            if starts:
+                return self._bkey
+        if g is not None and prev_pose is not None:
+            graph.add(yaw_factor(X(k - 1), X(k), self._bkey, prev_pose, guess, self.bias, g))
             self.stats["gyro_factors"] += 1
-        return B(k)
+        elapsed = (stamp_ns - self._bkey_stamp) * 1e-9
+        if elapsed >= BIAS_PERIOD_S:
+            prev = self._bkey
+            self._new_bias_key(values, stamp_ns)
+            graph.add(gtsam.BetweenFactorVector(prev, self._bkey, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, max(walk * math.sqrt(elapsed), 1e-9))))
+        return self._bkey
 
-    def update_bias(self, smoother, k: int, stamp_ns: int) -> None:
-        self.bias = float(smoother.calculateEstimateVector(B(k))[0])
-        self.bias_var = float(smoother.marginalCovariance(B(k))[0, 0])
-        self._bias_stamp = stamp_ns
+    def _new_bias_key(self, values, stamp_ns: int) -> None:
+        self._bj += 1  # keys unique over the run (the batch back end keeps every segment's)
+        self._bkey, self._bkey_stamp, self._fresh = B(self._bj), stamp_ns, True
+        values.insert(self._bkey, np.array([self.bias]))
+
+    def update_bias(self, smoother, key: int) -> None:
+        """The bias estimate after the smoother's update (its variance when the key is new)."""
+        self.bias = float(smoother.calculateEstimateVector(key)[0])
+        if self._fresh:
+            self.bias_var = float(smoother.marginalCovariance(key)[0, 0])
+            self._fresh = False
 
     def summary(self) -> dict:
         mon = self.monitor

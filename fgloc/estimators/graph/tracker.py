@@ -61,7 +61,6 @@ class Tracker:
     def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend, imu=None) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
         self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
-        self._bias_key: int | None = None  # the last scan's gyro bias key (the chain goes on from it)
         self.smoother_kind, self.lag_s = smoother, lag_s
         self.backend = backend
         self.k = -1
@@ -153,8 +152,7 @@ class Tracker:
         if not starts:
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.odom_noise, max(odom_scale, slip)))
         values.insert(X(k), gtsam.Pose2(*map(float, pose)) if accepted else guess)
-        bkey = None if self.imu is None else self.imu.add_factors(graph, values, k, starts, self._last_est, values.atPose2(X(k)), gyro,
-                                                                   stamp_ns, dt, self._bias_key is not None)
+        bkey = None if self.imu is None else self.imu.add_factors(graph, values, k, starts, self._last_est, values.atPose2(X(k)), gyro, stamp_ns)
         self.k, self._last_odom = k, odom_T
         self.backend.add(graph, values, k)
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
@@ -166,8 +164,7 @@ class Tracker:
         self._last_est, self._last_cov = est, self.smoother.marginalCovariance(X(k))
         if self.imu is not None:
             if bkey is not None:
-                self.imu.update_bias(self.smoother, k, stamp_ns)
-            self._bias_key = bkey
+                self.imu.update_bias(self.smoother, bkey)
             self.imu.observe(stamp_ns, float(res.pose[2]) if reason == "ok" else None, 0.0 if starts else delta.theta(),
                              0.0 if starts else float(np.hypot(delta.x(), delta.y())))
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
