@@ -120,3 +120,36 @@ def test_a_wrongly_signed_or_scaled_gyro_never_enters(scale):
     _, got, imu = _run(scale, blackout=(99.0, 99.0), duration=6.0)
     assert imu.dropped and not imu.active and imu.stats["gyro_factors"] == 0
     assert np.array_equal(np.array([o.pose for o in ref]), np.array([o.pose for o in got]))
+
+
+@pytest.fixture(scope="module")
+def office_25s():
+    from fgloc.sim import simulate_records
+    from fgloc.sim.faults import trim
+    from fgloc.sim.world import get_world, world_map
+
+    return trim(simulate_records(world="office", route="loop", seed=0), 25.0), world_map(get_world("office"))
+
+
+@pytest.mark.parametrize("mode", ["online", "batch"])
+def test_map_based_with_the_imu_through_the_api(office_25s, mode):
+    """The simulated office run with its IMU, both back ends: the gyro is verified and used, the
+    poses as good as without it."""
+    from fgloc.api import localize
+    from fgloc.estimators import MethodOptions, method_module
+    from fgloc.eval import evaluate_trajectory
+    from fgloc.sim.faults import sensor_log
+
+    sim, grid = office_25s
+    options = MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=grid, mode=mode)
+    r = localize(sensor_log(sim), "fg", options=options)
+    imu = r.run.config["imu"]
+    assert imu["active"] and not imu["dropped"] and imu["gyro_factors"] > 180
+    assert abs(imu["gyro_bias_z"] - np.radians(0.3)) < 0.002  # the simulator's z bias: 0.3 deg/s
+    cfg = method_module("fg").load_config(None)
+    cfg.graph.use_imu = False
+    ref = localize(sensor_log(sim), "fg", config=cfg, options=options)
+    assert ref.run.config["imu"] is None
+    ate, ate_ref = (evaluate_trajectory(sim.groundtruth, x.trajectory).ate.rmse for x in (r, ref))
+    assert len(r.trajectory) == len(ref.trajectory) == len(sim.scans)
+    assert ate < 0.01 and ate < ate_ref + 0.001  # measured 0.0029 / 0.0023 (online / batch), the same without IMU
