@@ -1,5 +1,5 @@
 """What the IMU buys map-based fg (issue 16): the fault suite's lidar blackout and slip burst
-(and the clean run) on several seeds, fg with its IMU against fg with graph.use_imu off, on the
+(and the clean run), and both at once (the slip inside the blackout: not in the suite), on several seeds, fg with its IMU against fg with graph.use_imu off, on the
 same records. The whole suite, once per world, is `scripts/faults.py --methods fg-noimu,fg`.
 
     .venv/bin/python benchmarks/faults_imu.py [--worlds office] [--sensors default,harsh] [--seeds 2-6]
@@ -48,7 +48,8 @@ def main(argv=None) -> int:
             for seed in seeds:
                 base = simulate_records(world=world, route=a.route, seed=seed, sensors=sensors)
                 runs = {"none": base, "lidar blackout 5 s @40 s": F.lidar_blackout(base, 40.0, 5.0),
-                        "slip burst x1.5 3 s @40 s": F.slip_burst(base, 40.0, 3.0, 1.5)}
+                        "slip burst x1.5 3 s @40 s": F.slip_burst(base, 40.0, 3.0, 1.5),
+                        "blackout 5 s + slip x1.5 3 s @40 s": F.lidar_blackout(F.slip_burst(base, 40.0, 3.0, 1.5), 40.0, 5.0)}
                 for fault, sim in runs.items():
                     s = {label: F.score_run(run_method(sim, label, grid), sim) for label in ("fg-noimu", "fg")}
                     n, w = s["fg-noimu"], s["fg"]
