@@ -4,6 +4,11 @@ Prints a markdown table and writes benchmarks/faults.md.
 
     .venv/bin/python scripts/faults.py [--world office --route loop --seed 1]
         [--methods odom,ekf,mcl,fg] [--kidnap-seeds 0-19] [--out benchmarks/faults.md] [--bags DIR]
+        [--sensors harsh] [--faults lidar,slip]
+
+Method "fg-noimu" is fg with graph.use_imu off (what the IMU buys: benchmarks/faults_imu.md);
+--sensors simulates every run with a sensor profile (fgloc.sim.profiles), --faults keeps the
+faults whose labels start with one of the given prefixes (and the clean run).
 
 Measures per (fault, method), the fault window [start, end] taken from the faulted truth:
 - noticed: in [start, end + 2 s] the trace of the xy covariance reaches >= 2x its median over
