@@ -225,6 +225,7 @@ class HealthMonitor:
         self.gap_factor = gap_factor
         self._intervals: dict[str, deque] = {}
         self._usual_ns: dict[str, float] = {}  # gap_factor x p90 of the recent intervals, per kind
+        self._noted: dict[str, int] = {}  # intervals noted per kind
 
     def note_record(self, record: Record) -> None:
         kind = type(record).__name__
@@ -235,7 +236,8 @@ class HealthMonitor:
         if prev is not None and stamp > prev:
             recent = self._intervals.setdefault(kind, deque(maxlen=200))
             recent.append(stamp - prev)
-            if len(recent) % 20 == 0 or kind not in self._usual_ns:
+            self._noted[kind] = self._noted.get(kind, 0) + 1
+            if self._noted[kind] % 20 == 0 or kind not in self._usual_ns:  # every 20th interval (the window's len stops at 200)
                 self._usual_ns[kind] = self.gap_factor * float(np.percentile(recent, 90))
         if (prev is not None and kind in self.max_gap_s and stamp - prev > self.max_gap_s[kind] * 1e9
                 and stamp - prev > self._usual_ns.get(kind, 0.0)):
