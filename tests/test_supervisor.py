@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried, lead_over
+from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried, lead_over, log_ratio
 from fgloc.estimators.graph.supervisor import TRANSITIONS, Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.types import matrix_from_planar
 
-RULES = Rules(lost_after=5, lead=0.1, hold_s=2.0, confirm_s=10.0)
+RULES = Rules(lost_after=5, ratio=1.0, confirm_s=10.0)
 
 
 def _run(state: State, stream):
@@ -27,24 +27,20 @@ def _first(decisions, action):
     return next((i for i, d in enumerate(decisions) if d.action is action), None)
 
 
-def test_a_candidate_is_taken_only_after_leading_for_the_hold_time():
-    """Lost; candidate 7 leads by 0.15 from 1.0 s on at 10 Hz: taken at 3.0 s (hold 2 s), not before."""
-    stream = [(i / 10, dict(leader=7, lead=0.15 if i >= 10 else 0.05, leader_fits=True)) for i in range(50)]
-    ds = _run(State(Mode.LOST), stream)
-    i = _first(ds, Action.START)
-    assert i is not None and stream[i][0] == pytest.approx(3.0)
-    assert ds[i].state.mode is Mode.CONFIRMING and ds[i].event is Event.TAKEN
+def test_decisive_evidence_is_taken_on_one_scan():
+    """Lost; on its first scan candidate 7 beats every other by 1.5 (>= ratio 1.0): taken at once,
+    with no hold time."""
+    ds = _run(State(Mode.LOST), [(0.1, dict(leader=7, lead=1.5, leader_fits=True))])
+    assert ds[0].action is Action.START and ds[0].event is Event.TAKEN and ds[0].state.mode is Mode.CONFIRMING
 
 
-def test_the_hold_restarts_when_the_lead_falls_short_or_the_leader_changes():
-    """A lead broken for one scan at 1.5 s, then a different leader from 3 s: each restarts the hold."""
-    def kw(i):
-        t = i / 10
-        return dict(leader=3 if t < 3.0 - 1e-9 else 4, lead=0.05 if abs(t - 1.5) < 1e-9 else 0.2, leader_fits=True)
-    stream = [(i / 10, kw(i)) for i in range(80)]
+def test_weak_evidence_is_taken_once_its_accumulated_ratio_reaches_the_threshold():
+    """Lost; candidate 3's ratio grows by 0.08 per scan (a weak lead accumulating): taken on the
+    scan it reaches 1.0 (the 13th), never before."""
+    stream = [(i / 10, dict(leader=3, lead=0.08 * (i + 1), leader_fits=True)) for i in range(30)]
     ds = _run(State(Mode.GLOBAL), stream)
     i = _first(ds, Action.START)
-    assert stream[i][0] == pytest.approx(5.0)  # leader 4 from 3.0 s, held 2 s (leader 3 would have been taken at 2.0 s, then 3.6 s)
+    assert i == 12 and all(d.action is Action.NONE for d in ds[:12])
 
 
 def test_a_leader_that_does_not_fit_the_scan_is_never_taken():
@@ -53,14 +49,17 @@ def test_a_leader_that_does_not_fit_the_scan_is_never_taken():
 
 
 def test_confirming_settles_after_confirm_s_and_switches_to_a_pose_that_leads():
-    """CONFIRMING entered at 0 s: the tracked pose leads until 4 s, then pose 9 leads for good:
-    a switch at 6 s (no settling before confirm_s = 10 s); then pose 9 (now tracked) settles at 16 s."""
+    """CONFIRMING entered at 0 s: the tracked pose leads until 4 s, then pose 9 leads, by less
+    than the ratio until 6 s: a switch at 6 s (no settling before confirm_s = 10 s); then pose 9
+    (now tracked) settles at 16 s."""
     def kw(t):
         if t < 4.0:
-            return dict(leader=1, lead=0.3, leader_tracked=True, leader_fits=True)
+            return dict(leader=1, lead=1.5, leader_tracked=True, leader_fits=True)
+        if t < 6.0 - 1e-9:
+            return dict(leader=9, lead=0.5, leader_tracked=False, leader_fits=True)
         if t < 6.0 + 1e-9:
-            return dict(leader=9, lead=0.3, leader_tracked=False, leader_fits=True)
-        return dict(leader=9, lead=0.3, leader_tracked=True, leader_fits=True)
+            return dict(leader=9, lead=1.2, leader_tracked=False, leader_fits=True)
+        return dict(leader=9, lead=1.5, leader_tracked=True, leader_fits=True)
     stream = [(i / 10, kw(i / 10)) for i in range(200)]
     ds = _run(State(Mode.CONFIRMING, 0.0), stream)
     i = _first(ds, Action.SWITCH)
@@ -70,8 +69,8 @@ def test_confirming_settles_after_confirm_s_and_switches_to_a_pose_that_leads():
 
 
 def test_an_ambiguous_pose_stays_degraded_while_a_rival_fits_as_well():
-    """A rival 6 m away within the lead: never settled, never switched, status degraded saying so."""
-    stream = [(i / 10, dict(leader=1, lead=0.03, leader_tracked=True, leader_fits=True, rival_m=6.0)) for i in range(300)]
+    """A rival 6 m away within the ratio: never settled, never switched, status degraded saying so."""
+    stream = [(i / 10, dict(leader=1, lead=0.3, leader_tracked=True, leader_fits=True, rival_m=6.0)) for i in range(300)]
     ds = _run(State(Mode.CONFIRMING, 0.0), stream)
     assert all(d.state.mode is Mode.CONFIRMING and d.action is Action.NONE for d in ds)
     st, why = status(ds[-1].state, Evidence(29.9, rival_m=6.0), RULES)
@@ -186,3 +185,78 @@ def test_fit_level_sees_a_drop_and_forgets_it_on_reset():
     for _ in range(30):
         f.add(0.80)
     assert not f.dropped
+
+
+def _set_evidence(hs: HypothesisSet, ratio: float) -> Evidence:
+    """The supervisor's evidence from a hypothesis set (as the map-based graph builds it)."""
+    leader, lead = hs.leader()
+    tracked = hs.tracked
+    rivals = hs.rivals(tracked, ratio) if tracked is not None else []
+    return dict(leader=leader.id, lead=lead, leader_tracked=leader.tracked, leader_fits=True,
+                rival_m=float(np.hypot(*(rivals[0].pose[:2] - tracked.pose[:2]))) if rivals else None)
+
+
+@pytest.mark.parametrize("mode", [Mode.CONFIRMING, Mode.AMBIGUOUS])
+def test_two_poses_that_fit_alike_never_give_status_ok(mode):
+    """The tracked pose and a lookalike 6 m away score the same (+- 0.02 noise) on 400 scans
+    taken along the drive: the ratio never reaches 1.0, the status stays degraded and names the
+    rival, and no switch happens."""
+    rng = np.random.default_rng(0)
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    hs.track(np.zeros(3), o)
+    hs.propose(np.array([6.0, 0.0, 0.0]), o)
+    state = State(mode, 0.0)
+    for i in range(400):
+        noise = {id(h): rng.normal(0.0, 0.02) for h in hs.items}
+        hs.observe(lambda p, _n=noise: -0.1 + _n[id(next(h for h in hs.items if h.pose is p))], lambda p: None)
+        ev = Evidence(i / 10, **_set_evidence(hs, RULES.ratio))
+        d = step(state, ev, RULES)
+        state = d.state
+        assert d.action is Action.NONE and state.mode is mode
+        st, why = status(state, ev, RULES)
+        assert st == "degraded" and "6.0 m away fits as well" in why
+    assert abs(log_ratio(*hs.items)) < 1.0
+
+
+def test_evidence_accumulates_only_on_scans_that_count():
+    """Scores of scans that do not count as new evidence (the robot stood still) enter the fit
+    but not the log-likelihood ratio: 50 scans from one spot with a lead of 0.1 count once."""
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    a = hs.propose(np.zeros(3), o)
+    b = hs.propose(np.array([5.0, 0.0, 0.0]), o)
+    score = lambda p: -0.1 if p[0] < 1.0 else -0.2  # noqa: E731
+    for i in range(50):
+        hs.observe(score, lambda p: None, new_evidence=i == 0)
+    assert log_ratio(a, b) == pytest.approx(0.1) and len(a.scores) == 20
+    for _ in range(9):
+        hs.observe(score, lambda p: None, new_evidence=True)
+    assert log_ratio(a, b) == pytest.approx(1.0) and log_ratio(b, a) == pytest.approx(-1.0)
+    leader, lead = hs.leader()
+    assert leader is a and lead == pytest.approx(1.0)
+
+
+def test_a_new_rival_blocks_the_leader_until_compared():
+    """A pose proposed after the leader has been scored alone: ratio 0 over it until both are
+    scored on an evidence scan (a rival not yet compared is not beaten)."""
+    hs = HypothesisSet(capacity=5)
+    o = np.eye(4)
+    a = hs.propose(np.zeros(3), o)
+    hs.observe(lambda p: -0.1, lambda p: None)
+    assert hs.leader() == (a, math.inf)
+    b = hs.propose(np.array([5.0, 0.0, 0.0]), o)
+    b.scores.append(-1.5)  # its first score, from the proposing source
+    assert hs.leader()[1] == 0.0
+    hs.observe(lambda p: -0.1 if p[0] < 1.0 else -1.5, lambda p: None)
+    assert hs.leader()[0] is a and hs.leader()[1] == pytest.approx(1.4)
+
+
+def test_ambiguous_is_degraded_until_the_tracked_pose_beats_every_rival():
+    """In doubt (AMBIGUOUS) the status is degraded even with no rival yet; a decisive lead of the
+    tracked pose settles at once (no hold time)."""
+    s = State(Mode.AMBIGUOUS, 5.0)
+    assert status(s, Evidence(5.1, doubt="no scan for 1.2 s", leader=0, lead=0.4, leader_tracked=True, leader_fits=True), RULES)[0] == "degraded"
+    d = step(s, Evidence(5.1, doubt="no scan for 1.2 s", leader=0, lead=1.2, leader_tracked=True, leader_fits=True), RULES)
+    assert d.event is Event.SETTLED and d.state.mode is Mode.TRACKING
+    assert status(d.state, Evidence(5.2), RULES) == ("ok", "")

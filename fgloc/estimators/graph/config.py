@@ -81,8 +81,8 @@ class MatchConfig(_Section):
 
 class RecoveryConfig(_Section):
     """How fg finds its pose when it has none (a global start) or may be wrong (a kidnapping):
-    candidate poses are held in one set, compared by one likelihood of the scan, and the graph
-    follows the one that leads the others by `lead` for `hold_s` (graph/supervisor.py)."""
+    candidate poses are held in one set, compared by one likelihood of the scan accumulated along
+    the drive, and the graph follows the one that beats every other by `ratio` (graph/supervisor.py)."""
 
     lost_after: int = 5  # consecutive failed scan matches after which the pose is lost and the map is searched
     gap_s: float = 1.0  # a gap in the scans longer than this puts the pose in doubt (the robot may have been moved)
@@ -95,8 +95,7 @@ class RecoveryConfig(_Section):
     sigma_m: float = 0.1  # spread of a return around its wall in the scan likelihood
     p_rand: float = 0.05  # likelihood of a return the map does not explain (clutter, people)
     p_through: float = 0.0025  # likelihood of a return the map puts behind a mapped wall
-    lead: float = 0.1  # log-likelihood per beam by which a pose must beat every other to be taken (0: follow the best at once)
-    hold_s: float = 2.0  # ... continuously for this long
+    ratio: float = 1.0  # log-likelihood ratio (mean per beam, summed over scans taken 2 sigma_m of view apart) by which a pose must beat every other to be taken
     confirm_s: float = 10.0  # after a relocalisation the status stays degraded this long while rivals are looked for
     seed: int = 0  # seed of the particle filter's random draws
 

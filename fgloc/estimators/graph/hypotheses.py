@@ -1,5 +1,12 @@
 """One set of candidate poses of the robot, compared by one likelihood of the scan.
 
+Two poses are compared by the log-likelihood ratio of the scans accumulated along the drive
+(`log_ratio`): the sum, over the scans both were scored on that count as new evidence, of the
+difference of their mean log-likelihoods per beam. A scan counts as new evidence when the robot
+has moved since the last one far enough that its returns land on other parts of the walls
+(the caller decides, `observe(..., new_evidence=)`): scans from one spot repeat one view, and
+summing them would count one piece of evidence many times.
+
 Every candidate source (the particle filter's clusters, the whole-map search, a search around
 the dead-reckoned pose, the pose the graph tracks) only proposes poses here; the supervisor
 (graph/supervisor.py) decides what to do with the leader. Bag-free: the scan enters as two
@@ -10,9 +17,9 @@ callables per scan, `score(pose) -> mean log-likelihood per beam` and `refine(po
     hyps.propagate(odom_T)                    # every pose carried on by the odometry
     hyps.track(pose, odom_T)                  # the graph's own pose (the tracked hypothesis)
     hyps.propose(pose, odom_T, score)         # a candidate from any source (merged if near one)
-    hyps.observe(score, refine)               # this scan's score of every pose
+    hyps.observe(score, refine, new_evidence) # this scan's score of every pose
     hyps.prune()                              # keep the best `capacity`
-    leader, lead = hyps.leader()              # the best pose and its lead over every other
+    leader, lead = hyps.leader()              # the best pose and its log-likelihood ratio over every other
 """
 
 from __future__ import annotations
@@ -28,11 +35,12 @@ import numpy as np
 
 from fgloc.types import wrap_angle
 
-__all__ = ["FitLevel", "Hypothesis", "HypothesisSet", "carried", "near"]
+__all__ = ["FitLevel", "Hypothesis", "HypothesisSet", "carried", "log_ratio", "near"]
 
 log = logging.getLogger(__name__)
 
 WINDOW = 20  # scans over which a pose's fit is averaged
+EVIDENCE = 100  # evidence scans a pose keeps for its log-likelihood ratios (the older ones are forgotten)
 SAME_M, SAME_DEG = 0.5, 10.0  # poses this close are one hypothesis
 HOPELESS = 1.0  # log-likelihood per beam: a pose trailing the leader by this much (over 5 scans or more) is dropped
 
@@ -60,6 +68,7 @@ class Hypothesis:
     odom: np.ndarray  # 4 x 4 odometry pose at `pose`
     scores: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # mean log-likelihood per beam, last scans
     tracked: bool = False  # the graph's own pose
+    evidence: dict = field(default_factory=dict)  # evidence scan number -> mean log-likelihood per beam (the last EVIDENCE)
 
     def mean(self, last: int | None = None) -> float:
         s = list(self.scores)[-last:] if last else list(self.scores)
@@ -75,6 +84,13 @@ def lead_over(a: Hypothesis, b: Hypothesis) -> float:
     return a.mean(k) - b.mean(k)
 
 
+def log_ratio(a: Hypothesis, b: Hypothesis) -> float:
+    """The log-likelihood ratio of `a` over `b` accumulated along the drive: the sum of their
+    score differences over the evidence scans both were scored on (0: none in common)."""
+    common = a.evidence.keys() & b.evidence.keys()
+    return float(sum(a.evidence[k] - b.evidence[k] for k in common))
+
+
 class HypothesisSet:
     """At most `capacity` poses, the tracked one included (module docstring)."""
 
@@ -82,6 +98,7 @@ class HypothesisSet:
         self.capacity = max(1, int(capacity))
         self.items: list[Hypothesis] = []
         self._ids = itertools.count()
+        self.evidence_scans = 0  # evidence scans observed so far
 
     def __len__(self) -> int:
         return len(self.items)
@@ -135,18 +152,25 @@ class HypothesisSet:
         self.items.append(h)
         return h
 
-    def observe(self, score: Callable[[np.ndarray], float], refine: Callable[[np.ndarray], np.ndarray | None]) -> None:
+    def observe(self, score: Callable[[np.ndarray], float], refine: Callable[[np.ndarray], np.ndarray | None],
+                new_evidence: bool = True) -> None:
         """This scan's score of every pose; untracked poses first follow their scan match
-        (`refine`, None: the carried pose stays). Poses that became one are merged (the older
-        stays)."""
+        (`refine`, None: the carried pose stays). `new_evidence`: the scan counts towards the
+        log-likelihood ratios (module docstring). Poses that became one are merged (the one
+        with the longer history stays)."""
+        if new_evidence:
+            self.evidence_scans += 1
         for h in self.items:
             if not h.tracked:
                 r = refine(h.pose)
                 if r is not None:
                     h.pose = np.asarray(r, float)
             h.scores.append(float(score(h.pose)))
+            if new_evidence:
+                h.evidence[self.evidence_scans] = h.scores[-1]
+                h.evidence.pop(self.evidence_scans - EVIDENCE, None)
         keep: list[Hypothesis] = []
-        for h in sorted(self.items, key=lambda h: (not h.tracked, -len(h.scores))):
+        for h in sorted(self.items, key=lambda h: (not h.tracked, -len(h.evidence), -len(h.scores))):
             if not any(near(h.pose, k.pose) for k in keep):
                 keep.append(h)
         self.items = [h for h in self.items if h in keep]
@@ -162,23 +186,25 @@ class HypothesisSet:
         self.items = alive[: self.capacity]
 
     def leader(self) -> tuple[Hypothesis | None, float]:
-        """(the pose whose smallest lead over the others is largest, that lead; inf alone). Each
-        pair is compared over the scans both were scored on (lead_over)."""
+        """(the pose whose smallest log-likelihood ratio over the others is largest, that ratio;
+        inf alone). A pose not yet compared with another on any evidence scan has ratio 0 over
+        it; ties go to the tracked pose, then to the better recent fit."""
         scored = [h for h in self.items if h.scores]
         if not scored:
             return None, 0.0
         if len(scored) == 1:
             return scored[0], math.inf
-        best, best_lead = None, -math.inf
+        best, best_key = None, None
         for a in scored:
-            lead = min(lead_over(a, b) for b in scored if b is not a)
-            if lead > best_lead or (lead == best_lead and a.tracked):
-                best, best_lead = a, lead
-        return best, best_lead
+            ratio = min(log_ratio(a, b) for b in scored if b is not a)
+            key = (ratio, a.tracked, a.mean())
+            if best_key is None or key > best_key:
+                best, best_key = a, key
+        return best, best_key[0]
 
     def rivals(self, h: Hypothesis, within: float) -> list[Hypothesis]:
-        """The other poses that fit within `within` of `h` (or better)."""
-        return [o for o in self.items if o is not h and lead_over(h, o) < within]
+        """The other poses `h` does not beat by the log-likelihood ratio `within`."""
+        return [o for o in self.items if o is not h and log_ratio(h, o) < within]
 
 
 class FitLevel:

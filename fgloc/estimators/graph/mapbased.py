@@ -52,8 +52,7 @@ class MapGraph(Estimator):
                                     covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue,
                                     **({"iterations": m.iterations, "beam_correlation": m.beam_correlation, "sandwich": m.sandwich,
                                         "floor_sigma": (m.floor_sigma_m, m.floor_sigma_rad), "field": self.field} if m.backend == "field" else {}))
-        self.rules = Rules(lost_after=r.lost_after, lead=r.lead, hold_s=r.hold_s, confirm_s=r.confirm_s,
-                           degenerate_after=m.degenerate_degraded_after)
+        self.rules = Rules(lost_after=r.lost_after, ratio=r.ratio, confirm_s=r.confirm_s, degenerate_after=m.degenerate_degraded_after)
         self.backend = make_backend(mode)
         self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend)
         self.hyps = HypothesisSet(r.hypotheses)
@@ -71,6 +70,7 @@ class MapGraph(Estimator):
         self._seen_doubt = ""  # ... as this scan showed it
         self._why = ""  # why the last match failed
         self._dead: tuple[np.ndarray, np.ndarray] | None = None  # (pose, odometry) when the pose was lost
+        self._evidence_odom: np.ndarray | None = None  # odometry at the last scan that counted as new evidence
         self.stats = {"relocalisations": 0, "switches": 0, "rearms": 0, "searches": 0}
         self.converged_stamps_ns: list[int] = []  # stamps at which the graph was started at a candidate
         self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness", "gate_chi2", "mode")}
@@ -126,7 +126,7 @@ class MapGraph(Estimator):
             if mode.searching or doubt:  # 2. the candidate sources propose poses
                 self._propose(scan, pts, origin, ext, odom_T)
             score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
-            self.hyps.observe(score, lambda pose: self._follow(pts, pose))  # 3. every candidate scored
+            self.hyps.observe(score, lambda pose: self._follow(pts, pose), self._new_evidence(pts, origin, odom_T))  # 3. every candidate scored
             self.hyps.prune()
         ev = self._evidence(scan.stamp_ns, outcome, doubt)  # 4. the supervisor decides
         decision = step(self.state, ev, self.rules)
@@ -162,6 +162,21 @@ class MapGraph(Estimator):
             doubt = f"scan matches fit worse than usual ({self.fit.recent_median:.2f} against {self.fit.usual:.2f})"
         return doubt
 
+    def _new_evidence(self, pts: np.ndarray, origin: np.ndarray, odom_T: np.ndarray) -> bool:
+        """Whether this scan counts as new evidence for the likelihood ratios: its returns land at
+        least 2 recovery.sigma_m (the likelihood's width) from where the same returns landed at
+        the last counted scan, by the odometry since (a bound: translation + rotation x the mean
+        range). Scans from one spot see the same walls and the same unmapped objects: their
+        errors are one, and counting each would make a lookalike pose decisive by standing still."""
+        if self._evidence_odom is not None:
+            d = np.linalg.inv(self._evidence_odom) @ odom_T
+            turn = abs(math.atan2(d[1, 0], d[0, 0]))
+            moved = math.hypot(d[0, 3], d[1, 3]) + turn * float(np.mean(np.linalg.norm(pts - origin, axis=1)))
+            if moved < 2.0 * self.cfg.recovery.sigma_m:
+                return False
+        self._evidence_odom = odom_T
+        return True
+
     def _evidence(self, stamp_ns: int, outcome, doubt: str) -> Evidence:
         if self.state.mode is not Mode.TRACKING:
             doubt = self._doubt
@@ -170,7 +185,7 @@ class MapGraph(Estimator):
         tracked = self.hyps.tracked
         rival_m = None
         if tracked is not None:
-            rivals = self.hyps.rivals(tracked, self.rules.lead)
+            rivals = self.hyps.rivals(tracked, self.rules.ratio)
             if rivals:
                 best = max(rivals, key=lambda h: h.mean())
                 rival_m = float(np.hypot(*(best.pose[:2] - tracked.pose[:2])))
@@ -248,14 +263,16 @@ class MapGraph(Estimator):
     def _refine(self, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, radius_m: float, step_m: float, radius_rad: float):
         """The best-scoring scan match started from `centre` and from the best poses of a
         correlative search around it (a proposal can sit outside the matcher's basin); None when
-        every match is degenerate or leaves the window."""
+        every match leaves the window. A degenerate match (an aisle, a corridor) is a candidate
+        too: where the scans cannot tell positions apart the set must hold the lookalikes, or
+        the tracked pose would seem to have no rival."""
         r = self.cfg.recovery
         seeds = [centre] + correlative_search(self.field, pts, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
                                               step_rad=math.radians(2.0))
         best, best_score = None, -math.inf
         for seed in seeds:
             res = self.matcher.match(pts, seed)
-            if res.degenerate or np.hypot(*(res.pose[:2] - centre[:2])) > radius_m:
+            if np.hypot(*(res.pose[:2] - centre[:2])) > radius_m:
                 continue
             s = scan_log_likelihood(self.field, pts, origin, res.pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
             if s > best_score:
@@ -270,8 +287,8 @@ class MapGraph(Estimator):
     def _untracked_pose(self, pose: np.ndarray | None, odom_T: np.ndarray):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the
         graph starts at, else the pose held before the loss carried on by odometry (replaced by
-        the candidate that leads every other by recovery.lead when that lies within
-        recovery.local_m of it), else the
+        the candidate that fits and leads every other when that lies within recovery.local_m of
+        it), else the
         filter's mean; with the filter's covariance."""
         if pose is not None:
             return pose, HANDOVER_COV, None
@@ -280,7 +297,7 @@ class MapGraph(Estimator):
             dead = carried(self._dead[0], self._dead[1], odom_T)
             leader = self.hyps.get(self.state.leader)
             if leader is not None and np.hypot(*(leader.pose[:2] - dead[:2])) <= self.cfg.recovery.local_m:
-                return leader.pose, cov, None  # the candidate leading by recovery.lead near it (status lost: not yet taken)
+                return leader.pose, cov, None  # the candidate leading near it (status lost: not yet taken)
             return dead, cov, None
         return (mean if mean is not None else np.zeros(3)), cov, None
 

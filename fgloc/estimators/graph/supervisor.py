@@ -1,18 +1,20 @@
 """The supervisor of the map-based graph: which pose the graph follows, and how sure it is.
 
 A mode enum with a transition table; `step(state, evidence, rules) -> Decision` is pure (the
-evidence is what the tracker and the hypothesis set saw at one scan). One rule moves the graph:
-a pose is taken when it leads every other candidate by `rules.lead` (mean log-likelihood per
-beam) continuously for `rules.hold_s`. `status(state, evidence, rules)` derives ok / degraded /
-lost from the mode and never changes it.
+evidence is what the tracker and the hypothesis set saw at one scan). One rule moves the graph,
+a sequential probability ratio test: a pose is taken once its log-likelihood ratio over every
+other candidate, accumulated along the drive (graph/hypotheses.py `log_ratio`), reaches
+`rules.ratio`. Decisive evidence (a pose that fits where every other fails) is taken on one
+scan; poses that look alike take the drive it needs to tell them apart. While a rival is within
+the ratio the pose is not trusted: `status(state, evidence, rules)` derives ok / degraded / lost
+from the mode (ok only in TRACKING) and never changes it.
 
     GLOBAL      no pose yet: the map is searched                      -> CONFIRMING (TAKEN)
     LOST        the tracked pose failed: the map is searched           -> CONFIRMING (TAKEN)
     CONFIRMING  relocalised; rivals are looked for for confirm_s        -> TRACKING (SETTLED),
                                                                           CONFIRMING (OVERTAKEN: a switch), LOST (FAILED)
-    AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap)   -> TRACKING (SETTLED),
-                (status ok unless a pose elsewhere fits as well or better)
-                                                                          CONFIRMING (OVERTAKEN), LOST (FAILED)
+    AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap):  -> TRACKING (SETTLED: it beats every rival),
+                the map is searched (status degraded)                     CONFIRMING (OVERTAKEN), LOST (FAILED)
     TRACKING    confident                                              -> AMBIGUOUS (DOUBT), LOST (FAILED)
 """
 
@@ -45,9 +47,9 @@ class Mode(enum.Enum):
 
 
 class Event(enum.Enum):
-    TAKEN = "a candidate led every other for the hold time"
-    OVERTAKEN = "another pose led the tracked one for the hold time"
-    SETTLED = "the tracked pose leads every rival"
+    TAKEN = "a candidate beat every other by the likelihood ratio"
+    OVERTAKEN = "another pose beat the tracked one and every other by the likelihood ratio"
+    SETTLED = "the tracked pose beats every rival by the likelihood ratio"
     DOUBT = "the tracked pose's fit dropped, or the scans stopped for a while"
     FAILED = "the scan matches failed too often in a row"
 
@@ -76,8 +78,7 @@ TRANSITIONS: dict[tuple[Mode, Event], tuple[Mode, Action]] = {
 @dataclass(frozen=True)
 class Rules:
     lost_after: int = 5  # consecutive failed matches: lost
-    lead: float = 0.1  # log-likelihood per beam a pose must lead by ...
-    hold_s: float = 2.0  # ... for this long
+    ratio: float = 1.0  # accumulated log-likelihood ratio by which a pose must beat every other
     confirm_s: float = 10.0  # CONFIRMING at least this long
     degenerate_after: int = 10  # degenerate matches in a row: degraded (0: never)
 
@@ -92,17 +93,17 @@ class Evidence:
     degenerate_run: int = 0  # consecutive degenerate matches
     doubt: str = ""  # why the tracked pose is in doubt ("": it is not)
     leader: int | None = None  # id of the best-fitting candidate
-    lead: float = 0.0  # its lead over every other (inf: alone)
+    lead: float = 0.0  # its smallest log-likelihood ratio over the others (inf: alone)
     leader_tracked: bool = False  # the leader is the graph's own pose
     leader_fits: bool = False  # the leader fits the scan at all
-    rival_m: float | None = None  # distance of the closest-fitting other pose within `lead` of the tracked one
+    rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
 
 
 @dataclass(frozen=True)
 class State:
     mode: Mode
     since_s: float = -math.inf  # when the mode was entered
-    leader: int | None = None  # the candidate leading by `lead` ...
+    leader: int | None = None  # the candidate that fits and leads the others ...
     leader_since_s: float = math.inf  # ... since then
 
 
@@ -113,38 +114,37 @@ class Decision:
     event: Event | None = None
 
 
-def _leading(state: State, ev: Evidence, rules: Rules) -> tuple[int | None, float]:
-    """The candidate that leads by rules.lead now, and since when (the hold restarts whenever
-    the leader changes or its lead falls short)."""
-    if ev.leader is None or not ev.leader_fits or ev.lead < rules.lead:
+def _leading(state: State, ev: Evidence) -> tuple[int | None, float]:
+    """The candidate that fits and leads the others now (by any ratio), and since when."""
+    if ev.leader is None or not ev.leader_fits or not ev.lead > 0.0:
         return None, math.inf
     if state.leader == ev.leader:
         return ev.leader, state.leader_since_s
     return ev.leader, ev.stamp_s
 
 
-def _event(state: State, ev: Evidence, rules: Rules, held: bool) -> Event | None:
+def _event(state: State, ev: Evidence, rules: Rules, decisive: bool) -> Event | None:
     mode = state.mode
     if mode in (Mode.GLOBAL, Mode.LOST):
-        return Event.TAKEN if held else None
+        return Event.TAKEN if decisive else None
     if ev.failures >= rules.lost_after:
         return Event.FAILED
     if mode is Mode.TRACKING:
         return Event.DOUBT if ev.doubt else None
-    if held and not ev.leader_tracked:
+    if decisive and not ev.leader_tracked:
         return Event.OVERTAKEN
-    least = rules.confirm_s if mode is Mode.CONFIRMING else rules.hold_s
-    if ev.stamp_s - state.since_s >= least and ev.leader_tracked and ev.lead >= rules.lead:
+    least = rules.confirm_s if mode is Mode.CONFIRMING else 0.0
+    if ev.stamp_s - state.since_s >= least and decisive and ev.leader_tracked:
         return Event.SETTLED
     return None
 
 
 def step(state: State, ev: Evidence, rules: Rules) -> Decision:
     """The next state and what to do, from the state and this scan's evidence (pure)."""
-    leader, since = _leading(state, ev, rules)
-    held = leader is not None and ev.stamp_s - since >= rules.hold_s
+    leader, since = _leading(state, ev)
+    decisive = leader is not None and ev.lead >= rules.ratio
     state = dataclasses.replace(state, leader=leader, leader_since_s=since)
-    event = _event(state, ev, rules, held)
+    event = _event(state, ev, rules, decisive)
     if event is None or (state.mode, event) not in TRANSITIONS:
         return Decision(state)
     mode, action = TRANSITIONS[(state.mode, event)]
@@ -164,8 +164,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
     if mode is Mode.CONFIRMING:
         left = rules.confirm_s - (ev.stamp_s - state.since_s)
         return "degraded", ("relocalised, ambiguous" + rival) if rival else f"relocalised, confirming for {max(left, 0.0):.1f} s more"
-    if mode is Mode.AMBIGUOUS and (rival or not ev.leader_tracked):
-        return "degraded", (ev.doubt or "in doubt") + (rival or "; a pose elsewhere fits better")
+    if mode is Mode.AMBIGUOUS:  # until the tracked pose beats every pose the search proposes
+        return "degraded", (ev.doubt or "in doubt") + (rival or ("; a pose elsewhere fits better" if not ev.leader_tracked else "; searching the map"))
     if ev.degenerate_run >= rules.degenerate_after > 0:
         return "degraded", f"{ev.degenerate_run} degenerate scan matches in a row: the position along the weak direction is dead-reckoned"
     return "ok", ""
