@@ -65,7 +65,7 @@ class MapGraph(Estimator):
         self._search: GlobalSearch | None = None
         self._next_search_ns = -1
         self._last_stamp: int | None = None
-        self._gap: list | None = None  # [gap s, a match failed since] until the first accepted match after a gap
+        self._gap: float | None = None  # length (s) of a gap in the scans the pose was tracked across, until the next scan
         self._doubt = ""  # why the pose is in doubt (AMBIGUOUS)
         self._seen_doubt = ""  # ... as this scan showed it
         self._why = ""  # why the last match failed
@@ -112,7 +112,7 @@ class MapGraph(Estimator):
         gap_s = 0.0 if self._last_stamp is None else (scan.stamp_ns - self._last_stamp) * 1e-9
         self._last_stamp = scan.stamp_ns
         if gap_s > r.gap_s > 0 and self.state.mode is Mode.TRACKING:
-            self._gap = [gap_s, False]
+            self._gap = gap_s
         mode = self.state.mode
         self.hyps.propagate(odom_T)
         outcome = None
@@ -144,20 +144,17 @@ class MapGraph(Estimator):
         return self.backend.put(Estimate(scan.stamp_ns, matrix_from_planar(*p), cov, status=st, reason=why), key)
 
     def _doubt_of(self, outcome) -> str:
-        """Why the tracked pose is in doubt after this scan's match ("" if not): the first match
-        after a gap in the scans lay beyond the gate or matches failed since (the robot may
-        have been moved meanwhile), or the recent matches fit worse than usual."""
+        """Why the tracked pose is in doubt after this scan's match ("" if not): the scans stopped
+        for longer than recovery.gap_s (the robot may have been moved meanwhile, and a match
+        that is degenerate along the move, an aisle, cannot show it), or the recent matches
+        fit worse than usual."""
         if self.state.mode is not Mode.TRACKING or outcome is None:
             return ""
         if outcome.reason == "ok":
             self.fit.add(outcome.fitness)
         doubt = ""
         if self._gap is not None:
-            if not outcome.accepted:
-                self._gap[1] = True
-            else:
-                doubt = f"no scan for {self._gap[0]:.1f} s" if (self._gap[1] or outcome.beyond_gate) else ""
-                self._gap = None
+            doubt, self._gap = f"no scan for {self._gap:.1f} s", None
         if not doubt and self.fit.dropped:
             doubt = f"scan matches fit worse than usual ({self.fit.recent_median:.2f} against {self.fit.usual:.2f})"
         return doubt
