@@ -260,3 +260,22 @@ def test_ambiguous_is_degraded_until_the_tracked_pose_beats_every_rival():
     d = step(s, Evidence(5.1, doubt="no scan for 1.2 s", leader=0, lead=1.2, leader_tracked=True, leader_fits=True), RULES)
     assert d.event is Event.SETTLED and d.state.mode is Mode.TRACKING
     assert status(d.state, Evidence(5.2), RULES) == ("ok", "")
+
+
+def test_a_scan_counts_as_new_evidence_once_its_returns_moved_two_sigma():
+    """MapGraph._new_evidence on a 10 m room (sigma_m 0.1: 0.2 m): the first scan counts; 0.1 m
+    of driving does not, 0.25 m does; turning 0.03 rad with returns 5 m away (0.15 m) does not,
+    0.05 rad (0.25 m) does, each measured from the last counted scan."""
+    from fgloc.estimators.graph.config import GraphConfig
+    from fgloc.estimators.graph.mapbased import MapGraph
+    from fgloc.maps.grid import OccupancyGrid
+
+    data = np.zeros((100, 100), np.int8)
+    data[[0, -1], :] = 100
+    data[:, [0, -1]] = 100
+    g = MapGraph(OccupancyGrid(data, 0.1), {}, GraphConfig(), initial_pose=(5.0, 5.0, 0.0), mode="online")
+    ang = np.linspace(-math.pi, math.pi, 90, endpoint=False)
+    pts, origin = 5.0 * np.stack([np.cos(ang), np.sin(ang)], axis=1), np.zeros(2)
+    steps = [((0.0, 0.0, 0.0), True), ((0.1, 0.0, 0.0), False), ((0.25, 0.0, 0.0), True),
+             ((0.25, 0.0, 0.03), False), ((0.25, 0.0, 0.05), True)]
+    assert [g._new_evidence(pts, origin, matrix_from_planar(*p)) for p, _ in steps] == [want for _, want in steps]
