@@ -279,3 +279,18 @@ def test_a_scan_counts_as_new_evidence_once_its_returns_moved_two_sigma():
     steps = [((0.0, 0.0, 0.0), True), ((0.1, 0.0, 0.0), False), ((0.25, 0.0, 0.0), True),
              ((0.25, 0.0, 0.03), False), ((0.25, 0.0, 0.05), True)]
     assert [g._new_evidence(pts, origin, matrix_from_planar(*p)) for p, _ in steps] == [want for _, want in steps]
+
+
+def test_a_pose_elsewhere_overtakes_an_ambiguous_pose_only_after_a_gap_or_a_failed_match():
+    """AMBIGUOUS (the tracked pose's fit dropped); pose 4 elsewhere beats it decisively on every
+    scan. While every scan still matches at the tracked pose with no gap (continuous), it is kept
+    (degraded); once a match fails (continuous false), pose 4 is switched to on that scan."""
+    stream = [(i / 10, dict(leader=4, lead=3.0, leader_fits=True, doubt="fit dropped", continuous=i < 20, failures=int(i >= 20)))
+              for i in range(30)]
+    ds = _run(State(Mode.AMBIGUOUS, since_s=0.0), stream)
+    assert all(d.action is Action.NONE and d.state.mode is Mode.AMBIGUOUS for d in ds[:20])
+    assert status(ds[10].state, Evidence(1.0, leader=4, lead=3.0, leader_fits=True, doubt="fit dropped", continuous=True, rival_m=50.0), RULES)[0] == "degraded"
+    assert ds[20].action is Action.SWITCH and ds[20].event is Event.OVERTAKEN
+    # CONFIRMING (a relocalised guess) is not protected: the same evidence switches at once
+    ds = _run(State(Mode.CONFIRMING, since_s=0.0), [(0.1, dict(leader=4, lead=3.0, leader_fits=True, continuous=True))])
+    assert ds[0].action is Action.SWITCH

@@ -69,6 +69,7 @@ class MapGraph(Estimator):
         self._search: GlobalSearch | None = None
         self._next_search_ns = -1
         self._last_stamp: int | None = None
+        self._continuous = False  # the tracked pose matched every scan since its doubt arose, with no gap (supervisor.Evidence)
         self._gap: float | None = None  # length (s) of a gap in the scans the pose was tracked across, until the next scan
         self._doubt = ""  # why the pose is in doubt (AMBIGUOUS)
         self._seen_doubt = ""  # ... as this scan showed it
@@ -156,6 +157,10 @@ class MapGraph(Estimator):
         for longer than recovery.gap_s (the robot may have been moved meanwhile, and a match
         that is degenerate along the move, an aisle, cannot show it), or the recent matches
         fit worse than usual."""
+        if self.state.mode is Mode.TRACKING:
+            self._continuous = outcome is not None and outcome.accepted  # until a gap raises the doubt or a match fails after it
+        elif outcome is None or not outcome.accepted:
+            self._continuous = False
         if self.state.mode is not Mode.TRACKING or outcome is None:
             return ""
         if outcome.reason == "ok":
@@ -163,6 +168,7 @@ class MapGraph(Estimator):
         doubt = ""
         if self._gap is not None:
             doubt, self._gap = f"no scan for {self._gap:.1f} s", None
+            self._continuous = False
         if not doubt and self.fit.dropped:
             doubt = f"scan matches fit worse than usual ({self.fit.recent_median:.2f} against {self.fit.usual:.2f})"
         return doubt
@@ -197,7 +203,8 @@ class MapGraph(Estimator):
         return Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
-                        leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m)
+                        leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
+                        continuous=self._continuous)
 
     def _act(self, decision, stamp_ns: int, odom_T: np.ndarray) -> np.ndarray | None:
         """Carry out the decision; the pose to put out for this scan when it is not the tracker's."""

@@ -14,7 +14,8 @@ from the mode (ok only in TRACKING) and never changes it.
     CONFIRMING  relocalised; rivals are looked for for confirm_s        -> TRACKING (SETTLED),
                                                                           CONFIRMING (OVERTAKEN: a switch), LOST (FAILED)
     AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap):  -> TRACKING (SETTLED: it beats every rival),
-                the map is searched (status degraded)                     CONFIRMING (OVERTAKEN), LOST (FAILED)
+                the map is searched (status degraded)                     CONFIRMING (OVERTAKEN: only after a gap in
+                                                                          the scans or a failed match), LOST (FAILED)
     TRACKING    confident                                              -> AMBIGUOUS (DOUBT), LOST (FAILED)
 """
 
@@ -97,6 +98,7 @@ class Evidence:
     leader_tracked: bool = False  # the leader is the graph's own pose
     leader_fits: bool = False  # the leader fits the scan at all
     rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
+    continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,10 @@ def _event(state: State, ev: Evidence, rules: Rules, decisive: bool) -> Event | 
         return Event.FAILED
     if mode is Mode.TRACKING:
         return Event.DOUBT if ev.doubt else None
-    if decisive and not ev.leader_tracked:
+    if decisive and not ev.leader_tracked and not (mode is Mode.AMBIGUOUS and ev.continuous):
+        # a robot's motion is continuous and its odometry observes it: a confirmed pose whose
+        # every scan still matches, with no gap in which it could have been moved unseen, is not
+        # left for a pose elsewhere (it stays in doubt until it wins or its matches fail)
         return Event.OVERTAKEN
     least = rules.confirm_s if mode is Mode.CONFIRMING else 0.0
     if ev.stamp_s - state.since_s >= least and decisive and ev.leader_tracked:
