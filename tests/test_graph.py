@@ -27,8 +27,43 @@ def test_odometry_noise_grows_with_distance_and_rotation():
     s0 = odom_sigmas(np.array([0.0, 0.0, 0.0]), n)
     s1 = odom_sigmas(np.array([0.1, 0.0, 0.0]), n)
     s2 = odom_sigmas(np.array([0.1, 0.0, 0.2]), n)
-    assert np.all(s1 > s0) and np.all(s2 > s1)
-    assert s2[2] == pytest.approx(n.alpha1 * 0.2 + n.alpha2 * 0.1 + n.min_sigma_rad)
+    assert np.all(s1 >= s0) and s1[0] > s0[0] and np.all(s2 > s1)
+    assert s2[2] ** 2 == pytest.approx(n.yaw_var_per_rad * 0.2 + n.yaw_var_per_m * 0.1 + n.min_sigma_rad**2)
+
+
+def test_odometry_variance_is_a_random_walk_per_metre_and_per_radian():
+    """A 1 m straight step: along-track sigma sqrt(along_var_per_m) (+ floor), far more than
+    sideways; a 90 deg turn in place: yaw sigma sqrt(yaw_var_per_rad * pi / 2), far more than the
+    straight's; ten 0.1 m steps sum to the variance of one 1 m step (the rate does not matter)
+    but for the per-step floors; the floor is the tick quantisation tick / sqrt(6) when larger."""
+    n = OdomNoise()
+    floor2 = max(n.min_sigma_m, n.tick_m / np.sqrt(6)) ** 2
+    straight = odom_sigmas(np.array([1.0, 0.0, 0.0]), n)
+    turn = odom_sigmas(np.array([0.0, 0.0, np.pi / 2]), n)
+    assert straight[0] == pytest.approx(np.sqrt(n.along_var_per_m + floor2))
+    assert 0.008 < straight[0] < 0.012 and straight[1] < 0.6 * straight[0]
+    assert turn[2] == pytest.approx(np.sqrt(n.yaw_var_per_rad * np.pi / 2 + n.min_sigma_rad**2))
+    assert turn[2] > 0.07 and turn[2] > 5 * straight[2]
+    tenth = odom_sigmas(np.array([0.1, 0.0, 0.0]), n)
+    assert 10 * (tenth[0] ** 2 - floor2) == pytest.approx(straight[0] ** 2 - floor2)
+    coarse = OdomNoise(tick_m=0.01, min_sigma_m=0.0)
+    assert odom_sigmas(np.zeros(3), coarse)[0] == pytest.approx(0.01 / np.sqrt(6))
+
+
+def test_odometry_factor_is_robust_to_a_step_the_scans_contradict():
+    """Huber kernel (robust_k whitened): within k the Gaussian cost; a 10 sigma slip costs
+    linearly (k |e| - k^2 / 2), far less than the Gaussian e^2 / 2; robust_k 0 is Gaussian."""
+    delta = gtsam.Pose2(0.04, 0.0, 0.0)
+    n = OdomNoise()
+    sig = odom_sigmas(np.array([0.04, 0.0, 0.0]), n)
+    v = gtsam.Values()
+    v.insert(0, gtsam.Pose2())
+    v.insert(1, gtsam.Pose2(0.04 + 10 * sig[0], 0.0, 0.0))  # the wheels said 4 cm, the robot moved 10 sigma more
+    robust = odom_between_pose2(0, 1, delta, n).error(v)
+    gauss = odom_between_pose2(0, 1, delta, OdomNoise(robust_k=0.0)).error(v)
+    k = n.robust_k
+    assert gauss == pytest.approx(0.5 * 100, rel=0.02)
+    assert robust == pytest.approx(k * 10 - 0.5 * k * k, rel=0.02) and robust < 0.6 * gauss
 
 
 def test_odometry_between_factor_error_is_zero_at_the_measurement():

@@ -130,3 +130,50 @@ def test_sandwich_covariance_agrees_with_the_pooled_one_for_white_noise():
     b = field_statistics(field, pts, truth, sandwich=False, **kw).covariance
     ratio = np.sqrt(np.diag(a) / np.diag(b))
     assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+
+
+def _corridor_match_scatter(**options):
+    """(claimed sigmas, actual RMS errors) of 40 matches of noisy scans in a 10 m corridor."""
+    w, h = 201, 31
+    data = np.full((h, w), FREE, np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = OCCUPIED
+    grid = OccupancyGrid(data, RES, origin=(-0.5 * RES, -0.5 * RES, 0.0))
+    truth = np.array([3.0, 0.75, 0.0])
+    # exact ranges to the walls' centre lines x = 0, 10 m and y = 0, 1.5 m (the map's cell centres)
+    beams = 720
+    a = -np.pi + 2 * np.pi * np.arange(beams) / beams + truth[2] + np.pi  # the laser is mounted backwards
+    lx, ly = truth[0] + 0.06, truth[1]  # the laser 6 cm ahead of base_link
+    c, s = np.cos(a), np.sin(a)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (10.0 - lx) / c, -lx / c)
+        ty = np.where(s > 0, (1.5 - ly) / s, -ly / s)
+    exact = np.minimum(np.abs(tx), np.abs(ty))
+    matcher = make_matcher("field", grid, **options)
+    rng = np.random.default_rng(3)
+    poses, sig = [], []
+    for _ in range(40):
+        r = exact + rng.normal(0.0, 0.004 + 0.01 * exact)
+        scan = ScanRecord(0, -np.pi, 2 * np.pi / beams, 0.1, 12.0, r.astype(np.float32))
+        res = matcher.match(scan_points_in_base(scan, LASER, max_points=200), truth + [0.03, 0.01, 0.005])
+        assert not res.degenerate
+        poses.append(res.pose)
+        sig.append(np.sqrt(np.diag(res.covariance)))
+    poses, sig = np.array(poses), np.array(sig)
+    claimed = np.sqrt(np.mean(sig**2, axis=0))
+    actual = np.sqrt(np.mean((poses - truth) ** 2, axis=0))
+    return claimed, actual
+
+
+def test_corridor_match_covariance_is_honest_along_and_across():
+    """A 10 m x 1.5 m corridor with end walls, range noise of 4 mm + 1 % of the range: only the
+    end walls (3 and 7 m away) fix the along-corridor position, and their returns are the
+    noisiest (many lie beyond the Huber threshold). The match's sigma along the corridor is >>
+    across it, and both agree with the scatter of the matched poses over independent noisy
+    scans (within 1.6x) with `huber_curvature`; without it (the Gauss-Newton weights as the
+    curvature) the sigma along is about half the scatter."""
+    claimed, actual = _corridor_match_scatter(huber_curvature=True, beam_correlation=False)
+    assert claimed[0] > 3 * claimed[1], claimed
+    assert 0.6 < actual[0] / claimed[0] < 1.6, (actual, claimed)
+    assert 0.6 < actual[1] / claimed[1] < 1.6, (actual, claimed)
+    gn, _ = _corridor_match_scatter(huber_curvature=False, beam_correlation=False)
+    assert actual[0] / gn[0] > 1.8 and gn[1] == pytest.approx(claimed[1], rel=0.05), (actual, gn)

@@ -120,13 +120,14 @@ def field_statistics(
     beam_correlation: bool = True,
     floor_sigma: tuple[float, float] = (0.0, 0.0),
     sandwich: bool = True,
+    huber_curvature: bool = False,
 ) -> MatchResult:
     """Covariance, fitness and degeneracy of `pose` from the distance field (also used to score
     the poses the ICP back ends return, so every back end reports the same kind of covariance)."""
     d, J = _residuals_jacobian(field, points, pose)
     return _statistics(d, J, pose, len(points), huber_m=huber_m, max_distance_m=max_distance_m, covariance_scale=covariance_scale,
                        min_eigenvalue=min_eigenvalue, min_sigma_m=min_sigma_m, iterations=iterations,
-                       beam_correlation=beam_correlation, floor_sigma=floor_sigma, sandwich=sandwich)
+                       beam_correlation=beam_correlation, floor_sigma=floor_sigma, sandwich=sandwich, huber_curvature=huber_curvature)
 
 
 def beam_inflation(r: np.ndarray, max_rho: float = 0.95) -> float:
@@ -143,8 +144,27 @@ def beam_inflation(r: np.ndarray, max_rho: float = 0.95) -> float:
     return (1.0 + rho) / (1.0 - rho)
 
 
+MAX_CURVATURE_INFLATION = 4.0  # the Huber-curvature sandwich never exceeds 4 x the Gauss-Newton-weight one (2 x sigma) in any direction
+
+
+def _bounded(C: np.ndarray, C_ref: np.ndarray, kappa: float) -> np.ndarray:
+    """C clipped to at most kappa x C_ref in every direction (Loewner order, through C_ref's
+    Cholesky factor): with few points inside the Huber threshold the counted curvature is a
+    noisy estimate of its expectation, and a match that fits badly (a kidnapped robot, a wrong
+    minimum) would otherwise claim so little that no innovation gate could reject it."""
+    try:
+        L = np.linalg.cholesky(0.5 * (C_ref + C_ref.T))
+    except np.linalg.LinAlgError:
+        return C
+    Li = np.linalg.inv(L)
+    M = Li @ C @ Li.T
+    e, U = np.linalg.eigh(0.5 * (M + M.T))
+    return L @ (U * np.minimum(e, kappa)) @ U.T @ L.T
+
+
 def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covariance_scale, min_eigenvalue, min_sigma_m, iterations,
-                beam_correlation: bool = True, floor_sigma: tuple[float, float] = (0.0, 0.0), sandwich: bool = True) -> MatchResult:
+                beam_correlation: bool = True, floor_sigma: tuple[float, float] = (0.0, 0.0), sandwich: bool = True,
+                huber_curvature: bool = False) -> MatchResult:
     w = _weights(d, huber_m, max_distance_m)
     inl = w > 0
     n_in = int(inl.sum())
@@ -162,15 +182,37 @@ def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covarianc
     try:
         Hi = np.linalg.inv(H)
         if sandwich:
-            # heteroscedastic-consistent: range noise grows with range, and the far walls that
-            # fix the along-corridor direction are the noisiest, so one pooled variance is wrong
-            # in shape; H^-1 (sum w^2 r^2 J J^T) H^-1, each r^2 floored at min_sigma_m^2
+            # the M-estimator's sandwich A^-1 B A^-1: B = sum psi(r)^2 J J^T (psi(r) = w r, the
+            # Huber score, each |r| floored at min_sigma_m); A = sum psi'(r) J J^T, the curvature
+            # of the robust cost, to which only the points inside the Huber threshold contribute
+            # (psi' = 0 beyond it). The Gauss-Newton weights w = psi(r) / r would put the
+            # down-weighted points into A too: far, noisy returns (range noise grows with range)
+            # that alone fix the along-corridor position would then count as curvature they do
+            # not give, and the match would be overconfident along the track.
             g = J[inl] * (w[inl] * np.sqrt(np.maximum(d[inl] ** 2, min_sigma_m**2)))[:, None]
-            cov = Hi @ (g.T @ g) @ Hi * (n_in / max(n_in - 3, 1)) * covariance_scale
+            core = inl & (d <= huber_m)
+            A = J[core].T @ J[core]
+            if degenerate:
+                A = A + n_in * (min_eigenvalue - eig[0]) * np.outer(V[:, 0], V[:, 0])
+            # a direction no core point constrains gets a huge variance, never a zero one: a
+            # ridge of lam per direction enters A, and as pseudo-points of min_sigma_m noise B
+            lam = 1e-8 * n_in
+            Ai = np.linalg.inv(A + lam * np.eye(3))
+            meat = g.T @ g + lam * min_sigma_m**2 * np.eye(3)
+            cov = Hi @ meat @ Hi
+            if beam_correlation:
+                cov = cov * beam_inflation(d[inl])
+            # the weakest direction of the information (along a corridor, along the track in a
+            # room seen end to end) takes the Huber-curvature sandwich's variance when larger
+            v = V[:, 0]
+            extra = float(v @ _bounded(Ai @ meat @ Ai, Hi @ meat @ Hi, MAX_CURVATURE_INFLATION) @ v) - float(v @ cov @ v)
+            if huber_curvature and extra > 0:
+                cov = cov + extra * np.outer(v, v)
+            cov = cov * (n_in / max(n_in - 3, 1)) * covariance_scale
         else:
             cov = Hi * var * covariance_scale
-        if beam_correlation:
-            cov *= beam_inflation(d[inl])
+            if beam_correlation:
+                cov *= beam_inflation(d[inl])
         cov[0, 0] += floor_sigma[0] ** 2
         cov[1, 1] += floor_sigma[0] ** 2
         cov[2, 2] += floor_sigma[1] ** 2
@@ -208,8 +250,10 @@ class FieldMatcher(ScanMatcher):
         beam_correlation: bool = True,
         floor_sigma: tuple[float, float] = (0.0, 0.0),
         sandwich: bool = True,
+        huber_curvature: bool = False,
     ) -> None:
         self.sandwich = sandwich
+        self.huber_curvature = huber_curvature
         self.beam_correlation = beam_correlation
         self.floor_sigma = tuple(floor_sigma)
         # the field reaches past the map's border by its cap: a point beyond a cropped map's
@@ -247,4 +291,4 @@ class FieldMatcher(ScanMatcher):
         return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
                            covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it,
                            beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
-                           sandwich=self.sandwich)
+                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)

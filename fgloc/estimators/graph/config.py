@@ -15,14 +15,21 @@ class _Section(BaseModel):
 
 
 class OdomNoise(_Section):
-    """The AMCL motion model (alpha1..alpha4) expressed as a between-factor covariance."""
+    """Wheel odometry as a random walk (as AMCL's alpha1..4 and robot_localization's process
+    noise): each increment's variance grows linearly with the distance and the angle it covers,
+    so the noise summed over a path does not depend on the odometry rate; a floor per step
+    (encoder tick quantisation, stamp jitter); a robust kernel for steps the scans contradict
+    (slip, a wheel that spun: the wheels lied)."""
 
-    alpha1: float = 0.2  # rad of yaw noise per rad turned (skid-steer, uncalibrated track: ~15 %)
-    alpha2: float = 0.01  # rad of yaw noise per m driven
-    alpha3: float = 0.02  # m of translation noise per m driven
-    alpha4: float = 0.005  # m of translation noise per rad turned
-    min_sigma_m: float = 0.002  # floor of the translation sigma per step
-    min_sigma_rad: float = 0.002  # floor of the yaw sigma per step
+    along_var_per_m: float = 1e-4  # m^2 of along-track variance per m driven (1 cm sigma after 1 m: radius error, tread)
+    cross_var_per_m: float = 1e-5  # m^2 of sideways variance per m driven (a wheeled base does not strafe)
+    trans_var_per_rad: float = 2e-5  # m^2 of translation variance per rad turned (skid-steer scrub)
+    yaw_var_per_rad: float = 0.005  # rad^2 of yaw variance per rad turned (0.07 rad after 1 rad: a skid-steer track)
+    yaw_var_per_m: float = 3e-4  # rad^2 of yaw variance per m driven (unequal wheel radii turn a straight drive)
+    tick_m: float = 0.0005  # wheel travel per encoder tick: the translation sigma of a step is at least tick / sqrt(6)
+    min_sigma_m: float = 0.0005  # floor of the translation sigma per step (stamp jitter, quantisation)
+    min_sigma_rad: float = 0.001  # floor of the yaw sigma per step
+    robust_k: float = 3.0  # Huber threshold (whitened) of the odometry factor: a step the scans contradict is down-weighted (0: Gaussian)
 
 
 class MatchConfig(_Section):
@@ -33,7 +40,13 @@ class MatchConfig(_Section):
     huber_m: float = 0.03  # Huber threshold of the registration residuals
     covariance_scale: float = 0.9  # inflation of the sandwich covariance x beam-correlation factor
     sandwich: bool = True  # covariance H^-1 (sum w^2 r^2 J J^T) H^-1 (per-point residuals) instead of H^-1 times one pooled variance
-    beam_correlation: bool = True  # inflate by n / n_eff from the lag-1 autocorrelation of the residuals along the scan
+    beam_correlation: bool = True  # inflate by n / n_eff from the lag-1 autocorrelation of the residuals along the scan (all directions alike)
+    # the weakest direction of a match (along a corridor, along the track when only the far end
+    # walls fix it) takes the variance of the M-estimator sandwich whose bread is the Huber
+    # curvature (only points inside huber_m count; the far, noisy returns that alone fix that
+    # direction lie mostly beyond it), when larger: honest along-track sigmas (docs/odometry.md),
+    # (a direction without such points is bounded at 4x the Gauss-Newton-weight variance)
+    huber_curvature: bool = True
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped

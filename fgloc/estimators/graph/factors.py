@@ -35,18 +35,28 @@ def pose3_from_matrix(T: np.ndarray) -> gtsam.Pose3:
 
 
 def odom_sigmas(delta: np.ndarray, noise: OdomNoise) -> np.ndarray:
-    """Sigmas (x, y, yaw) of an odometry increment (dx, dy, dyaw): the AMCL alpha model."""
+    """Sigmas (x along the step, y sideways, yaw) of an odometry increment (dx, dy, dyaw): the
+    variances grow linearly with the distance d and the turn |dyaw| of the step (a random walk
+    per metre and per radian, so the sum over a path is the same at any odometry rate), and the
+    translation sigma is floored by the tick quantisation and `min_sigma_m`."""
     trans = math.hypot(delta[0], delta[1])
     rot = abs(delta[2])
-    s_t = noise.alpha3 * trans + noise.alpha4 * rot + noise.min_sigma_m
-    s_r = noise.alpha1 * rot + noise.alpha2 * trans + noise.min_sigma_rad
-    return np.array([s_t, s_t, s_r])
+    floor_t2 = max(noise.min_sigma_m, noise.tick_m / math.sqrt(6.0)) ** 2
+    v_along = noise.along_var_per_m * trans + noise.trans_var_per_rad * rot + floor_t2
+    v_cross = noise.cross_var_per_m * trans + noise.trans_var_per_rad * rot + floor_t2
+    v_yaw = noise.yaw_var_per_rad * rot + noise.yaw_var_per_m * trans + noise.min_sigma_rad**2
+    return np.sqrt(np.array([v_along, v_cross, v_yaw]))
 
 
-def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise, scale: float = 1.0) -> gtsam.BetweenFactorPose2:
-    """Wheel-odometry between-factor on two Pose2 keys (sigmas times `scale`)."""
+def odom_between_pose2(k0: int, k1: int, delta: gtsam.Pose2, noise: OdomNoise, scale: float = 1.0) -> gtsam.NonlinearFactor:
+    """Wheel-odometry between-factor on two Pose2 keys (sigmas times `scale`), with a Huber kernel
+    of `noise.robust_k` (whitened): a step the scan matches contradict (wheel slip) is down-weighted
+    by the residual itself rather than by a rule."""
     sig = scale * odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), noise)
-    return gtsam.BetweenFactorPose2(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sig))
+    model = gtsam.noiseModel.Diagonal.Sigmas(sig)
+    if noise.robust_k > 0:
+        model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(noise.robust_k), model)
+    return gtsam.BetweenFactorPose2(k0, k1, delta, model)
 
 
 def odom_between_pose3(k0: int, k1: int, delta: gtsam.Pose3, noise: OdomNoise, *, yaw_per_rad: float | None = None,
@@ -58,9 +68,10 @@ def odom_between_pose3(k0: int, k1: int, delta: gtsam.Pose3, noise: OdomNoise, *
     yaw = delta.rotation().yaw()
     sig = odom_sigmas(np.array([t[0], t[1], yaw]), noise)
     if yaw_per_rad is not None:
-        per_m = noise.alpha2 if yaw_per_m is None else yaw_per_m
+        dist = math.hypot(t[0], t[1])
+        per_m = math.sqrt(noise.yaw_var_per_m * dist) if yaw_per_m is None else yaw_per_m * dist
         floor = noise.min_sigma_rad if yaw_floor is None else yaw_floor
-        sig[2] = yaw_per_rad * abs(yaw) + per_m * math.hypot(t[0], t[1]) + floor
+        sig[2] = yaw_per_rad * abs(yaw) + per_m + floor
     sigmas = np.array([tilt_sigma, tilt_sigma, sig[2], sig[0], sig[1], tilt_sigma])
     return gtsam.BetweenFactorPose3(k0, k1, delta, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
