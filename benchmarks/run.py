@@ -3,6 +3,11 @@ accuracy and latency side by side with ratios to the baselines, measured in one 
 Prints markdown tables and writes them to benchmarks/results.md (linked from the README).
 
     .venv/bin/python benchmarks/run.py [--quick] [--seeds 1000-1004] [--methods odom,ekf,mcl,fg-online,fg-batch]
+        [--sensors harsh|default|ideal]
+
+`--sensors` is the simulator's sensor profile (docs/simulator.md): `harsh` by default (a
+sweeping lidar, quantised encoders, slip bursts, stamp lag and jitter, unmapped clutter: issue
+17), `default` for the paper's car as the tables before 2026-12-17 were made.
 
 `--methods` also takes mcl-gates0.1: the MCL with configs/nav2_amcl_gates_0.1.yaml (nav2's
 defaults, filter updates after 0.1 m / 0.1 rad instead of 0.25 m / 0.2 rad).
@@ -40,7 +45,7 @@ def seeds_of(text: str) -> list[int]:
     return seeds
 
 
-def run_scenario(world: str, route: str, seed: int, methods: list[str], tmp: Path) -> list[dict]:
+def run_scenario(world: str, route: str, seed: int, methods: list[str], tmp: Path, sensors: str = "harsh") -> list[dict]:
     """One simulated run, every method on it: a row of measurements per method."""
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
@@ -48,7 +53,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], tmp: Pat
     from fgloc.io.mapfile import read_map
     from fgloc.sim import simulate
 
-    sim = simulate(tmp / f"{world}-{route}-{seed}", world=world, route=route, seed=seed)
+    sim = simulate(tmp / f"{world}-{route}-{seed}", world=world, route=route, seed=seed, sensors=sensors)
     grid = read_map(sim.map_yaml)
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
     rows = []
@@ -151,6 +156,7 @@ def main() -> int:
     parser.add_argument("--worlds", default=None, help="comma-separated (default: every bundled world)")
     parser.add_argument("--routes", default=",".join(ROUTES))
     parser.add_argument("--methods", default=METHODS)
+    parser.add_argument("--sensors", default="harsh", choices=("harsh", "default", "ideal"), help="the simulator's sensor profile")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results.md")
     parser.add_argument("--json", type=Path, default=None, help="also write every run's measurements here")
     args = parser.parse_args()
@@ -168,7 +174,7 @@ def main() -> int:
         for world in worlds:
             for route in routes:
                 for seed in seeds:
-                    for r in run_scenario(world, route, seed, methods, Path(tmp)):
+                    for r in run_scenario(world, route, seed, methods, Path(tmp), args.sensors):
                         rows.append(r)
                         print(f"{world}/{route} seed {seed} {r['method']:10s} ATE {r['ate_m']:.4f} m  strict {100 * r['strict']:5.1f} %  "
                               f"paper {100 * r['paper']:5.1f} %  median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
@@ -181,9 +187,9 @@ def main() -> int:
     env = versions()
     command = ("benchmarks/run.py" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "")
                + (f" --methods {args.methods}" if args.methods != METHODS else "") + (f" --worlds {args.worlds}" if args.worlds else "")
-               + (f" --routes {args.routes}" if args.routes != ",".join(ROUTES) else ""))
+               + (f" --routes {args.routes}" if args.routes != ",".join(ROUTES) else "") + f" --sensors {args.sensors}")
     head = (f"Measured {time.strftime('%Y-%m-%d')} by `{command}` in {time.perf_counter() - t0:.0f} s: worlds "
-            f"{', '.join(worlds)}; routes {', '.join(routes)}; seeds {seeds[0]}-{seeds[-1]}; start pose from truth.json; "
+            f"{', '.join(worlds)}; routes {', '.join(routes)}; seeds {seeds[0]}-{seeds[-1]}; sensor profile {args.sensors}; start pose from truth.json; "
             f"fgloc {env['fgloc']}, gtsam {env['gtsam']}, numpy {env['numpy']}, Python {env['python']}. "
             "Times are in-process on a shared 2-core machine.\n\n")
     print(text)
