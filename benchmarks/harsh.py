@@ -197,7 +197,7 @@ def main() -> int:
                 print(f"{world}/{route} seed {seed} {r['method']:12s} ATE {r['ate_m']:.4f} m  paper {100 * r['paper']:5.1f} %  "
                       f"strict {100 * r['strict']:5.1f} %  along {r['along_std_m']:.4f}  cross {r['cross_std_m']:.4f}  "
                       f"median {r['median_ms']:.2f} ms", flush=True)
-    from fgloc.eval.report import versions
+    from fgloc.eval.results import versions
 
     env = versions()
     runs = sorted({(r["world"], r["route"], r["seed"]) for r in done})
