@@ -134,9 +134,14 @@ class MapGraph(Estimator):
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
                 self._propose(scan, pts, origin, ext, odom_T)
-            score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
-            self.hyps.observe(score, lambda pose: self._follow(pts, pose), self._new_evidence(pts, origin, odom_T))  # 3. every candidate scored
-            self.hyps.prune()
+            alone = self.hyps.tracked if (mode is Mode.TRACKING and not doubt and len(self.hyps) == 1) else None
+            if alone is not None:  # confident, with nothing to compare it with: a ratio needs two poses scored on one scan
+                alone.scores.clear()
+                alone.evidence.clear()
+            else:
+                score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
+                self.hyps.observe(score, lambda pose: self._follow(pts, pose), self._new_evidence(pts, origin, odom_T))  # 3. every candidate scored
+                self.hyps.prune()
         ev = self._evidence(scan.stamp_ns, outcome, doubt)  # 4. the supervisor decides
         decision = step(self.state, ev, self.rules)
         est_pose = self._act(decision, scan.stamp_ns, odom_T)
