@@ -7,7 +7,7 @@ from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "RecoveryConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "LidarOdomConfig", "RecoveryConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -101,6 +101,20 @@ class RecoveryConfig(_Section):
     seed: int = 0  # seed of the particle filter's random draws
 
 
+class LidarOdomConfig(_Section):
+    """Lidar odometry (graph/lidar_odom.py): a scan that does not match the map is registered
+    against the last few scans and enters the graph as a between factor beside the wheel
+    odometry; while every scan since the last map match was so carried the pose is not lost but
+    "degraded: off the map" (a rival pose is still taken by the recovery's one rule)."""
+
+    enabled: bool = True
+    keyframes: int = 10  # scans held in the local submap
+    keyframe_m: float = 0.1  # a scan becomes a keyframe after this much motion ...
+    keyframe_deg: float = 5.0  # ... or this much turning since the last keyframe
+    iterations: int = 10  # Gauss-Newton steps at most (at least match.iterations)
+    covariance_scale: float = 1.0  # times match.covariance_scale: inflation of the registration covariance
+
+
 class ImuNoise(_Section):
     """IMU noise of the mapless graph. White noise densities come, per sensor, from the IMU
     messages' own covariances when filled (per-sample variance at the IMU rate), else from
@@ -156,6 +170,7 @@ class GraphConfig(_Section):
     odom: OdomNoise = Field(default_factory=OdomNoise)
     match: MatchConfig = Field(default_factory=MatchConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
+    lidar_odom: LidarOdomConfig = Field(default_factory=LidarOdomConfig)
     use_imu: bool = True  # mapless: IMU preintegration when the log has an IMU
     imu: ImuNoise = Field(default_factory=ImuNoise)
     imu_check: ImuCheck = Field(default_factory=ImuCheck)

@@ -23,6 +23,7 @@ from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import cov6_from_pose2
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
+from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
@@ -55,7 +56,9 @@ class MapGraph(Estimator):
         self.rules = Rules(lost_after=r.lost_after, lead=r.lead, hold_s=r.hold_s, confirm_s=r.confirm_s,
                            degenerate_after=m.degenerate_degraded_after)
         self.backend = make_backend(mode)
-        self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend)
+        lidar = LidarOdometry(cfg.lidar_odom, m, resolution_m=grid.resolution) if cfg.lidar_odom.enabled else None
+        self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend,
+                               lidar_odom=lidar)
         self.hyps = HypothesisSet(r.hypotheses)
         self.fit = FitLevel(m.local_fitness_ratio)
         # a pose "fits at all" when at least min_fitness of its returns hit a wall
@@ -175,6 +178,7 @@ class MapGraph(Estimator):
                 best = max(rivals, key=lambda h: h.mean())
                 rival_m = float(np.hypot(*(best.pose[:2] - tracked.pose[:2])))
         return Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
+                        offmap_m=None if outcome is None else outcome.offmap_m,
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m)
@@ -313,7 +317,7 @@ class MapGraph(Estimator):
         return out
 
     def config_in_effect(self) -> dict:
-        stats = {**self.tracker.stats, **self.stats}
+        stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {})}
         return {"method": "fg", "mode": self.mode, "map": True, "graph": self.cfg.model_dump(mode="json"), "stats": stats}
 
 

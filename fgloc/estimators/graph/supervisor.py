@@ -96,6 +96,7 @@ class Evidence:
     leader_tracked: bool = False  # the leader is the graph's own pose
     leader_fits: bool = False  # the leader fits the scan at all
     rival_m: float | None = None  # distance of the closest-fitting other pose within `lead` of the tracked one
+    offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
         return "lost", "global localization: searching the map for the pose"
     if mode is Mode.LOST:
         return "lost", f"scan matches failed ({ev.why or 'lost'}): searching the map for the pose"
+    if ev.offmap_m is not None:
+        return "degraded", f"off the map ({ev.offmap_m:.1f} m since the last map match){rival}"
     if ev.failures >= 1:
         return "degraded", f"scan match rejected ({ev.why})"
     if mode is Mode.CONFIRMING:

@@ -26,6 +26,7 @@ from fgloc.estimators.graph.config import MatchConfig, OdomNoise
 from fgloc.estimators.graph.hypotheses import carried
 from fgloc.estimators.graph.factors import cov3_world, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor
 from fgloc.estimators.graph.keys import X
+from fgloc.maps.grid import UNKNOWN
 from fgloc.match.search import correlative_search
 from fgloc.types import wrap_angle
 
@@ -53,13 +54,17 @@ class MatchOutcome:
     failures: int  # consecutive failed matches (fast turns not counted)
     degenerate_run: int  # consecutive degenerate matches
     local_search: bool  # a local search found the match
+    offmap_m: float | None = None  # not matching the map, carried by lidar odometry: odometry distance since the last map match
 
 
 class Tracker:
     """Tracks one pose with scan-to-map and odometry factors (module docstring)."""
 
-    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend) -> None:
+    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend,
+                 lidar_odom=None) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
+        self.lidar = lidar_odom  # graph/lidar_odom.py LidarOdometry, or None
+        self._since_map: float | None = None  # odometry distance since the last accepted map match, while lidar odometry bridges
         self.smoother_kind, self.lag_s = smoother, lag_s
         self.backend = backend
         self.k = -1
@@ -83,6 +88,9 @@ class Tracker:
         self.running = True
         self.failures = 0
         self._fit_ref.clear()
+        self._since_map = None
+        if self.lidar is not None:
+            self.lidar.reset()
 
     def stop(self) -> None:
         self.running = False
@@ -128,6 +136,8 @@ class Tracker:
         res, reason, why, chi2, pose, cov, local = self._match(pts, g, pred_cov)
         odom_scale = 1.0
         accepted = reason in ("ok", "partial")
+        bridge = None if accepted or starts else self._bridge(pts, delta, q)
+        off = bridge is not None and self._unmapped(pts, g)
         if accepted:
             self.failures = 0
             if reason == "ok":
@@ -139,12 +149,17 @@ class Tracker:
                     # a match that fits as well as usual disagrees with the odometry beyond the gate: the step is the outlier
                     odom_scale = float(np.sqrt(min(chi2, 1e4)))
             graph.add(scan_to_map_factor(X(k), pose, cov, self.m.robust_k))
+        elif off:  # lidar odometry carried a scan the map does not cover: not a failure
+            self.failures = 0
         elif reason != "degenerate" and not fast:
             self.failures += 1
         self.stats["matches" if reason == "ok" else ("partial" if reason == "partial" else f"dropped_{reason}")] += 1
         self.stats["local_recoveries"] += int(local)
         if not starts:
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.odom_noise, odom_scale))
+        if bridge is not None:
+            graph.add(bridge.factor(X(k - 1), X(k), self.m.robust_k))
+        offmap = self._offmap(accepted, off, starts, delta)
         values.insert(X(k), gtsam.Pose2(*map(float, pose)) if accepted else guess)
         self.k, self._last_odom = k, odom_T
         self.backend.add(graph, values, k)
@@ -153,10 +168,40 @@ class Tracker:
         self.smoother.update(graph, values, stamps)
         est = self.smoother.calculateEstimatePose2(X(k))
         self._last_est, self._last_cov = est, self.smoother.marginalCovariance(X(k))
+        if self.lidar is not None:
+            self.lidar.insert(pts, est)
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
         return MatchOutcome(k, np.array([est.x(), est.y(), est.theta()]), self._last_cov, accepted, reason, why,
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
-                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local)
+                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap)
+
+    def _bridge(self, pts: np.ndarray, delta: gtsam.Pose2, q: np.ndarray):
+        """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
+        if self.lidar is None or not self.lidar.ready:
+            return None
+        return self.lidar.register(pts, self._last_est, np.array([delta.x(), delta.y(), delta.theta()]), q)
+
+    def _unmapped(self, pts: np.ndarray, g: np.ndarray) -> bool:
+        """The scan at the predicted pose `g` does not contradict the map: fewer than MIN_POINTS
+        of its points fall in cells the map knows, or match.min_fitness of those lie within
+        match.max_distance_m of a wall (the rest fall where the map has nothing to say). A scan
+        that misfits known space (a wrong pose, a kidnapping) is not off the map."""
+        c, s = np.cos(g[2]), np.sin(g[2])
+        xy = pts @ np.array([[c, s], [-s, c]]) + g[:2]
+        known = self.field.grid.value_at(xy) != UNKNOWN
+        if known.sum() < MIN_POINTS:
+            return True
+        return bool(np.mean(self.field.distance(xy[known]) <= self.m.max_distance_m) >= self.m.min_fitness)
+
+    def _offmap(self, accepted: bool, off: bool, starts: bool, delta: gtsam.Pose2) -> float | None:
+        """The odometry distance since the last accepted map match, when this scan is off the
+        map (None otherwise)."""
+        if accepted or starts:
+            self._since_map = 0.0 if accepted else None
+            return None
+        if self._since_map is not None:
+            self._since_map += float(np.hypot(delta.x(), delta.y()))
+        return (self._since_map or 0.0) if off else None
 
     def _match(self, pts: np.ndarray, g: np.ndarray, pred_cov: np.ndarray):
         """(match, reason, why, chi2, pose, covariance, local search used) of the scan at guess `g`."""

@@ -1,0 +1,135 @@
+"""fg off the map: a simulated robot drives out of the mapped half of a world and back. Lidar
+odometry carries the pose (status "degraded: off the map", never lost), and it comes back onto
+the map without a jump larger than its uncertainty."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fgloc.api import localize
+from fgloc.estimators import MethodOptions
+from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
+from fgloc.estimators.graph.lidar_odom import LidarOdometry
+from fgloc.estimators.graph.supervisor import Evidence, Mode, Rules, State, status
+from fgloc.maps.grid import UNKNOWN
+from fgloc.sim.scenario import simulate_records
+from fgloc.sim.world import Follow, Route, get_world, world_map
+from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix, wrap_angle
+
+MAPPED_X = 7.0  # the map knows the office world only west of this
+
+
+@pytest.fixture(scope="module")
+def out_and_back():
+    """The office corridor (y = 5.25) from x = 1 east to x = 13.5 and back to x = 2: about 6.5 m
+    each way beyond the mapped half, where the lidar sees walls, doors and the corridor's end the
+    map does not have."""
+    world = get_world("office")
+    route = Route("out-and-back", (1.0, 5.25, 0.0), (Follow(((13.5, 5.25),)), Follow(((13.5, 5.6), (2.0, 5.6))),))
+    world = dataclasses.replace(world, routes={**world.routes, route.name: route})
+    sim = simulate_records(world=world, route=route.name, seed=3)
+    grid = world_map(world)
+    x = grid.cell_to_world(np.argwhere(np.ones(grid.data.shape, bool)))[:, 0].reshape(grid.data.shape)
+    data = grid.data.copy()
+    data[x > MAPPED_X] = UNKNOWN
+    half = dataclasses.replace(grid, data=data)
+    log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
+    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
+    return sim, r
+
+
+def _truth_at(sim, stamps):
+    return planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, stamps))
+
+
+def test_off_the_map_is_degraded_never_lost(out_and_back):
+    sim, r = out_and_back
+    st = r.run.status
+    assert not any(s == "lost" for _, s, _ in st)
+    off = [why for _, s, why in st if s == "degraded" and why.startswith("off the map")]
+    stamps = r.trajectory.stamps_ns
+    truth = _truth_at(sim, stamps)
+    beyond = truth[:, 0] > MAPPED_X + 3.0  # well inside the unmapped half
+    assert beyond.mean() > 0.2
+    # at least the poses well beyond the map's edge report it (the status is logged per pose)
+    assert len(off) >= 0.8 * beyond.sum()
+    assert r.run.config["stats"]["rearms"] == 0
+    assert r.run.config["stats"]["lidar_odom"] > 0.8 * beyond.sum()
+
+
+def test_back_on_the_map_without_a_jump(out_and_back):
+    sim, r = out_and_back
+    T = r.trajectory
+    est = planar_from_matrix(T.poses)
+    truth = _truth_at(sim, T.stamps_ns)
+    err = np.hypot(*(est[:, :2] - truth[:, :2]).T)
+    beyond = truth[:, 0] > MAPPED_X + 3.0
+    last_out = np.flatnonzero(beyond)[-1]
+    back = np.flatnonzero(truth[:, 0] < MAPPED_X - 2.0)
+    back = back[back > last_out]
+    assert len(back) > 20
+    assert err[last_out] < 0.3  # lidar odometry kept the pose over ~13 m off the map
+    assert err[back[0]: back[0] + 20].max() < 0.1  # back on the map: corrected
+    # no jump beyond 3 sigma: each step of the pose against the odometry's step, in units of
+    # the reported position sigma
+    odom = np.stack([o.matrix for o in sim.odom])
+    o = planar_from_matrix(interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns))
+    d_est = np.linalg.inv(T.poses[:-1]) @ T.poses[1:]
+    d_odom = np.linalg.inv(interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns[:-1])) @ \
+        interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns[1:])
+    jump = np.linalg.norm((np.linalg.inv(d_odom) @ d_est)[:, :2, 3], axis=1)
+    sigma = np.sqrt(np.maximum(T.covariance[:-1, 0, 0], T.covariance[:-1, 1, 1]))
+    assert np.all(jump <= 3 * sigma + 0.01), (jump / sigma).max()
+    assert len(o) == len(T)
+
+
+def test_lidar_odometry_recovers_a_known_step_and_rejects_a_teleport():
+    import gtsam
+
+    rng = np.random.default_rng(0)
+    a = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+
+    def scan_at(x, y, yaw):
+        """A room from x = -3 to 5, y = -3 to 2 seen from (x, y, yaw): points in the base frame."""
+        w = a + yaw
+        c, s = np.cos(w), np.sin(w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.where(c > 0, (5.0 - x) / c, np.where(c < 0, (-3.0 - x) / c, np.inf))
+            ty = np.where(s > 0, (2.0 - y) / s, np.where(s < 0, (-3.0 - y) / s, np.inf))
+        r = np.minimum(tx, ty) + rng.normal(0, 0.01, len(a))
+        return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+    lo = LidarOdometry(LidarOdomConfig(), MatchConfig(), resolution_m=0.05)
+    lo.insert(scan_at(0, 0, 0), gtsam.Pose2(0, 0, 0))
+    q = np.diag([0.05, 0.05, 0.05]) ** 2
+    step = lo.register(scan_at(0.3, 0.1, 0.05), gtsam.Pose2(0, 0, 0), np.array([0.25, 0.05, 0.03]), q)
+    assert step is not None
+    np.testing.assert_allclose(step.delta, [0.3, 0.1, 0.05], atol=0.01)
+    sd = np.sqrt(np.diag(step.covariance))
+    assert np.all(sd < 0.01) and np.all(sd > 1e-4)
+    # the odometry says the robot stood still, the scan was taken 1.5 m away: not believed
+    assert lo.register(scan_at(1.5, 0.0, 0.0), gtsam.Pose2(0, 0, 0), np.zeros(3), q) is None
+
+
+def test_off_the_map_status_names_the_distance():
+    ev = Evidence(10.0, failures=0, offmap_m=3.25)
+    assert status(State(Mode.TRACKING), ev, Rules()) == ("degraded", "off the map (3.2 m since the last map match)")
+    assert status(State(Mode.LOST), ev, Rules())[0] == "lost"
+
+
+def test_offmap_benchmark_writes_its_numbers_with_the_command(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import offmap
+
+    rows = [offmap.Row("intel", "fg", 100, 0.0312, 0.02, 0.004, 0.0, 0.1, 0.21, 12.0)]
+    path = tmp_path / "offmap.txt"
+    offmap.write_report(rows, path, "python benchmarks/offmap.py intel")
+    text = path.read_text()
+    assert text.startswith("$ python benchmarks/offmap.py intel\n")
+    assert "| intel | fg | 100 | 0.0312 | 0.0200 | 0.4 | 0.0 | 10.0 | 0.21 | 12 |" in text
