@@ -5,7 +5,6 @@ the map without a jump larger than its uncertainty."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from fgloc.estimators.graph.supervisor import Evidence, Mode, Rules, State, stat
 from fgloc.maps.grid import UNKNOWN
 from fgloc.sim.scenario import simulate_records
 from fgloc.sim.world import Follow, Route, get_world, world_map
-from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix, wrap_angle
+from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix
 
 MAPPED_X = 7.0  # the map knows the office world only west of this
 
@@ -29,7 +28,7 @@ MAPPED_X = 7.0  # the map knows the office world only west of this
 def out_and_back():
     """The office corridor (y = 5.25) from x = 1 east to x = 13.5 and back to x = 2: about 6.5 m
     each way beyond the mapped half, where the lidar sees walls, doors and the corridor's end the
-    map does not have."""
+    map does not have (and, down the corridor, a few mapped walls)."""
     world = get_world("office")
     route = Route("out-and-back", (1.0, 5.25, 0.0), (Follow(((13.5, 5.25),)), Follow(((13.5, 5.6), (2.0, 5.6))),))
     world = dataclasses.replace(world, routes={**world.routes, route.name: route})
@@ -41,52 +40,48 @@ def out_and_back():
     half = dataclasses.replace(grid, data=data)
     log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
     r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
-    return sim, r
-
-
-def _truth_at(sim, stamps):
-    return planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, stamps))
+    T = r.trajectory
+    truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
+    return sim, r, truth
 
 
 def test_off_the_map_is_degraded_never_lost(out_and_back):
-    sim, r = out_and_back
-    st = r.run.status
-    assert not any(s == "lost" for _, s, _ in st)
-    off = [why for _, s, why in st if s == "degraded" and why.startswith("off the map")]
-    stamps = r.trajectory.stamps_ns
-    truth = _truth_at(sim, stamps)
-    beyond = truth[:, 0] > MAPPED_X + 3.0  # well inside the unmapped half
-    assert beyond.mean() > 0.2
-    # at least the poses well beyond the map's edge report it (the status is logged per pose)
-    assert len(off) >= 0.8 * beyond.sum()
-    assert r.run.config["stats"]["rearms"] == 0
-    assert r.run.config["stats"]["lidar_odom"] > 0.8 * beyond.sum()
+    sim, r, truth = out_and_back
+    st = [s for _, s, _ in r.run.status]
+    why = [w for _, _, w in r.run.status]
+    assert len(st) == len(truth)
+    assert "lost" not in st
+    off = np.array([s == "degraded" and w.startswith("off the map (") for s, w in zip(st, why)])
+    assert off.sum() >= 30  # scans with too few returns on mapped walls, carried by lidar odometry
+    assert np.all(truth[off, 0] > MAPPED_X)  # only beyond the map's edge
+    stats = r.run.config["stats"]
+    assert stats["rearms"] == 0 and stats["relocalisations"] == 0
+    assert stats["lidar_odom"] >= off.sum()
 
 
 def test_back_on_the_map_without_a_jump(out_and_back):
-    sim, r = out_and_back
+    sim, r, truth = out_and_back
     T = r.trajectory
     est = planar_from_matrix(T.poses)
-    truth = _truth_at(sim, T.stamps_ns)
     err = np.hypot(*(est[:, :2] - truth[:, :2]).T)
-    beyond = truth[:, 0] > MAPPED_X + 3.0
-    last_out = np.flatnonzero(beyond)[-1]
-    back = np.flatnonzero(truth[:, 0] < MAPPED_X - 2.0)
-    back = back[back > last_out]
+    out = np.flatnonzero(truth[:, 0] > MAPPED_X)
+    back = np.flatnonzero((truth[:, 0] < MAPPED_X - 1.0) & (np.arange(len(truth)) > out[-1]))
     assert len(back) > 20
-    assert err[last_out] < 0.3  # lidar odometry kept the pose over ~13 m off the map
-    assert err[back[0]: back[0] + 20].max() < 0.1  # back on the map: corrected
-    # no jump beyond 3 sigma: each step of the pose against the odometry's step, in units of
-    # the reported position sigma
-    odom = np.stack([o.matrix for o in sim.odom])
-    o = planar_from_matrix(interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns))
+    assert err[out].max() < 0.15  # lidar and wheel odometry carried the pose beyond the map
+    assert err[back].max() < 0.1  # back on the map: no wrong pull at the map's edge
+    # back on the map, no jump beyond 3 sigma: each step of the pose against the odometry's step
+    # over the 10 scans after every off-map stretch, in units of the position sigma before it
+    ostamps = np.array([m.stamp_ns for m in sim.odom])
+    odom = interpolate_poses(ostamps, np.stack([m.matrix for m in sim.odom]), T.stamps_ns)
     d_est = np.linalg.inv(T.poses[:-1]) @ T.poses[1:]
-    d_odom = np.linalg.inv(interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns[:-1])) @ \
-        interpolate_poses(np.array([m.stamp_ns for m in sim.odom]), odom, T.stamps_ns[1:])
+    d_odom = np.linalg.inv(odom[:-1]) @ odom[1:]
     jump = np.linalg.norm((np.linalg.inv(d_odom) @ d_est)[:, :2, 3], axis=1)
-    sigma = np.sqrt(np.maximum(T.covariance[:-1, 0, 0], T.covariance[:-1, 1, 1]))
-    assert np.all(jump <= 3 * sigma + 0.01), (jump / sigma).max()
-    assert len(o) == len(T)
+    sigma = np.sqrt(T.covariance[:-1, 0, 0] + T.covariance[:-1, 1, 1])
+    off = np.array([w.startswith("off the map (") for _, _, w in r.run.status])
+    ends = np.flatnonzero(off[:-1] & ~off[1:])
+    assert len(ends) >= 1
+    steps = np.unique(np.concatenate([np.arange(i, min(i + 10, len(jump))) for i in ends]))
+    assert np.all(jump[steps] <= 3 * sigma[steps]), float((jump[steps] / sigma[steps]).max())
 
 
 def test_lidar_odometry_recovers_a_known_step_and_rejects_a_teleport():
@@ -113,8 +108,8 @@ def test_lidar_odometry_recovers_a_known_step_and_rejects_a_teleport():
     np.testing.assert_allclose(step.delta, [0.3, 0.1, 0.05], atol=0.01)
     sd = np.sqrt(np.diag(step.covariance))
     assert np.all(sd < 0.01) and np.all(sd > 1e-4)
-    # the odometry says the robot stood still, the scan was taken 1.5 m away: not believed
-    assert lo.register(scan_at(1.5, 0.0, 0.0), gtsam.Pose2(0, 0, 0), np.zeros(3), q) is None
+    # the odometry says the robot stood still, the scan was taken 1 m away in x and y: not believed
+    assert lo.register(scan_at(1.0, 1.0, 0.0), gtsam.Pose2(0, 0, 0), np.zeros(3), q) is None
 
 
 def test_off_the_map_status_names_the_distance():

@@ -133,7 +133,7 @@ class Tracker:
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
         self._last_stamp = stamp_ns
         g = np.array([guess.x(), guess.y(), guess.theta()])
-        res, reason, why, chi2, pose, cov, local = self._match(pts, g, pred_cov)
+        res, reason, why, chi2, pose, cov, local = self._match(pts[self._mapped(pts, g)], g, pred_cov)
         odom_scale = 1.0
         accepted = reason in ("ok", "partial")
         bridge = None if accepted or starts else self._bridge(pts, delta, q)
@@ -181,17 +181,28 @@ class Tracker:
             return None
         return self.lidar.register(pts, self._last_est, np.array([delta.x(), delta.y(), delta.theta()]), q)
 
-    def _unmapped(self, pts: np.ndarray, g: np.ndarray) -> bool:
-        """The scan at the predicted pose `g` does not contradict the map: fewer than MIN_POINTS
-        of its points fall in cells the map knows, or match.min_fitness of those lie within
-        match.max_distance_m of a wall (the rest fall where the map has nothing to say). A scan
-        that misfits known space (a wrong pose, a kidnapping) is not off the map."""
+    def _mapped(self, pts: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The scan points the map has something to say about at the predicted pose `g`: in a
+        known cell, or within two cells of a wall (a return just behind a mapped wall). A point
+        farther into unknown space (a wall the map never saw, or its continuation past where the
+        map ends) is neither a fit nor a misfit: it would pull the match onto the end of the
+        mapped wall, or count against a pose that is right."""
         c, s = np.cos(g[2]), np.sin(g[2])
         xy = pts @ np.array([[c, s], [-s, c]]) + g[:2]
-        known = self.field.grid.value_at(xy) != UNKNOWN
-        if known.sum() < MIN_POINTS:
+        grid = self.field.grid
+        return (grid.value_at(xy) != UNKNOWN) | (self.field.distance(xy) <= 2 * grid.resolution)
+
+    def _unmapped(self, pts: np.ndarray, g: np.ndarray) -> bool:
+        """The scan at the predicted pose `g` does not contradict the map: fewer than MIN_POINTS
+        of its points are ones the map has something to say about (`_mapped`), or
+        match.min_fitness of those lie within match.max_distance_m of a wall. A scan that misfits
+        known space (a wrong pose, a kidnapping) is not off the map."""
+        keep = self._mapped(pts, g)
+        if keep.sum() < MIN_POINTS:
             return True
-        return bool(np.mean(self.field.distance(xy[known]) <= self.m.max_distance_m) >= self.m.min_fitness)
+        c, s = np.cos(g[2]), np.sin(g[2])
+        xy = pts[keep] @ np.array([[c, s], [-s, c]]) + g[:2]
+        return bool(np.mean(self.field.distance(xy) <= self.m.max_distance_m) >= self.m.min_fitness)
 
     def _offmap(self, accepted: bool, off: bool, starts: bool, delta: gtsam.Pose2) -> float | None:
         """The odometry distance since the last accepted map match, when this scan is off the
