@@ -18,7 +18,6 @@ import math
 import numpy as np
 
 from fgloc.maps.field import DistanceField
-from fgloc.maps.grid import UNKNOWN
 from fgloc.types import wrap_angle
 
 __all__ = ["GlobalSearch", "correlative_search", "scan_log_likelihood", "shared_field"]
@@ -165,10 +164,7 @@ def scan_log_likelihood(
     `origin_base`) at `pose` (x, y, yaw): a return at distance d from the nearest wall has
     likelihood (1 - p_rand) exp(-d^2 / 2 sigma^2) + p_rand (a wall hit, or a random return from
     something unmapped); a beam that passes through a mapped wall (DistanceField.see_through)
-    has p_through instead: the map says it could not have got there. A return in a cell the map
-    does not know (unknown, or beyond the image) is no evidence for or against the pose: it
-    scores at least what a return on its wall is expected to score (unknown_log_likelihood), so
-    a pose beyond the mapped area is compared on what the map does show."""
+    has p_through instead: the map says it could not have got there."""
     pts = np.asarray(points_base, dtype=float)
     if not len(pts):
         return float("-inf")
@@ -179,21 +175,4 @@ def scan_log_likelihood(
     like = (1.0 - p_rand) * np.exp(-0.5 * (d / sigma_m) ** 2) + p_rand
     through = field.see_through(R @ np.asarray(origin_base, float)[:2] + pose[:2], xy)
     like = np.where(through, p_through, like)
-    ll = np.log(like)
-    unknown = field.grid.value_at(xy) == UNKNOWN
-    if unknown.any():
-        ll = np.where(unknown, np.maximum(ll, unknown_log_likelihood(p_rand)), ll)
-    return float(np.mean(ll))
-
-
-def unknown_log_likelihood(p_rand: float) -> float:
-    """The expected log-likelihood of a return on its wall: E log((1 - p_rand) exp(-z^2 / 2) +
-    p_rand) over the range noise z ~ N(0, 1) (Gauss-Hermite quadrature)."""
-    hit = _UNKNOWN_LL.get(p_rand)
-    if hit is None:
-        x, w = np.polynomial.hermite_e.hermegauss(40)
-        hit = _UNKNOWN_LL[p_rand] = float(np.sum(w * np.log((1 - p_rand) * np.exp(-0.5 * x**2) + p_rand)) / np.sqrt(2 * np.pi))
-    return hit
-
-
-_UNKNOWN_LL: dict[float, float] = {}
+    return float(np.mean(np.log(like)))
