@@ -4,6 +4,7 @@ only what the first half saw, scored on the relations of the second half.
     .venv/bin/python benchmarks/offmap.py [LOG ...]         (default: intel aces fr079)
     OFFMAP_RUNS=fg .venv/bin/python benchmarks/offmap.py   (a subset of fg, mcl)
     OFFMAP_OUT=/tmp/f .venv/bin/python benchmarks/offmap.py (where maps and tables go)
+    OFFMAP_FG_CONFIG=FILE ...  (fg's config; default configs/fg_offmap.yaml: lidar odometry on)
 
 For each log: `build_map` (fgloc's mapper, as `fgloc map`) over the odometry and scans stamped
 before the split (intel: 976054215.675, the stamp of issue 18; the others: the middle of the scan
@@ -30,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from mapping import BAGS, DATA, STATIC_TF  # noqa: E402
 
-from fgloc.api import load_sensor_log, localize  # noqa: E402
+from fgloc.api import load_method_config, load_sensor_log, localize  # noqa: E402
 from fgloc.estimators import MethodOptions  # noqa: E402
 from fgloc.eval import evaluate_relations  # noqa: E402
 from fgloc.io.mapfile import read_map, write_map  # noqa: E402
@@ -41,6 +42,7 @@ SPLIT_S = {"intel": 976054215.675}  # the others: the middle of the scan time sp
 OUT = Path(os.environ.get("OFFMAP_OUT", "/tmp/fgloc-offmap"))
 RUNS = tuple(r for r in os.environ.get("OFFMAP_RUNS", "fg,mcl").split(",") if r)
 LOGS = ("intel", "aces", "fr079")
+FG_CONFIG = os.environ.get("OFFMAP_FG_CONFIG", str(Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml"))
 
 
 @dataclass
@@ -122,7 +124,8 @@ def run_log(name: str, runs=RUNS) -> list[Row]:
     rows = []
     for method in runs:
         t0 = time.perf_counter()
-        r = localize(second, method, options=MethodOptions(initial_pose=tuple(float(v) for v in start), grid=grid, map_path=map_path))
+        config = load_method_config("fg", FG_CONFIG) if method == "fg" else None
+        r = localize(second, method, config=config, options=MethodOptions(initial_pose=tuple(float(v) for v in start), grid=grid, map_path=map_path))
         wall = time.perf_counter() - t0
         ev = evaluate_relations(rel, r.trajectory)
         e = ev.translation_error_m

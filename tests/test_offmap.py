@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgloc.api import localize
+from fgloc.api import load_method_config, localize
 from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -25,7 +25,7 @@ MAPPED_X = 7.0  # the map knows the office world only west of this
 
 
 @pytest.fixture(scope="module")
-def out_and_back():
+def out_and_back(tmp_path_factory):
     """The office corridor (y = 5.25) from x = 1 east to x = 13.5 and back to x = 2: about 6.5 m
     each way beyond the mapped half, where the lidar sees walls, doors and the corridor's end the
     map does not have (and, down the corridor, a few mapped walls)."""
@@ -39,7 +39,8 @@ def out_and_back():
     data[x > MAPPED_X] = UNKNOWN
     half = dataclasses.replace(grid, data=data)
     log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
-    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
+    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
+    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
     T = r.trajectory
     truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
     return sim, r, truth

@@ -107,7 +107,7 @@ class LidarOdomConfig(_Section):
     odometry; while every scan since the last map match was so carried the pose is not lost but
     "degraded: off the map" (a rival pose is still taken by the recovery's one rule)."""
 
-    enabled: bool = True
+    enabled: bool = False  # off by default until the kidnap trials are re-checked with it (configs/fg_offmap.yaml turns it on)
     keyframes: int = 10  # scans held in the local submap
     keyframe_m: float = 0.1  # a scan becomes a keyframe after this much motion ...
     keyframe_deg: float = 5.0  # ... or this much turning since the last keyframe

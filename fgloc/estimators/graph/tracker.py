@@ -133,7 +133,7 @@ class Tracker:
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
         self._last_stamp = stamp_ns
         g = np.array([guess.x(), guess.y(), guess.theta()])
-        res, reason, why, chi2, pose, cov, local = self._match(pts[self._mapped(pts, g)], g, pred_cov)
+        res, reason, why, chi2, pose, cov, local = self._match(pts[self._mapped(pts, g)] if self.lidar is not None else pts, g, pred_cov)
         odom_scale = 1.0
         accepted = reason in ("ok", "partial")
         bridge = None if accepted or starts else self._bridge(pts, delta, q)
