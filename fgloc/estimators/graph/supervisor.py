@@ -99,6 +99,7 @@ class Evidence:
     leader_fits: bool = False  # the leader fits the scan at all
     rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
     continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
+    offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
         return "lost", "global localization: searching the map for the pose"
     if mode is Mode.LOST:
         return "lost", f"scan matches failed ({ev.why or 'lost'}): searching the map for the pose"
+    if ev.offmap_m is not None:
+        return "degraded", f"off the map ({ev.offmap_m:.1f} m since the last map match){rival}"
     if ev.failures >= 1:
         return "degraded", f"scan match rejected ({ev.why})"
     if mode is Mode.CONFIRMING:

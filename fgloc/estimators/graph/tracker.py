@@ -26,6 +26,7 @@ from fgloc.estimators.graph.config import MatchConfig, OdomNoise
 from fgloc.estimators.graph.hypotheses import carried
 from fgloc.estimators.graph.factors import cov3_world, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor
 from fgloc.estimators.graph.keys import X
+from fgloc.maps.grid import UNKNOWN
 from fgloc.match.search import correlative_search
 from fgloc.types import wrap_angle
 
@@ -53,14 +54,18 @@ class MatchOutcome:
     failures: int  # consecutive failed matches (fast turns not counted)
     degenerate_run: int  # consecutive degenerate matches
     local_search: bool  # a local search found the match
+    offmap_m: float | None = None  # not matching the map, carried by lidar odometry: odometry distance since the last map match
 
 
 class Tracker:
     """Tracks one pose with scan-to-map and odometry factors (module docstring)."""
 
-    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend, imu=None) -> None:
+    def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend,
+                 imu=None, lidar_odom=None) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
         self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
+        self.lidar = lidar_odom  # graph/lidar_odom.py LidarOdometry, or None
+        self._since_map: float | None = None  # odometry distance since the last accepted map match, while lidar odometry bridges
         self.smoother_kind, self.lag_s = smoother, lag_s
         self.backend = backend
         self.k = -1
@@ -84,6 +89,9 @@ class Tracker:
         self.running = True
         self.failures = 0
         self._fit_ref.clear()
+        self._since_map = None
+        if self.lidar is not None:
+            self.lidar.reset()
 
     def stop(self) -> None:
         self.running = False
@@ -131,9 +139,11 @@ class Tracker:
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
         self._last_stamp = stamp_ns
         g = np.array([guess.x(), guess.y(), guess.theta()])
-        res, reason, why, chi2, pose, cov, local = self._match(pts, g, pred_cov)
+        res, reason, why, chi2, pose, cov, local = self._match(pts[self._mapped(pts, g)] if self.lidar is not None else pts, g, pred_cov)
         odom_scale = 1.0
         accepted = reason in ("ok", "partial")
+        bridge = None if accepted or starts else self._bridge(pts, delta, q)
+        off = bridge is not None and self._unmapped(pts, g)
         if accepted:
             self.failures = 0
             if reason == "ok":
@@ -145,12 +155,17 @@ class Tracker:
                     # a match that fits as well as usual disagrees with the odometry beyond the gate: the step is the outlier
                     odom_scale = float(np.sqrt(min(chi2, 1e4)))
             graph.add(scan_to_map_factor(X(k), pose, cov, self.m.robust_k))
+        elif off:  # lidar odometry carried a scan the map does not cover: not a failure
+            self.failures = 0
         elif reason != "degenerate" and not fast:
             self.failures += 1
         self.stats["matches" if reason == "ok" else ("partial" if reason == "partial" else f"dropped_{reason}")] += 1
         self.stats["local_recoveries"] += int(local)
         if not starts:
             graph.add(odom_between_pose2(X(k - 1), X(k), delta, self.odom_noise, max(odom_scale, slip)))
+        if bridge is not None:
+            graph.add(bridge.factor(X(k - 1), X(k), self.m.robust_k))
+        offmap = self._offmap(accepted, off, starts, delta)
         values.insert(X(k), gtsam.Pose2(*map(float, pose)) if accepted else guess)
         bkey = None if self.imu is None else self.imu.add_factors(graph, values, k, starts, self._last_est, values.atPose2(X(k)), gyro, stamp_ns)
         self.k, self._last_odom = k, odom_T
@@ -167,10 +182,51 @@ class Tracker:
                 self.imu.update_bias(self.smoother, bkey)
             self.imu.observe(stamp_ns, float(res.pose[2]) if reason == "ok" else None, 0.0 if starts else delta.theta(),
                              0.0 if starts else float(np.hypot(delta.x(), delta.y())))
+        if self.lidar is not None:
+            self.lidar.insert(pts, est)
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
         return MatchOutcome(k, np.array([est.x(), est.y(), est.theta()]), self._last_cov, accepted, reason, why,
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
-                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local)
+                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap)
+
+    def _bridge(self, pts: np.ndarray, delta: gtsam.Pose2, q: np.ndarray):
+        """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
+        if self.lidar is None or not self.lidar.ready:
+            return None
+        return self.lidar.register(pts, self._last_est, np.array([delta.x(), delta.y(), delta.theta()]), q)
+
+    def _mapped(self, pts: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The scan points the map has something to say about at the predicted pose `g`: in a
+        known cell, or within two cells of a wall (a return just behind a mapped wall). A point
+        farther into unknown space (a wall the map never saw, or its continuation past where the
+        map ends) is neither a fit nor a misfit: it would pull the match onto the end of the
+        mapped wall, or count against a pose that is right."""
+        c, s = np.cos(g[2]), np.sin(g[2])
+        xy = pts @ np.array([[c, s], [-s, c]]) + g[:2]
+        grid = self.field.grid
+        return (grid.value_at(xy) != UNKNOWN) | (self.field.distance(xy) <= 2 * grid.resolution)
+
+    def _unmapped(self, pts: np.ndarray, g: np.ndarray) -> bool:
+        """The scan at the predicted pose `g` does not contradict the map: fewer than MIN_POINTS
+        of its points are ones the map has something to say about (`_mapped`), or
+        match.min_fitness of those lie within match.max_distance_m of a wall. A scan that misfits
+        known space (a wrong pose, a kidnapping) is not off the map."""
+        keep = self._mapped(pts, g)
+        if keep.sum() < MIN_POINTS:
+            return True
+        c, s = np.cos(g[2]), np.sin(g[2])
+        xy = pts[keep] @ np.array([[c, s], [-s, c]]) + g[:2]
+        return bool(np.mean(self.field.distance(xy) <= self.m.max_distance_m) >= self.m.min_fitness)
+
+    def _offmap(self, accepted: bool, off: bool, starts: bool, delta: gtsam.Pose2) -> float | None:
+        """The odometry distance since the last accepted map match, when this scan is off the
+        map (None otherwise)."""
+        if accepted or starts:
+            self._since_map = 0.0 if accepted else None
+            return None
+        if self._since_map is not None:
+            self._since_map += float(np.hypot(delta.x(), delta.y()))
+        return (self._since_map or 0.0) if off else None
 
     def _match(self, pts: np.ndarray, g: np.ndarray, pred_cov: np.ndarray):
         """(match, reason, why, chi2, pose, covariance, local search used) of the scan at guess `g`."""
