@@ -79,7 +79,7 @@ def freiburg_part(tmp: Path) -> None:
         print(f"| {log} | {row['fg']} | {row['odom']} | {row['fg_code']} | {row['fg_wall']:.1f} |", flush=True)
 
 
-def sim_part(seeds: list[int]) -> None:
+def sim_part(seeds: list[int], sensors: str | None = None) -> None:
     from fgloc.api import localize
     from fgloc.eval import evaluate_trajectory
     from fgloc.sim import simulate_records
@@ -88,7 +88,7 @@ def sim_part(seeds: list[int]) -> None:
     print("| world | seed | distance m | fg final error % of distance | fg ATE m | EKF ATE m | fg / EKF |\n|---|---:|---:|---:|---:|---:|---:|")
     for world in ("office", "warehouse", "apartment"):
         for seed in seeds:
-            sim = simulate_records(world=world, route="loop", seed=seed)
+            sim = simulate_records(world=world, route="loop", seed=seed, sensors=sensors)
             log = SensorLog(f"sim:{world}:{seed}", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
             ev = {m: evaluate_trajectory(sim.groundtruth, localize(log, m).trajectory, align_start=True) for m in ("fg", "ekf")}
             dist = sim.truth["path_length_m"]
@@ -100,6 +100,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", default="rl,freiburg,sim")
     ap.add_argument("--seeds", default="1000-1002")
+    ap.add_argument("--sensors", default=None, help="the simulator's sensor profile (ideal, default, harsh)")
     args = ap.parse_args()
     a, _, b = args.seeds.partition("-")
     seeds = list(range(int(a), int(b or a) + 1))
@@ -110,7 +111,7 @@ def main() -> None:
         if "freiburg" in parts:
             freiburg_part(Path(tmp))
         if "sim" in parts:
-            sim_part(seeds)
+            sim_part(seeds, args.sensors)
 
 
 if __name__ == "__main__":
