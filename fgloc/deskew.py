@@ -29,7 +29,7 @@ import numpy as np
 
 from fgloc.types import OdomRecord, ScanRecord, SensorLog, planar_from_matrix
 
-__all__ = ["deskew_log", "deskew_scan", "gyro_track", "odometry_track"]
+__all__ = ["deskew_log", "deskew_scan", "gyro_rate_z", "gyro_track", "integrated_yaw", "odometry_track", "still_intervals"]
 
 log = logging.getLogger(__name__)
 
@@ -46,27 +46,41 @@ def odometry_track(odom: list[OdomRecord]) -> tuple[np.ndarray, np.ndarray]:
     return stamps, xyyaw
 
 
+def gyro_rate_z(imu: list, imu_in_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps (n int64) and the gyro's rate about base_link's z (n, rad/s) of IMU records."""
+    stamps = np.fromiter((r.stamp_ns for r in imu), dtype=np.int64, count=len(imu))
+    return stamps, (np.stack([r.angular_velocity for r in imu]) @ imu_in_base[:3, :3].T)[:, 2]
+
+
+def integrated_yaw(stamps: np.ndarray, wz: np.ndarray) -> np.ndarray:
+    """The yaw (n, rad, 0 at the first stamp) integrated from rates `wz` by the trapezoid rule."""
+    t = (stamps - stamps[0]) / 1e9
+    return np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(t))])
+
+
+def still_intervals(odom_stamps: np.ndarray, odom_xyyaw: np.ndarray) -> np.ndarray:
+    """Per odometry interval (n - 1 bools): the robot stood still (speed and turn rate below STILL_SPEED)."""
+    dt = np.maximum(np.diff(odom_stamps) / 1e9, 1e-9)
+    speed = np.hypot(*np.diff(odom_xyyaw[:, :2], axis=0).T) / dt
+    turn = np.abs(np.diff(odom_xyyaw[:, 2])) / dt
+    return (speed < STILL_SPEED) & (turn < STILL_SPEED)
+
+
 def gyro_track(imu: list, imu_in_base: np.ndarray, odom_stamps: np.ndarray, odom_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Stamps (n int64) and the integrated yaw of the base from the gyro (n, rad, trapezoid
     rule, bias removed as the module says); None without IMU records."""
     if len(imu) < 2:
         return None
-    stamps = np.fromiter((r.stamp_ns for r in imu), dtype=np.int64, count=len(imu))
-    wz = (np.stack([r.angular_velocity for r in imu]) @ imu_in_base[:3, :3].T)[:, 2]  # n, about base_link's z
+    stamps, wz = gyro_rate_z(imu, imu_in_base)
     if len(odom_stamps) > 1:
-        dt = np.diff(odom_stamps) / 1e9
-        speed = np.hypot(*np.diff(odom_xyyaw[:, :2], axis=0).T) / np.maximum(dt, 1e-9)
-        turn = np.abs(np.diff(odom_xyyaw[:, 2])) / np.maximum(dt, 1e-9)
-        still = (speed < STILL_SPEED) & (turn < STILL_SPEED)  # per odometry interval
+        still = still_intervals(odom_stamps, odom_xyyaw)
         k = np.searchsorted(odom_stamps, stamps, side="right") - 1  # interval of each IMU sample
         inside = (k >= 0) & (k < len(still))
         at_rest = np.zeros(len(stamps), bool)
         at_rest[inside] = still[k[inside]]
         if np.count_nonzero(at_rest) >= MIN_STILL_SAMPLES:
             wz = wz - float(np.mean(wz[at_rest]))
-    t = (stamps - stamps[0]) / 1e9
-    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(t))])
-    return stamps, yaw
+    return stamps, integrated_yaw(stamps, wz)
 
 
 def _interp(stamps: np.ndarray, xyyaw: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -42,7 +42,8 @@ def read_pose_topic(path: str | Path, topic: str) -> Trajectory:
         conns = [c for c in reader.connections if c.topic == topic]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            p, q = _pose_of(msg).position, _pose_of(msg).orientation
+            pose = _pose_of(msg)
+            p, q = pose.position, pose.orientation
             xyz, quat = np.array([p.x, p.y, p.z], float), np.array([q.x, q.y, q.z, q.w], float)
             if not (np.isfinite(xyz).all() and np.isfinite(quat).all()) or np.linalg.norm(quat) < 1e-6:
                 continue

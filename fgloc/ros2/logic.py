@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from fgloc.deskew import MIN_STILL_SAMPLES, STILL_SPEED, deskew_scan, odometry_track
+from fgloc.deskew import MIN_STILL_SAMPLES, deskew_scan, gyro_rate_z, integrated_yaw, odometry_track, still_intervals
 from fgloc.errors import ConfigError
 from fgloc.estimators import Estimate, MethodOptions, OdometryBuffer, method_module
 from fgloc.estimators.base import HealthMonitor
@@ -311,10 +311,8 @@ class LocalizerLogic:
             recent.popleft()
         odom = self._recent[OdomRecord]
         if isinstance(record, ImuRecord) and len(odom) >= 2 and record.frame_id in self._known_frames():
-            stamps, xyyaw = odometry_track([odom[-2], odom[-1]])
-            dt = max((stamps[1] - stamps[0]) / 1e9, 1e-9)
-            if np.hypot(*(xyyaw[1, :2] - xyyaw[0, :2])) / dt < STILL_SPEED and abs(xyyaw[1, 2] - xyyaw[0, 2]) / dt < STILL_SPEED:
-                self._still_rate[0] += float((self._extrinsic(record.frame_id)[:3, :3] @ record.angular_velocity)[2])
+            if still_intervals(*odometry_track([odom[-2], odom[-1]]))[0]:
+                self._still_rate[0] += float(gyro_rate_z([record], self._extrinsic(record.frame_id))[1][0])
                 self._still_rate[1] += 1
 
     def _known_frames(self) -> set[str]:
@@ -337,13 +335,11 @@ class LocalizerLogic:
         imu = list(self._recent[ImuRecord]) + [r for r in queued if isinstance(r, ImuRecord)]
         rotation = getattr(getattr(self.config, "input", None), "deskew_rotation", "imu")
         if rotation == "imu" and len(imu) >= 2 and imu[0].frame_id in self._known_frames():
-            t = np.fromiter((r.stamp_ns for r in imu), dtype=np.int64, count=len(imu))
-            wz = (np.stack([r.angular_velocity for r in imu]) @ self._extrinsic(imu[0].frame_id)[:3, :3].T)[:, 2]
+            t, wz = gyro_rate_z(imu, self._extrinsic(imu[0].frame_id))
             total, n = self._still_rate
             if n >= MIN_STILL_SAMPLES:
                 wz = wz - total / n
-            ts = (t - t[0]) / 1e9
-            gyro = (t, np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(ts))]))
+            gyro = (t, integrated_yaw(t, wz))
         return deskew_scan(scan, stamps, xyyaw, self._extrinsic(scan.frame_id), gyro)
 
     def _feed(self, record: Record) -> list[PoseOutput]:
