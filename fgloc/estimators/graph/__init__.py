@@ -74,7 +74,7 @@ def build(sensor_log, cfg: FgSettings, options):
 
             imu = ImuLink(graph_cfg, imu_T, rate_hz=rate, first_imu=sensor_log.imu[0], calibration=options.calibration, warn=sensor_log.warn)
         return MapGraph(options.grid, sensor_log.extrinsics, graph_cfg, initial_pose=None if options.global_start else initial,
-                        mode=mode, global_start=options.global_start, imu=imu)
+                        mode=mode, global_start=options.global_start, imu=imu, calibration=options.calibration)
     from fgloc.estimators.graph.mapless import MaplessGraph
 
     initial = options.initial_pose if options.initial_pose is not None else cfg.base.odom.initial_pose

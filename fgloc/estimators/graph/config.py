@@ -7,7 +7,7 @@ from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "LidarOdomConfig", "RecoveryConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "LidarOdomConfig", "RecoveryConfig", "TimeOffsetConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -127,6 +127,25 @@ class LidarOdomConfig(_Section):
     covariance_scale: float = 1.0  # times match.covariance_scale: inflation of the registration covariance
 
 
+class TimeOffsetConfig(_Section):
+    """With --map: the scans' lag behind the odometry and the gyro, estimated online from pairs
+    of accepted map matches against the odometry's and the gyro's motion between them (a
+    scalar Kalman filter each; graph/time_offset.py) and applied: the odometry read, the gyro
+    integrated, at scan stamp - lag. Outputs keep the scan stamps."""
+
+    enabled: bool = True  # estimate (and report in the sidecar's config_in_effect.time_offset)
+    apply: bool = True  # ... and apply the estimate (False: estimate and report only)
+    prior_sigma_s: float = 0.1  # 1-sigma of the prior (mean 0; with --calib: its lag, its sigma when given)
+    max_s: float = 0.4  # the estimate is bounded to +- this
+    walk_s_per_sqrt_s: float = 1e-4  # random walk of the lag (clock drift)
+    pair_s: float = 0.5  # two matches at least this far apart form one measurement
+    gate_chi2: float = 16.3  # a measurement beyond this chi2 (3 dof: p = 0.001) is rejected (slip, a wrong match)
+    # the stamp of a scan's pose: "scan" (its own stamp, as --calib's lag leaves it) or
+    # "odometry" (the scan stamp less the lag: the moment in the odometry's clock, the robot's
+    # clock, the scan was taken; what a consumer pairing poses with other clocks needs)
+    output_clock: Literal["scan", "odometry"] = "scan"
+
+
 class ImuNoise(_Section):
     """IMU noise of the mapless graph. White noise densities come, per sensor, from the IMU
     messages' own covariances when filled (per-sample variance at the IMU rate), else from
@@ -183,6 +202,7 @@ class GraphConfig(_Section):
     match: MatchConfig = Field(default_factory=MatchConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
     lidar_odom: LidarOdomConfig = Field(default_factory=LidarOdomConfig)
+    time_offset: TimeOffsetConfig = Field(default_factory=TimeOffsetConfig)
     use_imu: bool = True  # when the log has an IMU: mapless, its preintegration; with --map, the gyro's yaw and bias (graph/imu_link.py)
     # with --map: the gyro's yaw between two scans is trusted only within what a timing error
     # between the scan and IMU stamps makes of it: the change of the yaw rate x this (None: one

@@ -143,6 +143,7 @@ class ImuLink:
         self._intervals: deque[float] = deque(maxlen=100)  # s between consecutive scans
         self._jitter_s, self._offset_s = 0.0, 0.1
         self._rate: float | None = None  # the last step's mean yaw rate
+        self.time_offset_ns = 0  # the scans' lag behind the IMU (graph/time_offset.py): the scan stamped s is the IMU's s - this
         self.stats = {"gyro_factors": 0, "no_coverage": 0, "slip_inflated": 0}
 
     # -- data ------------------------------------------------------------------------------
@@ -168,8 +169,9 @@ class ImuLink:
         self._queue.append(m)
 
     def covers(self, stamp_ns: int, odom_stamp_ns: int | None) -> bool:
-        """A scan at `stamp_ns` may be processed: the IMU reached it, or it lags the odometry by
-        more than IMU_WAIT_S (late or gone: that scan goes without it)."""
+        """A scan at `stamp_ns` may be processed: the IMU reached it (less time_offset_ns), or it
+        lags the odometry by more than IMU_WAIT_S (late or gone: that scan goes without it)."""
+        stamp_ns -= self.time_offset_ns
         if self.dropped or (self._last_stamp is not None and self._last_stamp >= stamp_ns):
             return True
         return odom_stamp_ns is not None and odom_stamp_ns - stamp_ns > IMU_WAIT_S * 1e9
@@ -203,7 +205,10 @@ class ImuLink:
 
     # -- per scan ----------------------------------------------------------------------------
     def gyro_between(self, t0: int | None, t1: int) -> GyroStep | None:
-        """The gyro's yaw over [t0, t1] (None: not trusted yet, dropped, or not covered)."""
+        """The gyro's yaw between the scans stamped t0 and t1, i.e. over [t0, t1] less
+        time_offset_ns (None: not trusted yet, dropped, or not covered)."""
+        t0 = None if t0 is None else t0 - self.time_offset_ns
+        t1 = t1 - self.time_offset_ns
         self._feed_monitor(t1)
         self._timing(t0, t1)
         c0, c1 = (None, None) if t0 is None else (self._cum_at(t0), self._cum_at(t1))
@@ -248,6 +253,7 @@ class ImuLink:
     def observe(self, stamp_ns: int, match_yaw: float | None, odom_dyaw: float, odom_dist: float) -> None:
         """After a scan's match: the accepted match's heading (None: no accepted match), the
         odometry's step; closes a monitor window when due."""
+        stamp_ns -= self.time_offset_ns
         if match_yaw is not None:
             self._matches.append((stamp_ns, float(match_yaw)))
         self.monitor.add_odom(odom_dyaw, odom_dist)

@@ -24,6 +24,7 @@ from fgloc.estimators.graph.factors import cov6_from_pose2
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
+from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
@@ -46,7 +47,7 @@ class MapGraph(Estimator):
     name = "fg"
 
     def __init__(self, grid, extrinsics: dict, cfg: GraphConfig, *, initial_pose=None, mode: str, global_start: bool = False,
-                 imu=None) -> None:
+                 imu=None, calibration=None) -> None:
         self.cfg, self.mode, self.grid, self.extrinsics = cfg, mode, grid, extrinsics
         self.imu = imu  # graph/imu_link.py ImuLink (None: no IMU, or graph.use_imu off)
         m, r = cfg.match, cfg.recovery
@@ -65,6 +66,8 @@ class MapGraph(Estimator):
         # a pose "fits at all" when at least min_fitness of its returns hit a wall
         self._floor = m.min_fitness * math.log(1 - r.p_rand) + (1 - m.min_fitness) * math.log(r.p_rand)
         self._odom = OdometryBuffer()
+        # the scans' lag behind the odometry and the gyro, estimated from the matches and applied (None: off)
+        self.lag = TimeOffset(cfg.time_offset, cfg.odom, self._odom, calibration=calibration) if cfg.time_offset.enabled else None
         self._odom_stamp: int | None = None  # the latest odometry stamp
         self._pending: list[ScanRecord] = []
         self._filter: GlobalInitializer | None = None
@@ -80,6 +83,7 @@ class MapGraph(Estimator):
         self._evidence_odom: np.ndarray | None = None  # odometry at the last scan that counted as new evidence
         self.stats = {"relocalisations": 0, "switches": 0, "rearms": 0, "searches": 0}
         self.converged_stamps_ns: list[int] = []  # stamps at which the graph was started at a candidate
+        self._lag_diag: dict[str, list] = {"lag_odom_s": [], "lag_imu_s": []}  # the applied lags, per scan
         self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness", "gate_chi2", "mode")}
         if global_start or initial_pose is None:
             self.state = State(Mode.GLOBAL)
@@ -100,8 +104,10 @@ class MapGraph(Estimator):
             self._odom_stamp = record.stamp_ns
         elif isinstance(record, ImuRecord) and self.imu is not None:
             self.imu.add(record)
+            if self.lag is not None:
+                self.lag.add_gyro(record.stamp_ns, float(self.imu.Rz @ np.asarray(record.angular_velocity, dtype=float)))
         out: list[Estimate] = []
-        while self._pending and self._odom.covers(self._pending[0].stamp_ns) and (
+        while self._pending and self._odom.covers(self._pending[0].stamp_ns - self._odom_lag_ns()) and (
                 self.imu is None or self.imu.covers(self._pending[0].stamp_ns, self._odom_stamp)):
             out.extend(self._process(self._pending.pop(0)))
         return out
@@ -116,7 +122,9 @@ class MapGraph(Estimator):
     # -- one scan ----------------------------------------------------------------------------
     def _process(self, scan: ScanRecord) -> list[Estimate]:
         r = self.cfg.recovery
-        odom_T = self._odom.pose_at(scan.stamp_ns)
+        odom_T = self._odom.pose_at(scan.stamp_ns - self._odom_lag_ns())  # the odometry at the moment the scan was taken
+        if self.imu is not None and self.lag is not None:
+            self.imu.time_offset_ns = self.lag.imu_lag_ns()
         ext = self.extrinsics.get(scan.frame_id, np.eye(4)) if scan.frame_id else np.eye(4)
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)  # n x 2
         origin = ext[:2, 3]
@@ -132,6 +140,7 @@ class MapGraph(Estimator):
             self.hyps.track(outcome.pose, odom_T)
             self._why = outcome.why or self._why
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
+        self._observe_lag(scan.stamp_ns, mode, outcome)
         doubt = self._doubt_of(outcome)
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
@@ -157,7 +166,11 @@ class MapGraph(Estimator):
             cov = cov6_from_pose2(_pose2(np.zeros(3)), cov3)  # cov3 is in the map frame already
             if outcome is None:
                 self._record(scan.stamp_ns, p, False, "search", float("nan"))
-        return self.backend.put(Estimate(scan.stamp_ns, matrix_from_planar(*p), cov, status=st, reason=why), key)
+        if self.lag is not None:
+            self._lag_diag["lag_odom_s"].append(self.lag.calib_lag_s + self.lag.odom.mean)
+            self._lag_diag["lag_imu_s"].append(self.lag.imu.mean if self.imu is not None else float("nan"))
+        stamp = scan.stamp_ns if self.lag is None else self.lag.output_stamp_ns(scan.stamp_ns)
+        return self.backend.put(Estimate(stamp, matrix_from_planar(*p), cov, status=st, reason=why), key)
 
     def _doubt_of(self, outcome) -> str:
         """Why the tracked pose is in doubt after this scan's match ("" if not): the scans stopped
@@ -221,6 +234,8 @@ class MapGraph(Estimator):
             log.info("fg: %s at (%.2f, %.2f, %.2f)", "relocalised" if decision.action is Action.START else "switched",
                      *leader.pose)
             self.tracker.start(leader.pose, HANDOVER_COV, odom_T)
+            if self.lag is not None:
+                self.lag.reset()
             self.hyps.retrack(leader.id)
             self.fit.reset()
             self._doubt = ""
@@ -321,6 +336,22 @@ class MapGraph(Estimator):
             return dead, cov, None
         return (mean if mean is not None else np.zeros(3)), cov, None
 
+    # -- time offset ----------------------------------------------------------------------------
+    def _odom_lag_ns(self) -> int:
+        return 0 if self.lag is None else self.lag.odom_lag_ns()
+
+    def _observe_lag(self, stamp_ns: int, mode: Mode, outcome) -> None:
+        """A full match of a confirmed pose is a time-offset measurement; anything else that
+        breaks the tracking (no tracker, a failed match is fine) starts the pairs anew."""
+        if self.lag is None:
+            return
+        if outcome is None or mode is not Mode.TRACKING or outcome.key == 0 or self._gap is not None:
+            self.lag.reset()
+        elif outcome.reason == "ok" and outcome.match_covariance is not None:
+            gyro = self.imu is not None and self.imu.active
+            self.lag.observe(stamp_ns, outcome.match_pose, outcome.match_covariance,
+                             gyro_bias=self.imu.bias if gyro else None, gyro_sigma=self.imu.gyro_sigma if gyro else None)
+
     # -- diagnostics ----------------------------------------------------------------------------
     def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float, chi2: float = float("nan")) -> None:
         d = self._diag
@@ -342,16 +373,22 @@ class MapGraph(Estimator):
         - `fitness` (float): inlier share of the match (NaN when none ran);
         - `gate_chi2` (float): Mahalanobis^2 of the match against the prediction (NaN: not gated);
         - `mode` (str): the supervisor's mode at the scan (graph/supervisor.py Mode);
-        - `converged_stamp_ns` (int64): the stamps at which the graph was started at a candidate.
+        - `converged_stamp_ns` (int64): the stamps at which the graph was started at a candidate;
+        - `lag_odom_s`, `lag_imu_s` (float, s; with graph.time_offset on): the estimated lag of
+          the scans behind the odometry (--calib's included) and the gyro (NaN: no IMU) after
+          each scan (graph/time_offset.py).
         """
         d = self._diag
         out = {k: np.asarray(v, dtype=t) for (k, v), t in zip(d.items(), (np.int64, float, float, float, bool, str, float, float, str))}
         out["converged_stamp_ns"] = np.asarray(self.converged_stamps_ns, dtype=np.int64)
+        if self.lag is not None:
+            out.update({k: np.asarray(v, dtype=float) for k, v in self._lag_diag.items()})
         return out
 
     def config_in_effect(self) -> dict:
         stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {})}
         return {"method": "fg", "mode": self.mode, "map": True, "imu": None if self.imu is None else self.imu.summary(),
+                "time_offset": None if self.lag is None else self.lag.summary(),
                 "graph": self.cfg.model_dump(mode="json"), "stats": stats}
 
 

@@ -55,6 +55,7 @@ class MatchOutcome:
     degenerate_run: int  # consecutive degenerate matches
     local_search: bool  # a local search found the match
     offmap_m: float | None = None  # not matching the map, carried by lidar odometry: odometry distance since the last map match
+    match_covariance: np.ndarray | None = None  # 3 x 3 (map frame) of the match that entered the graph (None: none)
 
 
 class Tracker:
@@ -187,7 +188,8 @@ class Tracker:
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
         return MatchOutcome(k, np.array([est.x(), est.y(), est.theta()]), self._last_cov, accepted, reason, why,
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
-                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap)
+                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap,
+                            cov if accepted else None)
 
     def _bridge(self, pts: np.ndarray, delta: gtsam.Pose2, q: np.ndarray):
         """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
