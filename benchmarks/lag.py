@@ -86,6 +86,50 @@ def run(world: str, route: str, seed: int, extra_lag: float, use_imu: bool) -> l
     return rows
 
 
+def agv() -> list[dict]:
+    """The real AGV bag (benchmarks/drl.py's): the online estimate against `fgloc calibrate
+    --lag`'s offline one, fg's ATE with / without, on the scan clock (drl.py's ground truth,
+    shifted by the launch files' 0.135 s onto the scans' stamps) and, for output_clock
+    "odometry", against the beacon poses at their own stamps."""
+    import drl
+    from fgloc import api
+    from fgloc.calib import Calibration, TimingCalibration
+    from fgloc.calib.lag import estimate_scan_odom_lag
+    from fgloc.estimators import MethodOptions
+    from fgloc.eval import evaluate_trajectory
+    from fgloc.types import Trajectory
+
+    gt = drl.agv_groundtruth()
+    gt_own = Trajectory(gt.stamps_ns - int(drl.GT_DELAY_S * 1e9), gt.poses)
+    log = api.load_sensor_log(drl.AGV_BAG, scan_topic=drl.AGV_SCAN, require=("odom", "scan"))
+    grid = drl.read_map(drl.AGV_MAP)
+    lag = estimate_scan_odom_lag(log)
+    calib = Calibration(timing=TimingCalibration(scan_odom_lag_s=round(lag.lag_s, 4), lag_sigma_s=round(lag.sigma_s, 4)))
+    print(f"agv: offline lag {lag.lag_s:+.4f} s +- {lag.sigma_s:.4f}", flush=True)
+    rows = []
+    for label, on, clock, cal in (("off", False, "scan", None), ("off, --calib", False, "scan", calib), ("on", True, "scan", None),
+                                  ("on, --calib prior", True, "scan", calib), ("on, output_clock odometry", True, "odometry", None)):
+        cfg = api.load_method_config("fg", None)
+        cfg.graph.time_offset.enabled = on
+        cfg.graph.time_offset.output_clock = clock
+        res = api.localize(log, "fg", config=cfg, options=MethodOptions(initial_pose=drl.AGV_START, grid=grid, map_path=drl.AGV_MAP,
+                                                                       mode="online", calibration=cal))
+        ev = evaluate_trajectory(gt_own if clock == "odometry" else gt, res.trajectory)
+        status = [st for _, st, _ in res.run.status]
+        row = {"bag": "agv", "label": label, "ate_m": ev.ate.rmse, "max_m": ev.ate.max, "ok": float(np.mean([st == "ok" for st in status])),
+               "median_ms": res.run.timing.to_dict()["median_update_ms"], "offline_lag_s": lag.lag_s, "offline_sigma_s": lag.sigma_s}
+        if on:
+            summ = res.run.config["time_offset"]
+            row.update({"lag_s": summ["odometry"]["lag_s"], "sigma_s": summ["odometry"]["sigma_s"], "updates": summ["odometry"]["updates"],
+                        "rejected": summ["odometry"]["rejected"]})
+            d = res.run.diagnostics
+            t = (np.asarray(d["stamp_ns"]) - d["stamp_ns"][0]) * 1e-9
+            row["lag_at_s"] = {str(s): float(d["lag_odom_s"][min(int(np.searchsorted(t, s)), len(t) - 1)]) for s in (5, 10, 15, 20)}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--worlds", default="office")
@@ -94,7 +138,14 @@ def main() -> int:
     p.add_argument("--extra-lag", type=float, default=0.0)
     p.add_argument("--no-imu", action="store_true")
     p.add_argument("--rows", default=None, help="append every row (JSON lines) to this file")
+    p.add_argument("--agv", action="store_true", help="the real AGV bag instead of the simulator")
     a = p.parse_args()
+    if a.agv:
+        for row in agv():
+            if a.rows:
+                with open(a.rows, "a") as f:
+                    f.write(json.dumps(row) + "\n")
+        return 0
     for world in a.worlds.split(","):
         for route in a.routes.split(","):
             for seed in map(int, a.seeds.split(",")):

@@ -4,12 +4,16 @@ gyro reads (and, with output_clock "odometry", to the output stamps)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from fgloc.estimators.graph.time_offset import LagFilter
+from fgloc.types import Trajectory
 
 LAG_S = 0.1  # extra scan stamp offset (the fault suite's "scan stamps +0.1 s")
+DURATION_S = 40.0  # of the simulated loop run
 
 
 def test_lag_filter_converges_and_gates():
@@ -41,6 +45,11 @@ def _run(sensors: str, extra_lag: float, **offset):
     sim = simulate_records(world=w, route="loop", seed=11, sensors=sensors)
     if extra_lag:
         sim = time_offset(sim, "scan", extra_lag)
+    end = sim.groundtruth.stamps_ns[0] + int(DURATION_S * 1e9)  # the first DURATION_S: the estimate must converge within it
+    gt = sim.groundtruth
+    keep = gt.stamps_ns <= end
+    sim = dataclasses.replace(sim, odom=[m for m in sim.odom if m.stamp_ns <= end], imu=[m for m in sim.imu if m.stamp_ns <= end],
+                              scans=[m for m in sim.scans if m.stamp_ns <= end], groundtruth=Trajectory(gt.stamps_ns[keep], gt.poses[keep]))
     cfg = load_method_config("fg", None)
     for k, v in offset.items():
         setattr(cfg.graph.time_offset, k, v)
@@ -64,7 +73,7 @@ def test_known_scan_lag_is_estimated_and_applied():
     assert none is None
     assert abs(est["odometry"]["lag_s"] - true_odom) < 0.01, est
     assert abs(est["imu"]["lag_s"] - true_imu) < 0.01, est
-    assert est["odometry"]["updates"] > 50 and est["imu"]["updates"] > 50
+    assert est["odometry"]["updates"] > 30 and est["imu"]["updates"] > 30
     assert ate_off > 0.025  # 0.1 s at ~0.4 m/s, along the track
     assert ate_on < 0.4 * ate_off
 
