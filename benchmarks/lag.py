@@ -130,6 +130,32 @@ def agv() -> list[dict]:
     return rows
 
 
+def freiburg(name: str) -> dict:
+    """A Freiburg log (benchmarks/freiburg.py's run of fg online): the online estimate beside
+    `fgloc calibrate --lag`'s offline one on the same log, and the relations score."""
+    import freiburg as fb
+    from fgloc.calib.lag import estimate_scan_odom_lag
+    from fgloc.estimators import MethodOptions
+    from fgloc import api
+
+    log = fb.load_log(name)
+    t = time.time()
+    off = estimate_scan_odom_lag(log)
+    print(f"{name}: offline lag {off.lag_s:+.4f} s +- {off.sigma_s:.4f} ({off.pairs} pairs, {time.time() - t:.0f} s)", flush=True)
+    start = tuple(float(v) for v in fb.start_pose(log))
+    map_path = fb.map_for(name)
+    res = api.localize(log, "fg", options=MethodOptions(initial_pose=start, grid=fb.read_map(map_path), map_path=map_path, mode="online"))
+    ev = fb.evaluate_relations(fb.read_relations((fb.DATA / fb.BAGS[name]).parent / f"{name}.relations"), res.trajectory)
+    d = res.run.diagnostics
+    tt = (np.asarray(d["stamp_ns"]) - d["stamp_ns"][0]) * 1e-9
+    summ = res.run.config["time_offset"]["odometry"]
+    row = {"log": name, "offline_lag_s": off.lag_s, "offline_sigma_s": off.sigma_s, "lag_s": summ["lag_s"], "sigma_s": summ["sigma_s"],
+           "updates": summ["updates"], "rejected": summ["rejected"], "trans_mean_m": ev.translation.mean, "rot_mean_deg": ev.rotation_deg.mean,
+           "lag_at_s": {str(x): float(d["lag_odom_s"][min(int(np.searchsorted(tt, x)), len(tt) - 1)]) for x in (10, 30, 60, 120, 300)}}
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--worlds", default="office")
@@ -139,7 +165,11 @@ def main() -> int:
     p.add_argument("--no-imu", action="store_true")
     p.add_argument("--rows", default=None, help="append every row (JSON lines) to this file")
     p.add_argument("--agv", action="store_true", help="the real AGV bag instead of the simulator")
+    p.add_argument("--freiburg", default=None, help="a Freiburg log (benchmarks/freiburg.py) instead of the simulator")
     a = p.parse_args()
+    if a.freiburg:
+        freiburg(a.freiburg)
+        return 0
     if a.agv:
         for row in agv():
             if a.rows:
