@@ -51,12 +51,21 @@ GYRO_KEEP_S = 10.0  # gyro history kept for the pairs
 
 
 class LagFilter:
-    """A scalar Kalman filter of one time offset (s): a constant with a random walk."""
+    """A scalar Kalman filter of one time offset (s): a constant with a random walk. The
+    measurements' stated covariances are scaled by `noise_scale`, the mean normalised
+    innovation squared of the last NIS_WINDOW accepted measurements (at least 1): when the
+    residuals scatter more than the match and odometry covariances say (they are often
+    optimistic, and a match's errors are correlated from scan to scan), the estimate's sigma
+    and the gate widen accordingly, so the reported sigma stays consistent with the data."""
+
+    NIS_WINDOW = 50
 
     def __init__(self, mean: float, sigma: float, *, walk: float, bound: float, gate_chi2: float) -> None:
         self.mean, self.var = float(mean), float(sigma) ** 2
         self.walk, self.bound, self.gate = walk, bound, gate_chi2
         self.updates = self.rejected = 0
+        self.noise_scale = 1.0
+        self._nis: deque[float] = deque(maxlen=self.NIS_WINDOW)
         self._t: float | None = None
 
     @property
@@ -69,7 +78,7 @@ class LagFilter:
             self.var += self.walk**2 * (t_s - self._t)
         self._t = t_s
         r, H, R = np.atleast_1d(r).astype(float), np.atleast_1d(H).astype(float), np.atleast_2d(R).astype(float)
-        S = self.var * np.outer(H, H) + R
+        S = self.var * np.outer(H, H) + self.noise_scale * R
         try:
             Si = np.linalg.inv(S)
         except np.linalg.LinAlgError:
@@ -82,6 +91,12 @@ class LagFilter:
         self.mean = float(np.clip(self.mean + K @ r, -self.bound, self.bound))
         self.var = max(float(self.var - self.var * (K @ H)), 1e-12)
         self.updates += 1
+        self._nis.append(chi2 / len(r))
+        if len(self._nis) >= 10:  # the scale that makes the recent normalised innovations 1 on average
+            scale = max(1.0, self.noise_scale * float(np.mean(self._nis)))
+            self.var *= scale / self.noise_scale  # the information so far came from measurements of that noise
+            self.noise_scale = scale
+            self._nis.clear()
         return True
 
 
@@ -253,7 +268,8 @@ class TimeOffset:
         residual for the odometry), its sigma, the measurements used and gated out."""
         out = {"applied": self.cfg.apply, "calib_lag_s": self.calib_lag_s,
                "odometry": {"lag_s": self.calib_lag_s + self.odom.mean, "online_s": self.odom.mean, "sigma_s": self.odom.sigma,
-                            "updates": self.odom.updates, "rejected": self.odom.rejected}}
+                            "updates": self.odom.updates, "rejected": self.odom.rejected, "noise_scale": self.odom.noise_scale}}
         if self.imu_used:
-            out["imu"] = {"lag_s": self.imu.mean, "sigma_s": self.imu.sigma, "updates": self.imu.updates, "rejected": self.imu.rejected}
+            out["imu"] = {"lag_s": self.imu.mean, "sigma_s": self.imu.sigma, "updates": self.imu.updates, "rejected": self.imu.rejected,
+                          "noise_scale": self.imu.noise_scale}
         return out
