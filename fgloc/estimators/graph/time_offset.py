@@ -6,7 +6,8 @@ of its own) pairs each scan with odometry and gyro readings of another moment. W
 the scan stamped s shows the robot as the odometry stamped s - L does. The graph's keys are the
 scans' poses, so the odometry is read at s - L and the gyro integrated over [s_a - L, s_b - L]:
 the between factors and the yaw factors then describe the motion between the moments the
-scans were taken. The output keeps the scan stamps (as `--calib`'s lag does).
+scans were taken. The output keeps the scan stamps (as `--calib`'s lag does), or with
+`output_clock: odometry` is stamped at the scan's moment in the odometry's clock.
 
 Observability. Two accepted map matches a and b (map-frame poses, their covariances) fix the
 motion between them; the odometry read at s_a - L and s_b - L predicts it. Shifting both ends
@@ -27,6 +28,11 @@ a wrong match). Pairs are chained (each match is the end of one pair and the sta
 online estimate is the residual, with the calibration's own sigma when it gives one; the IMU
 (whose stamps --calib does not shift) starts from the calibrated lag (an IMU is most often
 stamped by the odometry's clock) with `prior_sigma_s`. The estimate is bounded to +-max_s.
+The measurements' stated noise is scaled to what their residuals show (LagFilter).
+
+The gyro's lag includes the graph's sample convention: each sample's rate is held over the
+interval before it (graph/imu_link.py), so an IMU whose samples give the rate at their stamp
+reads half a sample period later; applying that value is right for the graph's integral.
 """
 
 from __future__ import annotations
