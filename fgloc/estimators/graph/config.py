@@ -109,6 +109,7 @@ class RecoveryConfig(_Section):
     p_rand: float = 0.05  # likelihood of a return the map does not explain (clutter, people)
     p_through: float = 0.0025  # likelihood of a return the map puts behind a mapped wall
     ratio: float = 1.0  # log-likelihood ratio (mean per beam, summed over scans taken 2 sigma_m of view apart) by which a pose must beat every other to be taken
+    p_moved: float = 0.05  # prior probability that a robot lost by failed matches is not where its odometry carried it (1: no prior)
     confirm_s: float = 10.0  # after a relocalisation the status stays degraded this long while rivals are looked for
     seed: int = 0  # seed of the particle filter's random draws
 

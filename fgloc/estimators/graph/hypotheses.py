@@ -99,6 +99,7 @@ class HypothesisSet:
         self.items: list[Hypothesis] = []
         self._ids = itertools.count()
         self.evidence_scans = 0  # evidence scans observed so far
+        self.prior: Callable[[np.ndarray], float] | None = None  # log-prior of a pose (graph/dead_reckoning.py), None: uniform
 
     def __len__(self) -> int:
         return len(self.items)
@@ -185,10 +186,17 @@ class HypothesisSet:
         alive.sort(key=lambda h: (not h.tracked, -h.mean()))
         self.items = alive[: self.capacity]
 
+    def ratio(self, a: Hypothesis, b: Hypothesis) -> float:
+        """The posterior log-odds of `a` over `b`: their log-likelihood ratio along the drive plus
+        the difference of their log-priors (`self.prior`, when set)."""
+        r = log_ratio(a, b)
+        return r if self.prior is None else r + self.prior(a.pose) - self.prior(b.pose)
+
     def leader(self) -> tuple[Hypothesis | None, float]:
-        """(the pose whose smallest log-likelihood ratio over the others is largest, that ratio;
-        inf alone). A pose not yet compared with another on any evidence scan has ratio 0 over
-        it; ties go to the tracked pose, then to the better recent fit."""
+        """(the pose whose smallest ratio (`ratio`) over the others is largest, that ratio; inf
+        alone). A pose not yet compared with another on any evidence scan has a log-likelihood
+        ratio 0 over it (only the priors differ); ties go to the tracked pose, then to the better
+        recent fit."""
         scored = [h for h in self.items if h.scores]
         if not scored:
             return None, 0.0
@@ -196,15 +204,15 @@ class HypothesisSet:
             return scored[0], math.inf
         best, best_key = None, None
         for a in scored:
-            ratio = min(log_ratio(a, b) for b in scored if b is not a)
+            ratio = min(self.ratio(a, b) for b in scored if b is not a)
             key = (ratio, a.tracked, a.mean())
             if best_key is None or key > best_key:
                 best, best_key = a, key
         return best, best_key[0]
 
     def rivals(self, h: Hypothesis, within: float) -> list[Hypothesis]:
-        """The other poses `h` does not beat by the log-likelihood ratio `within`."""
-        return [o for o in self.items if o is not h and log_ratio(h, o) < within]
+        """The other poses `h` does not beat by the ratio (`ratio`) `within`."""
+        return [o for o in self.items if o is not h and self.ratio(h, o) < within]
 
 
 class FitLevel:

@@ -20,7 +20,8 @@ import numpy as np
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.backends import make_backend, make_smoother  # noqa: F401  (make_smoother: re-exported for mapless)
 from fgloc.estimators.graph.config import GraphConfig
-from fgloc.estimators.graph.factors import cov6_from_pose2
+from fgloc.estimators.graph.dead_reckoning import DeadReckoning
+from fgloc.estimators.graph.factors import cov3_world, cov6_from_pose2
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -77,6 +78,10 @@ class MapGraph(Estimator):
         self._seen_doubt = ""  # ... as this scan showed it
         self._why = ""  # why the last match failed
         self._dead: tuple[np.ndarray, np.ndarray] | None = None  # (pose, odometry) when the pose was lost
+        self._last_cov: np.ndarray | None = None  # the tracker's last marginal covariance (body frame)
+        self.dead = DeadReckoning(cfg.odom, p_moved=r.p_moved, match_cov=HANDOVER_COV)  # the prior of candidates after a loss
+        self.hyps.prior = self.dead.log_prior
+        self._unseen = False  # a gap in the scans since the pose was last settled: the robot may have been moved unseen
         self._evidence_odom: np.ndarray | None = None  # odometry at the last scan that counted as new evidence
         self.stats = {"relocalisations": 0, "switches": 0, "rearms": 0, "searches": 0}
         self.converged_stamps_ns: list[int] = []  # stamps at which the graph was started at a candidate
@@ -124,12 +129,17 @@ class MapGraph(Estimator):
         self._last_stamp = scan.stamp_ns
         if gap_s > r.gap_s > 0 and self.state.mode is Mode.TRACKING:
             self._gap = gap_s
+        if gap_s > r.gap_s > 0:  # the robot may have been moved unseen: the odometry no longer says where it is
+            self.dead.stop()
+            self._unseen = True
         mode = self.state.mode
         self.hyps.propagate(odom_T)
+        self.dead.step(odom_T)
         outcome = None
         if mode.tracking:  # 1. the tracker: what the scan shows at the followed pose
             outcome = self.tracker.step(pts, odom_T, scan.stamp_ns, confirmed=mode is Mode.TRACKING)
             self.hyps.track(outcome.pose, odom_T)
+            self._last_cov = outcome.covariance
             self._why = outcome.why or self._why
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
         doubt = self._doubt_of(outcome)
@@ -212,6 +222,7 @@ class MapGraph(Estimator):
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
+                        leader_expected=bool(leader is not None and self.dead.expected(leader.pose)),
                         continuous=self._continuous)
 
     def _act(self, decision, stamp_ns: int, odom_T: np.ndarray) -> np.ndarray | None:
@@ -230,6 +241,8 @@ class MapGraph(Estimator):
         if decision.action is Action.LOSE:
             log.info("fg: %d consecutive scan matches failed (%s): searching the map", self.tracker.failures, self._why)
             self._dead = (self.tracker.pose, odom_T)
+            if self.tracker.pose is not None and self._last_cov is not None and not self._unseen:  # candidates near it get the odometry's prior
+                self.dead.start(self.tracker.pose, cov3_world(_pose2(self.tracker.pose), self._last_cov), odom_T)
             self.tracker.stop()
             self.hyps.untrack()
             self._spread()
@@ -238,6 +251,8 @@ class MapGraph(Estimator):
             self._doubt = self._seen_doubt
             self._next_search_ns = -1
         elif decision.event is Event.SETTLED:
+            self.dead.stop()
+            self._unseen = False
             self.hyps.clear(keep_tracked=True)
             self.fit.reset()
             self._doubt = ""

@@ -97,6 +97,7 @@ class Evidence:
     lead: float = 0.0  # its smallest log-likelihood ratio over the others (inf: alone)
     leader_tracked: bool = False  # the leader is the graph's own pose
     leader_fits: bool = False  # the leader fits the scan at all
+    leader_expected: bool = False  # the leader lies where the odometry carried the pose held before a loss (graph/dead_reckoning.py)
     rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
     continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
     offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
@@ -118,8 +119,11 @@ class Decision:
 
 
 def _leading(state: State, ev: Evidence) -> tuple[int | None, float]:
-    """The candidate that fits and leads the others now (by any ratio), and since when."""
-    if ev.leader is None or not ev.leader_fits or not ev.lead > 0.0:
+    """The candidate that fits (or lies where the odometry puts the robot) and leads the others
+    now (by any ratio), and since when. A pose the odometry puts there needs no absolute fit:
+    after a loss by failed matches its fit is what failed (returns hidden by unmapped objects
+    lower every pose's fit alike), and its prior is the evidence the ratio carries."""
+    if ev.leader is None or not (ev.leader_fits or ev.leader_expected) or not ev.lead > 0.0:
         return None, math.inf
     if state.leader == ev.leader:
         return ev.leader, state.leader_since_s
