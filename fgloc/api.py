@@ -358,9 +358,12 @@ def map_bag(
     static_tf_words: Sequence[Sequence[str]] = (),
     scan_topic: str | None = None,
     odom_topic: str | None = None,
+    base_frame: str | None = None,
+    input_cfg: InputConfig | None = None,
 ):
     """`fgloc map`: read `bag`, build the map (`fgloc.maps.build.build_map`), write it as
-    map_server YAML + PGM (and the trajectory as TUM)."""
+    map_server YAML + PGM (and the trajectory as TUM). Topics, the base frame and static
+    transforms are read as by `fgloc localize` (arguments win over `input_cfg`)."""
     import sys
 
     from fgloc.io.mapfile import write_map
@@ -368,7 +371,8 @@ def map_bag(
 
     if sensor_log is None:
         sensor_log = load_sensor_log(
-            bag, static_tf_words=static_tf_words, scan_topic=scan_topic, odom_topic=odom_topic, require=("odom", "scan")
+            bag, input_cfg=input_cfg, static_tf_words=static_tf_words, scan_topic=scan_topic, odom_topic=odom_topic,
+            base_frame=base_frame, require=("odom", "scan"),
         )
     if show_progress is None:
         show_progress = sys.stderr.isatty()

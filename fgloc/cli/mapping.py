@@ -21,6 +21,7 @@ def map_command(
     static_tf: Optional[List[str]] = typer.Option(None, "--static-tf", help="PARENT CHILD X Y Z ROLL PITCH YAW (8 words, repeatable)."),
     scan_topic: Optional[str] = typer.Option(None, help="LaserScan topic (default /scan)."),
     odom_topic: Optional[str] = typer.Option(None, help="Odometry topic (default /odom)."),
+    base_frame: Optional[str] = typer.Option(None, "--base-frame", help="Robot base frame (see `fgloc localize --help`)."),
     config: Optional[Path] = typer.Option(None, "--config", help="fgloc config YAML; its `map:` section sets the mapper (see `fgloc dump-config`)."),
 ) -> None:
     """Build a map with pose-graph SLAM (scan-to-submap odometry, ISAM2, loop closures).
@@ -40,10 +41,11 @@ def map_command(
                   {"--out": out, "--out's image": out.with_suffix(".pgm"), "--out's mapping summary": summary_path,
                    "--trajectory": trajectory})
 
-    map_config = load_config(config).map if config is not None else None
+    file_config = load_config(config) if config is not None else None
     result = map_bag(
         bag, out, trajectory_path=trajectory, static_tf_words=[w.split() for w in static_tf or ()],
-        scan_topic=scan_topic, odom_topic=odom_topic, config=map_config,
+        scan_topic=scan_topic, odom_topic=odom_topic, base_frame=base_frame,
+        config=file_config.map if file_config else None, input_cfg=file_config.input if file_config else None,
     )
     loops = result.n_loop_closures
     note = f"{loops} loop closures" if loops else "no loop closures found (map from scan matching alone)"
