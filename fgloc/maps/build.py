@@ -8,6 +8,7 @@ this package imports none of the readers and writers (they import `maps.grid.Occ
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from fgloc.maps.slam.matcher import (
     voxel_downsample,
 )
 from fgloc.maps.slam.raycast import occupancy_from_scans
+from fgloc.maps.slam.unique import fuse_along_weak_direction, profile_information
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
 
 __all__ = ["MappingConfig", "MappingResult", "build_map", "map_agreement", "summary_line"]
@@ -109,7 +111,7 @@ def build_map(
     submap: Submap | None = None
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
-    counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0}
+    counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0, "not_unique": 0}
     gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
     last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
@@ -130,13 +132,14 @@ def build_map(
             if submap is not None and len(pts) >= 10:
                 sig = gate.sigmas(d_odom)  # the odometry's error model, scaled by its measured errors
                 res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
+                center: np.ndarray | None = pred  # the prior the chosen registration was fused with
                 if i >= 2:  # odometry can stall and then jump: also try the constant-velocity seed
                     cv = compose(front[i - 1], relative(front[i - 2], front[i - 1]))
                     gap = relative(pred, cv)
                     if np.hypot(gap[0], gap[1]) > 0.05 or abs(gap[2]) > np.radians(3.0):
                         alt = icp_point_to_line(submap, pts, cv, prior=cv, prior_sigma=sig)
                         if alt.inlier_ratio > res.inlier_ratio + 0.02:
-                            res = alt
+                            res, center = alt, cv
                 if res.inlier_ratio < cfg.recover_below_inliers:  # odometry glitch or fast turn: search wider
                     if submap_lik is None:
                         submap_lik = LikelihoodGrid(submap.points, margin_m=cfg.recover_window_m + 1.0)
@@ -145,7 +148,9 @@ def build_map(
                     alt = icp_point_to_line(submap, pts, corr.pose)
                     if alt.inlier_ratio > res.inlier_ratio + 0.05:
                         n_recovered += 1
-                        res = alt
+                        res, center = alt, None
+                if cfg.unique_window_m > 0 and res.inlier_ratio >= cfg.min_inlier_ratio:
+                    res = _honest_registration(submap, pts, pred, res, float(sig[0]), center, cfg, counts)
                 if res.inlier_ratio < cfg.min_inlier_ratio:
                     counts["fallback_weak"] += 1
                     fallback_since_kf = True
@@ -212,6 +217,7 @@ def build_map(
         "steps_matched": counts["matched"], "steps_odometry_inconsistent": counts["fallback_inconsistent"],
         "steps_odometry_weak_match": counts["fallback_weak"], "steps_recovered_by_search": n_recovered,
         "steps_odometry_refuted_by_scan": counts["refuted"],
+        "steps_not_unique_along_weak_direction": counts["not_unique"],
         "odometry_error_scale": [round(v, 3) for v in gate.scale()],
         "loops_accepted": len(graph.loop_closures), "loops_rejected": len(loop_log["rejected"]),
         "loops_accepted_as_consistent_pairs": loop_log["paired"],
@@ -255,6 +261,21 @@ def _refutes_odometry(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, cf
     refuted = res.inlier_ratio - at_pred.inlier_ratio >= cfg.step_refute_inliers
     counts["refuted"] += int(refuted)
     return refuted
+
+
+def _honest_registration(submap: Submap, pts: np.ndarray, pred: np.ndarray, res, prior_sigma_m: float,
+                         prior_center: np.ndarray | None, cfg: MappingConfig, counts: dict):
+    """The registration with its information made honest along its weakest direction by the
+    cost profile there (`fgloc.maps.slam.unique`), and its pose re-fused with the odometry's
+    prediction along that direction. A match whose profile is flat over much more than its
+    information says (more than twice its standard deviation and over 5 cm) is counted as not
+    unique."""
+    chk = profile_information(submap, pts, res.pose, res.information, window_m=cfg.unique_window_m)
+    if chk is None or chk.sd_profile_m <= chk.sd_hessian_m:
+        return res
+    counts["not_unique"] += int(chk.sd_profile_m > max(2.0 * chk.sd_hessian_m, 0.05))
+    pose = fuse_along_weak_direction(pred, res.pose, chk, prior_sigma_m, prior_center)
+    return dataclasses.replace(res, pose=pose, information=chk.information)
 
 
 def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
