@@ -94,8 +94,13 @@ def test_a_wrong_registration_in_a_corridor_keeps_the_odometry_step(monkeypatch)
     # along the corridor), without the check 2 m
     assert _max_error(checked, truth) < _max_error(clean, truth) + 0.05
     calls["n"] = 0
-    unchecked = build_map(log, MappingConfig(step_gate_chi2=0.0))
+    unchecked = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_window_m=0.0))
     assert _max_error(unchecked, truth) > 1.5
+    # the uniqueness check alone (no gate): the corridor's profile is flat around the slid pose,
+    # so most of the slide goes back to the odometry (measured 0.30 m)
+    calls["n"] = 0
+    profiled = build_map(log, MappingConfig(step_gate_chi2=0.0))
+    assert _max_error(profiled, truth) < 0.5
 
 
 def test_the_gate_lets_a_match_refuting_the_odometry_through_and_learns_its_scale():
