@@ -245,7 +245,8 @@ def summary_line(summary: dict) -> str:
     """One line of what the mapper accepted and rejected."""
     fb = summary["steps_odometry_inconsistent"] + summary["steps_odometry_weak_match"]
     return (f"{summary['steps_matched']} scan steps matched ({summary['steps_odometry_refuted_by_scan']} against the odometry, "
-            f"which the scan refuted), {fb} from odometry "
+            f"which the scan refuted; {summary.get('steps_not_unique_along_weak_direction', 0)} not unique along their weakest "
+            f"direction, weighted toward the odometry there), {fb} from odometry "
             f"({summary['steps_odometry_inconsistent']} matches inconsistent with it, {summary['steps_odometry_weak_match']} too weak); "
             f"{summary['loops_accepted']} loop closures accepted, {summary['loops_rejected']} rejected as inconsistent with the graph")
 
