@@ -428,7 +428,14 @@ class MaplessGraph(Estimator):
             sx = sy = sig[0]
             sz = tilt if self.two_d else sig[0]
         if gyro:
-            s_yaw = cfg.odom_yaw_sigma_with_imu * abs(yaw) + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
+            # the share per rad turned at the turn the gyro saw as well: with coarse encoders a slow
+            # turn reads 0 or one tick per keyframe, and a sigma scaled by the reading alone would
+            # hold the zero readings tight and pull the heading out of the turn
+            turn = max(abs(yaw), abs(yaw - misfit[0]))
+            per_rad = cfg.odom_yaw_sigma_with_imu
+            if self._calib and self.calibrator.updates:  # the rotation corrected by the fit: as good as the fitted scale
+                per_rad = min(per_rad, math.sqrt(self.calibrator.P[0, 0]))
+            s_yaw = per_rad * turn + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
             if cfg.odom_yaw_scatter:
                 s_yaw = self.yaw_scatter.sigma(misfit[0], s_yaw, misfit[1], cfg.odom.robust_k, misfit[2])
         else:
