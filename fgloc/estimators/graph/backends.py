@@ -23,11 +23,16 @@ __all__ = ["BatchBackend", "OnlineBackend", "make_backend", "make_smoother"]
 log = logging.getLogger(__name__)
 
 
-def make_smoother(kind: str, lag_s: float):
+def make_smoother(kind: str, lag_s: float, factorization: str = "CHOLESKY"):
+    """The online fixed-lag smoother. factorization "QR" (incremental only) for graphs whose
+    Cholesky factorization fails: it does not square the system's condition number (mapless,
+    intel's 45 min odometry chain: "Indeterminate linear system" every ~1500 keyframes with
+    Cholesky, never with QR)."""
     if kind == "incremental":
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
+        params.setFactorization(factorization)
         return gtsam.IncrementalFixedLagSmoother(lag_s, params)
     if kind == "batch":
         return gtsam.BatchFixedLagSmoother(lag_s)

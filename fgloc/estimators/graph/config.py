@@ -206,17 +206,13 @@ class GraphConfig(_Section):
     odom_yaw_sigma_with_imu: float = 10.0  # rad of yaw noise per rad turned
     odom_yaw_floor_with_imu: float = 5e-5  # rad, floor of the yaw sigma per keyframe
     odom_yaw_per_m_with_imu: float = 0.002  # rad of yaw noise per m driven
-    # ... and never below the odometry's own share of the scatter of its yaw misfit to the gyro
-    # (robust, last 200 moving keyframes), widened to the misfit / odom.robust_k where the gyro
-    # contradicts it beyond robust_k sigmas (a wheel slipped: the gyro does not)
-    odom_yaw_scatter: bool = True
     # mapless with IMU: odometry self-calibration (outer loop): a recursive least-squares fit of
     # the gyro's yaw increment per keyframe = angular_scale * odometry yaw + yaw_per_m * odometry
     # distance + gyro bias * dt (the skid-steer track error, the wheel-radius asymmetry); every
     # odometry increment enters the graph corrected by the current fit
     odom_calibration: bool = True
     calib_prior_sigma: tuple[float, float, float] = (0.3, 0.1, 0.02)  # angular scale, rad per m, rad/s
-    calib_meas_sigma: float = 0.002  # rad, gyro-vs-odometry yaw misfit per moving keyframe (slip, noise); standing still: the gyro's noise
+    calib_meas_sigma: float = 0.002  # rad, gyro-vs-odometry yaw misfit per keyframe (slip, noise)
     planar_sigma: tuple[float, float] = (0.01, 0.01)  # m of z, rad of roll / pitch (planar prior)
     keyframe_rate_hz: float = 10.0  # mapless without scans: keyframes from odometry at this rate
 

@@ -35,6 +35,7 @@ import gtsam
 import numpy as np
 
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
+from fgloc.estimators.graph.backends import make_smoother
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.factors import (
     cov6_from_pose2, cov6_from_pose3, imu_params, odom_between_pose2, odom_sigmas, orientation_factor, planar_prior,
@@ -42,8 +43,6 @@ from fgloc.estimators.graph.factors import (
 )
 from fgloc.estimators.graph.imu_check import ImuMonitor, densities_from, orientation_sigmas
 from fgloc.estimators.graph.keys import B, V, X
-from fgloc.estimators.graph.mapbased import make_smoother
-from fgloc.estimators.graph.odom_calib import OdomCalibration, YawScatter, is_still
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, rotation_from_quat
 
 __all__ = ["MaplessGraph"]
@@ -114,12 +113,12 @@ class MaplessGraph(Estimator):
         self._fault_k: int | None = None  # batch: IMU factors from this keyframe on are left out
         self._window_k: list[tuple[int, int]] = []  # (window start stamp, keyframe) for re-anchoring
         self._history: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=2000)  # (stamp, pose 4x4, odom 4x4)
-        # odometry self-calibration: (angular scale, yaw per m, gyro z bias), graph/odom_calib.py
+        # odometry self-calibration: theta = (angular scale, yaw per m, gyro z bias), RLS
         self._calib = self.use_imu and cfg.odom_calibration
-        gyro_d, gyro_w = (float(np.max(self.densities.gyro)), self.densities.gyro_walk) if self.use_imu else (0.0, 0.0)
-        self.calibrator = OdomCalibration(cfg.calib_prior_sigma, cfg.calib_meas_sigma, gyro_d, gyro_w, cfg.odom.robust_k)
-        self.yaw_scatter = YawScatter()  # the odometry's yaw misfit to the gyro: its sigma's floor, slip
+        self._theta = np.array([1.0, 0.0, 0.0])
+        self._P = np.diag(np.square(cfg.calib_prior_sigma))
         self._gyro_yaw = 0.0  # raw gyro yaw (base_link z) integrated since the last keyframe
+        self._n_calib = 0
         self._new_smoother()
         self._batch: list[tuple[int, str, gtsam.NonlinearFactor]] = []  # (keyframe, kind, factor)
         self._batch_values: list[tuple[int, str, int, object]] = []  # (keyframe, kind, key, value)
@@ -244,7 +243,9 @@ class MaplessGraph(Estimator):
     # ------------------------------------------------------------------ graph
     def _new_smoother(self) -> None:
         if self.mode == "online":
-            self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s)
+            # the odometry chain (no IMU) in QR: with Cholesky, GTSAM reports an indeterminate
+            # system on long chains (backends.make_smoother)
+            self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s, "QR" if self.planar2 else "CHOLESKY")
 
     def _process(self, stamp: int) -> Estimate | None:
         odom_T = self._odom.pose_at(stamp)
@@ -360,18 +361,15 @@ class MaplessGraph(Estimator):
             gyro_yaw = self._gyro_yaw - gyro_bias_z * dt  # bias-corrected gyro yaw of this step
             dist = float(np.hypot(trans[0], trans[1]))
             self.monitor.add_odom(oyaw, dist)
-            moving = not is_still(oyaw, dist)
             if self._calib:
                 oyaw = self._calibrate(oyaw, dist, dt)
             else:
                 self._gyro_yaw = 0.0
-            gyro = self._imu_on and self.monitor.gyro_ok
-            true_yaw = gyro_yaw if gyro else oyaw
+            true_yaw = gyro_yaw if self._imu_on and self.monitor.gyro_ok else oyaw
             trans = _rz(0.5 * true_yaw) @ trans  # the chord at the midpoint heading
             delta = gtsam.Pose3(gtsam.Rot3.Yaw(oyaw), trans)
             pose = self._pose.compose(gtsam.Pose3(gtsam.Rot3.Yaw(true_yaw), trans))
-            gyro_var = float(np.max(self.densities.gyro)) ** 2 * dt
-            graph.append(("odom", self._odom_factor(k, delta, var, gyro=gyro, misfit=(oyaw - gyro_yaw, gyro_var, moving))))
+            graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok)))
             vel = pose.rotation().matrix() @ (trans / max(dt, 1e-6))  # the odometry's velocity (world)
             if self._imu_on and self._imu_k0 is not None:
                 graph.append(("imu", gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), self.pim)))
@@ -410,13 +408,10 @@ class MaplessGraph(Estimator):
         self._last_cov = cov6_from_pose3(est, cov)
         return Estimate(stamp, est.matrix(), self._last_cov)
 
-    def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool,
-                     misfit: tuple[float, float, bool] = (0.0, 0.0, False)) -> gtsam.BetweenFactorPose3:
+    def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool) -> gtsam.BetweenFactorPose3:
         """Wheel-odometry between-factor (tangent roll pitch yaw, x y z). Translation sigmas from
         the twist covariance when filled, else the alpha model; yaw loose while turning when the
-        gyro leads, never tighter than its misfit to the gyro scatters, widened where the gyro
-        contradicts it (slip: `YawScatter`, misfit = (odometry - gyro yaw, gyro variance, moving)),
-        and free once the odometry's rotation was found contradicted."""
+        gyro leads, and free once the odometry's rotation was found contradicted."""
         cfg = self.cfg
         t = delta.translation()
         yaw = delta.rotation().yaw()
@@ -428,16 +423,7 @@ class MaplessGraph(Estimator):
             sx = sy = sig[0]
             sz = tilt if self.two_d else sig[0]
         if gyro:
-            # the share per rad turned at the turn the gyro saw as well: with coarse encoders a slow
-            # turn reads 0 or one tick per keyframe, and a sigma scaled by the reading alone would
-            # hold the zero readings tight and pull the heading out of the turn
-            turn = max(abs(yaw), abs(yaw - misfit[0]))
-            per_rad = cfg.odom_yaw_sigma_with_imu
-            if self._calib and self.calibrator.updates:  # the rotation corrected by the fit: as good as the fitted scale
-                per_rad = min(per_rad, math.sqrt(self.calibrator.P[0, 0]))
-            s_yaw = per_rad * turn + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
-            if cfg.odom_yaw_scatter:
-                s_yaw = self.yaw_scatter.sigma(misfit[0], s_yaw, misfit[1], cfg.odom.robust_k, misfit[2])
+            s_yaw = cfg.odom_yaw_sigma_with_imu * abs(yaw) + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
         else:
             s_yaw = sig[2]
         if not self.monitor.odom_yaw_ok:
@@ -472,7 +458,6 @@ class MaplessGraph(Estimator):
             floored = self.densities.floored(mon.gyro_sd_max, mon.accel_sd_max, self.imu_rate_hz)
             if np.any(floored.gyro > 1.2 * self.densities.gyro) or np.any(floored.accel > 1.2 * self.densities.accel):
                 self.densities = floored
-                self.calibrator.gyro_var_rate = float(np.max(floored.gyro)) ** 2
                 self.params = imu_params(self.cfg.imu, self.imu_T, floored)
                 self.pim = gtsam.PreintegratedCombinedMeasurements(self.params, self._bias)
 
@@ -514,21 +499,28 @@ class MaplessGraph(Estimator):
         graph.append(("x", gtsam.PriorFactorPose3(X(k), values[0][2], gtsam.noiseModel.Diagonal.Sigmas(sig))))
 
     def _calibrate(self, yaw: float, dist: float, dt: float) -> float:
-        """One update of the odometry self-calibration from this keyframe's raw gyro yaw vs the
-        odometry increment; the increment's yaw corrected by the fit, s * yaw + k * d."""
+        """One RLS update of (angular scale, yaw per m, gyro bias) from this keyframe's raw gyro
+        yaw vs the odometry increment; the increment's yaw corrected by the fit, s * yaw + k * d."""
+        phi = np.array([yaw, dist, dt])
         y, self._gyro_yaw = self._gyro_yaw, 0.0
         if not (self._imu_on and self.monitor.gyro_ok):
             return yaw
-        self.calibrator.update(yaw, dist, dt, y)
-        return self.calibrator.corrected(yaw, dist)
+        r2 = self.cfg.calib_meas_sigma**2
+        Pphi = self._P @ phi
+        gain = Pphi / (r2 + phi @ Pphi)
+        self._theta = self._theta + gain * (y - phi @ self._theta)
+        self._P = self._P - np.outer(gain, Pphi)
+        self._n_calib += 1
+        s, kpm, _ = self._theta
+        return float(s * yaw + kpm * dist)
 
     def calibration(self) -> dict:
         """The odometry self-calibration in effect (mapless with IMU): angular scale (true angle
         / odometry angle), yaw per metre driven (wheel-radius asymmetry), gyro z bias, with sigmas."""
-        doc = self.calibrator.to_dict(self._calib)
-        doc["slips"] = self.yaw_scatter.slips
-        doc["yaw_scatter_rad"] = self.yaw_scatter.sd()
-        return doc
+        sd = np.sqrt(np.diag(self._P))
+        return {"enabled": bool(self._calib), "updates": self._n_calib, "angular_scale": float(self._theta[0]),
+                "yaw_per_m": float(self._theta[1]), "gyro_bias_z": float(self._theta[2]), "linear_scale": 1.0,
+                "sigma": [float(v) for v in sd]}
 
     def _solve_batch(self) -> list[Estimate]:
         if self._k < 0:

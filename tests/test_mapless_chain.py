@@ -1,0 +1,58 @@
+"""The mapless graph's odometry chain (no IMU) in the online smoother, factorized by QR
+(graph/backends.py make_smoother): the estimate is where the odometry puts it (a fabricated
+stream), and intel's long Pose2 chain stays clear of GTSAM's "Indeterminate linear system"
+(with Cholesky: a restart every ~1500 keyframes)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from conftest import data_file
+from fgloc import api
+from fgloc.estimators.graph.backends import make_smoother
+from fgloc.types import OdomRecord, SensorLog
+
+
+def _fabricated_odometry(n: int = 3000, seed: int = 5) -> list[OdomRecord]:
+    """A wandering drive at 20 Hz (0.3 m/s, yaw rate a random walk), pose-only odometry."""
+    rng = np.random.default_rng(seed)
+    x = y = th = w = 0.0
+    out, cov = [], np.zeros((6, 6))
+    for i in range(n):
+        out.append(OdomRecord(1_000_000_000 + i * 50_000_000, np.array([x, y, 0.0]), np.array([0.0, 0.0, np.sin(th / 2), np.cos(th / 2)]),
+                              np.zeros(3), np.zeros(3), cov, cov))
+        w = float(np.clip(w + rng.normal(0.0, 0.05), -0.8, 0.8))
+        th += w * 0.05
+        x += 0.3 * 0.05 * np.cos(th)
+        y += 0.3 * 0.05 * np.sin(th)
+    return out
+
+
+def test_odometry_chain_in_qr_is_where_the_odometry_puts_it():
+    odom = _fabricated_odometry()
+    sl = SensorLog("fabricated", odom=odom)
+    r = api.localize(sl, "fg")
+    assert r.run.config["restarts"] == 0
+    dr = api.localize(SensorLog("fabricated", odom=odom), "odom").trajectory
+    d = np.linalg.norm(r.trajectory.relative_to_first().positions - dr.relative_to_first().positions, axis=1)
+    assert len(r.trajectory) == len(odom) and d.max() < 1e-6, d.max()
+    # QR for the chain, Cholesky otherwise
+    assert make_smoother("incremental", 2.0, "QR").params().getFactorization() == "QR"
+    assert make_smoother("incremental", 2.0).params().getFactorization() == "CHOLESKY"
+
+
+def test_intel_long_pose2_chain_never_restarts_the_smoother():
+    """GTSAM's IncrementalFixedLagSmoother (Cholesky) failed on intel's odometry chain at
+    scan 1693 (336 s in: "Indeterminate linear system", one restart); QR does
+    not square the condition number."""
+    sl = api.load_sensor_log(data_file("freiburg-intel", "intel.sort.bag"))
+    end = sl.scans[1750].stamp_ns
+    sl = dataclasses.replace(sl, odom=[r for r in sl.odom if r.stamp_ns <= end], scans=sl.scans[:1751])
+    r = api.localize(sl, "fg")
+    assert r.run.config["restarts"] == 0
+    assert not any("smoother failed" in w for w in sl.warnings)
+    dr = api.localize(sl, "odom").trajectory
+    d = np.linalg.norm(r.trajectory.relative_to_first().positions - dr.relative_to_first().positions, axis=1)
+    assert d.max() < 0.01, d.max()
