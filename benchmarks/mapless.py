@@ -59,7 +59,7 @@ def rl_part(tmp: Path) -> None:
 def freiburg_part(tmp: Path) -> None:
     import json
 
-    print("| log | fg relations m / deg | odom relations m / deg | exit | fg wall s |\n|---|---:|---:|---:|---:|")
+    print("| log | fg relations m / deg | odom relations m / deg | exit | fg wall s | fg warnings |\n|---|---:|---:|---:|---:|---|")
     for log, bag in FREIBURG.items():
         folder = DATA / f"freiburg-{log}"
         row = {}
@@ -69,6 +69,7 @@ def freiburg_part(tmp: Path) -> None:
             res = cli("localize", folder / bag, "--method", method, "--out", out)
             row[method + "_wall"] = time.perf_counter() - t0
             row[method + "_code"] = res.returncode
+            row[method + "_warn"] = "; ".join(line.split(": ", 3)[-1][:80] for line in res.stderr.splitlines() if "warning" in line) or "none"
             if res.returncode != 0:
                 row[method] = "failed: " + res.stderr.strip().splitlines()[-1][:80]
                 continue
@@ -76,7 +77,7 @@ def freiburg_part(tmp: Path) -> None:
             cli("evaluate", "--relations", folder / f"{log}.relations", out, "--json", js)
             doc = json.loads(js.read_text())
             row[method] = f"{doc['translation_m']['mean']:.3f} / {doc['rotation_deg']['mean']:.2f}"
-        print(f"| {log} | {row['fg']} | {row['odom']} | {row['fg_code']} | {row['fg_wall']:.1f} |", flush=True)
+        print(f"| {log} | {row['fg']} | {row['odom']} | {row['fg_code']} | {row['fg_wall']:.1f} | {row['fg_warn']} |", flush=True)
 
 
 def sim_part(seeds: list[int], sensors: str | None = None) -> None:
