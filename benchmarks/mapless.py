@@ -69,7 +69,8 @@ def freiburg_part(tmp: Path) -> None:
             res = cli("localize", folder / bag, "--method", method, "--out", out)
             row[method + "_wall"] = time.perf_counter() - t0
             row[method + "_code"] = res.returncode
-            row[method + "_warn"] = "; ".join(line.split(": ", 3)[-1][:80] for line in res.stderr.splitlines() if "warning" in line) or "none"
+            warns = [line.split(": ", 3)[-1][:80] for line in res.stderr.splitlines() if "warning" in line]
+            row[method + "_warn"] = "; ".join(warns) or "none"
             if res.returncode != 0:
                 row[method] = "failed: " + res.stderr.strip().splitlines()[-1][:80]
                 continue

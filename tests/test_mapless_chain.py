@@ -56,3 +56,33 @@ def test_intel_long_pose2_chain_never_restarts_the_smoother():
     dr = api.localize(sl, "odom").trajectory
     d = np.linalg.norm(r.trajectory.relative_to_first().positions - dr.relative_to_first().positions, axis=1)
     assert d.max() < 0.01, d.max()
+
+
+def test_long_baseline_yaw_keeps_what_tick_quantisation_does_not_add_up():
+    """graph/odom_yaw.py on a fabricated stream: an odometry counting 3 mrad yaw ticks (0 or 1 per
+    0.1 s keyframe in a slow turn) against an exact gyro. Over a 1 s span the misfit is about a
+    tick, not sqrt(10) keyframes' worth; a slip inside the span gives no factor."""
+    from fgloc.estimators.graph.odom_yaw import LongYaw
+
+    rng = np.random.default_rng(7)
+    tick, dt = 0.003, 0.1
+    ly = LongYaw(1.0)
+    true, counted, out, per_kf = 0.0, 0.0, [], []
+    for k in range(300):
+        w = 0.02 + 0.01 * np.sin(k / 15.0)  # slow turn, rad/s
+        true_new = true + w * dt
+        counted_new = tick * np.floor((true_new + rng.uniform(0, tick)) / tick)  # what the encoders count
+        oyaw, gyro = counted_new - counted, true_new - true + rng.normal(0.0, 1e-5)
+        per_kf.append(oyaw - gyro)
+        res = ly.add(k, int(k * dt * 1e9), oyaw, gyro, 1e-10)
+        if res is not None:
+            out.append((k, *res))
+        true, counted = true_new, counted_new
+    assert len(out) > 200
+    k, j, dyaw, sigma = out[-1]
+    assert k - j == 10  # 1 s back at 10 Hz
+    per_sd = float(np.std(per_kf))
+    # white per-keyframe noise of that scatter would make the span's sqrt(10) x per_sd (5 mrad)
+    assert per_sd > 0.5 * tick and sigma < tick and sigma < 0.5 * np.sqrt(10) * per_sd, (sigma, per_sd)
+    # a wheel spins: the odometry turns 0.03 rad the gyro did not
+    assert ly.add(300, int(300 * dt * 1e9), 0.03, 0.0, 1e-10) is None

@@ -215,6 +215,10 @@ class GraphConfig(_Section):
     calib_meas_sigma: float = 0.002  # rad, gyro-vs-odometry yaw misfit per keyframe (slip, noise)
     planar_sigma: tuple[float, float] = (0.01, 0.01)  # m of z, rad of roll / pitch (planar prior)
     keyframe_rate_hz: float = 10.0  # mapless without scans: keyframes from odometry at this rate
+    # mapless with IMU, experimental: the odometry's yaw enters as one factor between keyframes this
+    # far apart (s, inside lag_s) instead of per keyframe (tick quantisation does not add up; sigma
+    # from the data's own misfit scatter to the gyro; graph/odom_yaw.py); 0: per keyframe
+    odom_yaw_span_s: float = 0.0
 
 
 class FgConfig(_Section):

@@ -43,6 +43,7 @@ from fgloc.estimators.graph.factors import (
 )
 from fgloc.estimators.graph.imu_check import ImuMonitor, densities_from, orientation_sigmas
 from fgloc.estimators.graph.keys import B, V, X
+from fgloc.estimators.graph.odom_yaw import LongYaw
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, rotation_from_quat
 
 __all__ = ["MaplessGraph"]
@@ -119,6 +120,7 @@ class MaplessGraph(Estimator):
         self._P = np.diag(np.square(cfg.calib_prior_sigma))
         self._gyro_yaw = 0.0  # raw gyro yaw (base_link z) integrated since the last keyframe
         self._n_calib = 0
+        self.long_yaw = LongYaw(cfg.odom_yaw_span_s) if self.use_imu and cfg.odom_yaw_span_s > 0 else None
         self._new_smoother()
         self._batch: list[tuple[int, str, gtsam.NonlinearFactor]] = []  # (keyframe, kind, factor)
         self._batch_values: list[tuple[int, str, int, object]] = []  # (keyframe, kind, key, value)
@@ -246,6 +248,8 @@ class MaplessGraph(Estimator):
             # the odometry chain (no IMU) in QR: with Cholesky, GTSAM reports an indeterminate
             # system on long chains (backends.make_smoother)
             self.smoother = make_smoother(self.cfg.smoother, self.cfg.lag_s, "QR" if self.planar2 else "CHOLESKY")
+        if getattr(self, "long_yaw", None) is not None:
+            self.long_yaw.reset()  # its earlier keys are not in the new smoother
 
     def _process(self, stamp: int) -> Estimate | None:
         odom_T = self._odom.pose_at(stamp)
@@ -370,6 +374,14 @@ class MaplessGraph(Estimator):
             delta = gtsam.Pose3(gtsam.Rot3.Yaw(oyaw), trans)
             pose = self._pose.compose(gtsam.Pose3(gtsam.Rot3.Yaw(true_yaw), trans))
             graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok)))
+            if self.long_yaw is not None and self._imu_on and self.monitor.gyro_ok and self.monitor.odom_yaw_ok:
+                span_var = float(np.max(self.densities.gyro)) ** 2 * self.cfg.odom_yaw_span_s
+                long = self.long_yaw.add(k, stamp, oyaw, gyro_yaw, span_var)
+                if long is not None:
+                    j, dyaw, sig = long
+                    free = 1e3  # only the yaw is constrained
+                    graph.append(("odom", gtsam.BetweenFactorPose3(X(j), X(k), gtsam.Pose3(gtsam.Rot3.Yaw(dyaw), np.zeros(3)),
+                                                                    gtsam.noiseModel.Diagonal.Sigmas(np.array([free, free, sig, free, free, free])))))
             vel = pose.rotation().matrix() @ (trans / max(dt, 1e-6))  # the odometry's velocity (world)
             if self._imu_on and self._imu_k0 is not None:
                 graph.append(("imu", gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), self.pim)))
@@ -426,8 +438,8 @@ class MaplessGraph(Estimator):
             s_yaw = cfg.odom_yaw_sigma_with_imu * abs(yaw) + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
         else:
             s_yaw = sig[2]
-        if not self.monitor.odom_yaw_ok:
-            s_yaw = 1.0
+        if not self.monitor.odom_yaw_ok or (gyro and self.long_yaw is not None):
+            s_yaw = 1.0  # contradicted, or carried by the long-baseline yaw factor (graph/odom_yaw.py)
         sigmas = np.array([tilt, tilt, s_yaw, sx, sy, sz])
         return gtsam.BetweenFactorPose3(X(k - 1), X(k), delta, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
