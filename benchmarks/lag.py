@@ -144,7 +144,9 @@ def freiburg(name: str) -> dict:
     print(f"{name}: offline lag {off.lag_s:+.4f} s +- {off.sigma_s:.4f} ({off.pairs} pairs, {time.time() - t:.0f} s)", flush=True)
     start = tuple(float(v) for v in fb.start_pose(log))
     map_path = fb.map_for(name)
-    res = api.localize(log, "fg", options=MethodOptions(initial_pose=start, grid=fb.read_map(map_path), map_path=map_path, mode="online"))
+    cfg = api.load_method_config("fg", None)
+    cfg.graph.time_offset.enabled = True
+    res = api.localize(log, "fg", config=cfg, options=MethodOptions(initial_pose=start, grid=fb.read_map(map_path), map_path=map_path, mode="online"))
     ev = fb.evaluate_relations(fb.read_relations((fb.DATA / fb.BAGS[name]).parent / f"{name}.relations"), res.trajectory)
     d = res.run.diagnostics
     tt = (np.asarray(d["stamp_ns"]) - d["stamp_ns"][0]) * 1e-9

@@ -67,7 +67,7 @@ def _run(sensors: str, extra_lag: float, **offset):
 def test_known_scan_lag_is_estimated_and_applied():
     """Harsh sensors (scans 10 ms late, odometry 4 ms, IMU on time) plus 0.1 s on the scans."""
     ate_off, none, stamps = _run("harsh", LAG_S, enabled=False)
-    ate_on, est, _ = _run("harsh", LAG_S, output_clock="odometry")
+    ate_on, est, _ = _run("harsh", LAG_S, enabled=True, output_clock="odometry")
     true_odom = stamps["lidar"]["lag_s"] - stamps["odometry"]["lag_s"] + LAG_S
     true_imu = stamps["lidar"]["lag_s"] + LAG_S
     assert none is None
@@ -81,7 +81,7 @@ def test_known_scan_lag_is_estimated_and_applied():
 def test_zero_lag_stays_near_zero():
     """The default car's stamps are on time: the estimate stays near 0 and fg's ATE is unchanged."""
     ate_off, _, _ = _run("default", 0.0, enabled=False)
-    ate_on, est, _ = _run("default", 0.0)
+    ate_on, est, _ = _run("default", 0.0, enabled=True)
     assert abs(est["odometry"]["lag_s"]) < 0.005, est
     assert abs(est["imu"]["lag_s"]) < 0.005, est
     assert abs(ate_on - ate_off) < 0.001

@@ -133,7 +133,10 @@ class TimeOffsetConfig(_Section):
     scalar Kalman filter each; graph/time_offset.py) and applied: the odometry read, the gyro
     integrated, at scan stamp - lag. Outputs keep the scan stamps."""
 
-    enabled: bool = True  # estimate (and report in the sidecar's config_in_effect.time_offset)
+    # estimate (and report in the sidecar's config_in_effect.time_offset). Off by default: it
+    # helps on three of four Freiburg logs and the AGV, but the intel log (no lag) came out 3 %
+    # worse while the estimate settled (benchmarks/lag.md)
+    enabled: bool = False
     apply: bool = True  # ... and apply the estimate (False: estimate and report only)
     prior_sigma_s: float = 0.1  # 1-sigma of the prior (mean 0; with --calib: its lag, its sigma when given)
     max_s: float = 0.4  # the estimate is bounded to +- this
