@@ -86,3 +86,39 @@ def test_long_baseline_yaw_keeps_what_tick_quantisation_does_not_add_up():
     assert per_sd > 0.5 * tick and sigma < tick and sigma < 0.5 * np.sqrt(10) * per_sd, (sigma, per_sd)
     # a wheel spins: the odometry turns 0.03 rad the gyro did not
     assert ly.add(300, int(300 * dt * 1e9), 0.03, 0.0, 1e-10) is None
+
+
+def test_long_baseline_yaw_in_the_graph_runs_online_and_batch():
+    """graph.odom_yaw_span_s on the simulated curve (office, default sensors): the factors enter
+    (online and batch) and the track stays bounded. It is worse here than the per-keyframe
+    graph (measured ATE 0.114 m online, 0.088 batch, against 0.029): the option stays off
+    (benchmarks/mapless.md)."""
+    from fgloc.estimators.graph import mapless as ML
+    from fgloc.eval import evaluate_trajectory
+    from fgloc.method_config import default_method_config
+    from fgloc.sim import simulate_records
+
+    sim = simulate_records(world="office", route="curve", seed=0)
+    made = []
+    orig = ML.LongYaw.add
+
+    def counting(self, *a):
+        res = orig(self, *a)
+        made.append(res is not None)
+        return res
+
+    ML.LongYaw.add = counting
+    try:
+        errs = {}
+        for span, mode in ((0.0, "online"), (1.0, "online"), (1.0, "batch")):
+            cfg = default_method_config("fg")
+            cfg.graph.odom_yaw_span_s = span
+            cfg.graph.mode = mode
+            log = SensorLog("sim", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
+            errs[(span, mode)] = evaluate_trajectory(sim.groundtruth, api.localize(log, "fg", config=cfg).trajectory,
+                                                     align_start=True).ate.rmse
+    finally:
+        ML.LongYaw.add = orig
+    assert sum(made) > 50, sum(made)
+    assert errs[(0.0, "online")] < 0.06, errs
+    assert errs[(1.0, "online")] < 0.2 and errs[(1.0, "batch")] < 0.2, errs

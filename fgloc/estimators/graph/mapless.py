@@ -44,6 +44,7 @@ from fgloc.estimators.graph.factors import (
 from fgloc.estimators.graph.imu_check import ImuMonitor, densities_from, orientation_sigmas
 from fgloc.estimators.graph.keys import B, V, X
 from fgloc.estimators.graph.odom_yaw import LongYaw
+from fgloc.errors import ConfigError
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, rotation_from_quat
 
 __all__ = ["MaplessGraph"]
@@ -120,6 +121,8 @@ class MaplessGraph(Estimator):
         self._P = np.diag(np.square(cfg.calib_prior_sigma))
         self._gyro_yaw = 0.0  # raw gyro yaw (base_link z) integrated since the last keyframe
         self._n_calib = 0
+        if mode == "online" and cfg.odom_yaw_span_s >= cfg.lag_s:  # its earlier key would be marginalised already
+            raise ConfigError(f"graph.odom_yaw_span_s ({cfg.odom_yaw_span_s:g} s) must be shorter than graph.lag_s ({cfg.lag_s:g} s)")
         self.long_yaw = LongYaw(cfg.odom_yaw_span_s) if self.use_imu and cfg.odom_yaw_span_s > 0 else None
         self._new_smoother()
         self._batch: list[tuple[int, str, gtsam.NonlinearFactor]] = []  # (keyframe, kind, factor)
