@@ -65,20 +65,28 @@ def track_errors(groundtruth, trajectory) -> tuple[float, float]:
     return float(np.std(along)), float(np.std(cross))
 
 
-def run_scenario(world: str, route: str, seed: int, methods: list[str]) -> list[dict]:
-    """One harsh run (and its instantaneous-lidar twin when fg-instant is asked), every method."""
+def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved: bool = False) -> list[dict]:
+    """One harsh run (and its instantaneous-lidar twin when fg-instant is asked), every method.
+    `moved`: the moved-furniture variant (fgloc.sim.faults.furniture_moved: the map drawn with the
+    world's furniture where the world file puts it, the run after every piece moved 0.8 m and 3
+    new pieces appeared near the route); its rows name the world WORLD+moved (no fg-instant)."""
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
     from fgloc.method_config import load_method_config
     from fgloc.eval import evaluate_trajectory
     from fgloc.sim import SimConfig, get_world, simulate_records, world_map
-    from fgloc.sim.faults import sensor_log
+    from fgloc.sim.faults import furniture_moved, sensor_log
 
     w = get_world(world)
-    grid = world_map(w)
-    sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh")
+    if moved:
+        sim, grid = furniture_moved(w, route, seed, sensors="harsh")
+        methods = [m for m in methods if m != "fg-instant"]
+    else:
+        grid = world_map(w)
+        sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh")
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
-    logs = {"harsh": sensor_log(sim, f"{world}/{route}/{seed}")}
+    label = f"{world}+moved" if moved else world
+    logs = {"harsh": sensor_log(sim, f"{label}/{route}/{seed}")}
     if "fg-instant" in methods:
         instant = simulate_records(world=w, route=route, seed=seed, sensors="harsh",
                                    config=SimConfig.model_validate({"lidar": {"sweep": False}}))
@@ -95,7 +103,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str]) -> list[
         timing = api.timing_document(result.run)
         own = timing.get("method", {})
         rows.append({
-            "world": world, "route": route, "seed": seed, "method": label,
+            "world": label, "route": route, "seed": seed, "method": label,
             "ate_m": ev.ate.rmse, "strict": ev.success["strict"].both, "paper": ev.success["paper"].both,
             "heading_mean_deg": ev.heading.mean, "along_std_m": along, "cross_std_m": cross,
             "median_ms": timing["median_update_ms"], "p99_ms": timing["p99_update_ms"],
@@ -115,6 +123,11 @@ def _agg(rows: list[dict]) -> dict:
     }
 
 
+def in_world(row: dict, world: str) -> bool:
+    """The row belongs to `world` ("all": every world of the grid, not the moved-furniture variant)."""
+    return row["world"] == world or (world == "all" and not row["world"].endswith("+moved"))
+
+
 def tables(rows: list[dict]) -> str:
     methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
     worlds = [w for w in dict.fromkeys(r["world"] for r in rows)]
@@ -130,7 +143,7 @@ def tables(rows: list[dict]) -> str:
 
     for world in worlds + ["all"]:
         for m in methods:
-            sel = [r for r in rows if r["method"] == m and world in ("all", r["world"])]
+            sel = [r for r in rows if r["method"] == m and in_world(r, world)]
             if sel:
                 out.append(line(world, m, _agg(sel)))
     out.append("")
@@ -141,7 +154,7 @@ def tables(rows: list[dict]) -> str:
 
     def ratio(world: str, a: str, b: str, key: str = "ate_m") -> str:
         def runs(m: str) -> dict:
-            return {(r["world"], r["route"], r["seed"]): r[key] for r in rows if r["method"] == m and world in ("all", r["world"])}
+            return {(r["world"], r["route"], r["seed"]): r[key] for r in rows if r["method"] == m and in_world(r, world)}
 
         ra, rb = runs(a), runs(b)
         common = sorted(set(ra) & set(rb))
@@ -179,6 +192,8 @@ def main() -> int:
     parser.add_argument("--rows", type=Path, default=Path("/tmp/fgloc-harsh-rows.jsonl"),
                         help="every run's measurements, appended as they finish; runs already there are skipped")
     parser.add_argument("--report-only", action="store_true", help="only make the tables from --rows")
+    parser.add_argument("--moved", action="store_true",
+                        help="run the moved-furniture variant of the worlds (rows named WORLD+moved) instead of the grid")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "harsh.md")
     args = parser.parse_args()
     seeds, methods = seeds_of(args.seeds), args.methods.split(",")
@@ -187,9 +202,10 @@ def main() -> int:
     if not args.report_only:
         order = [(w, r, s) for s in seeds for w in args.worlds.split(",") for r in args.routes.split(",")]  # seed by seed: a cut-off run covers every world
         for world, route, seed in order:
-            if any((r["world"], r["route"], r["seed"]) == (world, route, seed) for r in done):
+            label = f"{world}+moved" if args.moved else world
+            if any((r["world"], r["route"], r["seed"]) == (label, route, seed) for r in done):
                 continue
-            rows = run_scenario(world, route, seed, methods)
+            rows = run_scenario(world, route, seed, methods, moved=args.moved)
             with args.rows.open("a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in rows)
             done += rows

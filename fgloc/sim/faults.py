@@ -337,12 +337,16 @@ def furniture_moved(
     furniture_seed: int = 0,
     clear_m: float = 0.45,
     config: SimConfig | None = None,
+    sensors: str | None = None,
 ) -> tuple[SimResult, OccupancyGrid]:
     """A run in `world` after its furniture moved, and the map made before (see the module
     docstring). Boxes that cannot move `shift_m` in any of 64 tried directions without hitting
-    a wall or the path stay where they were (counted in the fault's `moved`)."""
+    a wall or the path stay where they were (counted in the fault's `moved`). `sensors`: a
+    sensor profile (fgloc.sim.profiles), as simulate_records takes it."""
+    from fgloc.sim.profiles import profile_config
+
     w = get_world(world) if isinstance(world, str) else world
-    cfg = config if config is not None else SimConfig()
+    cfg = profile_config(sensors, config)[0]
     rng = np.random.default_rng(furniture_seed)
     motion = make_controller(cfg).run(w.route(route))  # the path does not depend on the world's contents
     path = motion.poses[::5, :2]  # n x 2
@@ -371,7 +375,7 @@ def furniture_moved(
     then = dataclasses.replace(w, mapped_polygons=list(w.mapped_polygons) + [np.asarray(b, float) for b in w.clutter_polygons],
                                clutter_polygons=[])
     now = dataclasses.replace(w, clutter_polygons=moved + new)
-    sim = simulate_records(world=now, route=route, seed=seed, config=cfg)
+    sim = simulate_records(world=now, route=route, seed=seed, config=config, sensors=sensors)
     fault = {"kind": "furniture_moved", "start_s": 0.0, "end_s": sim.groundtruth.duration_s, "shift_m": shift_m,
              "boxes": len(w.clutter_polygons), "moved": n_moved, "added": len(new),
              "new_boxes": [[float(v) for v in (b[:, 0].min(), b[:, 0].max(), b[:, 1].min(), b[:, 1].max())] for b in new]}

@@ -7,7 +7,7 @@ from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "LidarOdomConfig", "RecoveryConfig", "load_fg_config"]
+__all__ = ["FgConfig", "GraphConfig", "ImuCheck", "ImuNoise", "LidarOdomConfig", "OdomScaleConfig", "RecoveryConfig", "load_fg_config"]
 
 
 class _Section(BaseModel):
@@ -30,6 +30,24 @@ class OdomNoise(_Section):
     min_sigma_m: float = 0.0005  # floor of the translation sigma per step (stamp jitter, quantisation)
     min_sigma_rad: float = 0.001  # floor of the yaw sigma per step
     robust_k: float = 3.0  # Huber threshold (whitened) of the odometry factor: a step the scans contradict is down-weighted (0: Gaussian)
+
+
+class OdomScaleConfig(_Section):
+    """The wheel odometry's distance and turn scales, estimated online from the scan-to-map
+    matches and applied to every odometry increment (graph/odom_scale.py): a wheel radius off by
+    e reports distances 1 / (1 + e) of the true ones, a skid-steer track reports turns too large."""
+
+    enabled: bool = False  # off by default: measured neutral to worse on the harsh benchmark (benchmarks/harsh.md)
+    prior_sigma: float = 0.02  # sigma of the distance scale's prior (1): radius errors of a few per cent
+    walk_var_per_m: float = 1e-7  # variance per m driven of the distance scale's random walk (tyre wear, load)
+    max_dev: float = 0.05  # the distance scale stays within 1 +- this
+    turn_prior_sigma: float = 0.2  # sigma of the turn scale's prior (1): skid-steer tracks over-report turns by 10-50 %
+    turn_walk_var_per_rad: float = 1e-5  # variance per rad turned of the turn scale's random walk (floor, load)
+    turn_max_dev: float = 0.5  # the turn scale stays within 1 +- this
+    baseline_m: float = 0.5  # a measurement spans this much odometry distance ...
+    baseline_rad: float = 0.5  # ... or this much turn (and only a turn this large measures the turn scale)
+    straight_max_rad: float = 0.1  # a baseline turning more than this does not measure the distance scale
+    gate: float = 4.0  # innovation gate (sigmas): a slip burst or a wrong match is not taken
 
 
 class MatchConfig(_Section):
@@ -180,6 +198,7 @@ class GraphConfig(_Section):
     lag_s: float = 2.0  # fixed-lag window (online)
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)  # m, m, rad of the initial-pose prior
     odom: OdomNoise = Field(default_factory=OdomNoise)
+    odom_scale: OdomScaleConfig = Field(default_factory=OdomScaleConfig)
     match: MatchConfig = Field(default_factory=MatchConfig)
     recovery: RecoveryConfig = Field(default_factory=RecoveryConfig)
     lidar_odom: LidarOdomConfig = Field(default_factory=LidarOdomConfig)

@@ -24,6 +24,7 @@ from fgloc.estimators.graph.factors import cov6_from_pose2
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
+from fgloc.estimators.graph.odom_scale import OdomScale
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
@@ -59,7 +60,7 @@ class MapGraph(Estimator):
         self.backend = make_backend(mode)
         lidar = LidarOdometry(cfg.lidar_odom, m, resolution_m=grid.resolution) if cfg.lidar_odom.enabled else None
         self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend,
-                               imu=imu, lidar_odom=lidar)
+                               imu=imu, lidar_odom=lidar, odom_scale=OdomScale(cfg.odom_scale, cfg.odom))
         self.hyps = HypothesisSet(r.hypotheses)
         self.fit = FitLevel(m.local_fitness_ratio)
         # a pose "fits at all" when at least min_fitness of its returns hit a wall
@@ -352,7 +353,7 @@ class MapGraph(Estimator):
     def config_in_effect(self) -> dict:
         stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {})}
         return {"method": "fg", "mode": self.mode, "map": True, "imu": None if self.imu is None else self.imu.summary(),
-                "graph": self.cfg.model_dump(mode="json"), "stats": stats}
+                "graph": self.cfg.model_dump(mode="json"), "stats": stats, "odom_scale": self.tracker.scale.summary()}
 
 
 def _pose2(p):

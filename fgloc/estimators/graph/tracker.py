@@ -61,8 +61,9 @@ class Tracker:
     """Tracks one pose with scan-to-map and odometry factors (module docstring)."""
 
     def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend,
-                 imu=None, lidar_odom=None) -> None:
+                 imu=None, lidar_odom=None, odom_scale=None) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
+        self.scale = odom_scale  # graph/odom_scale.py OdomScale: the odometry's distance / turn scales (None: raw odometry)
         self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
         self.lidar = lidar_odom  # graph/lidar_odom.py LidarOdometry, or None
         self._since_map: float | None = None  # odometry distance since the last accepted map match, while lidar odometry bridges
@@ -92,6 +93,8 @@ class Tracker:
         self._since_map = None
         if self.lidar is not None:
             self.lidar.reset()
+        if self.scale is not None:
+            self.scale.reset_baseline()
 
     def stop(self) -> None:
         self.running = False
@@ -127,6 +130,8 @@ class Tracker:
         else:
             starts = False
             delta = pose2_from_matrix(np.linalg.inv(self._last_odom) @ odom_T)
+            if self.scale is not None:
+                delta = self.scale.apply(delta)
             guess = self._last_est.compose(delta)
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.odom_noise) ** 2)
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
@@ -150,6 +155,8 @@ class Tracker:
                 self._fit_ref.append(res.fitness)
                 if confirmed:
                     self._recent_fitness.append(res.fitness)
+                    if self.scale is not None and not local:
+                        self.scale.observe(res.pose, res.covariance, odom_T)
                 usual = self.usual_fitness()
                 if self.m.odom_outlier and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2 and usual is not None and res.fitness >= usual:
                     # a match that fits as well as usual disagrees with the odometry beyond the gate: the step is the outlier
