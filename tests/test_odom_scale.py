@@ -59,9 +59,9 @@ def pose_step(d: float, a: float) -> tuple[float, float, float]:
 def test_scale_estimate_recovers_a_known_distance_and_turn_scale():
     s = _drive(1.012, 0.87)
     assert s.distance.updates >= 15 and s.turn.updates >= 10
-    assert abs(s.distance.value - 1.012) < 0.004  # started at 1.000 (prior), 1.2 % off
+    assert abs(s.distance.value - 1.012) < 0.003  # started at 1.000 (prior), 1.2 % off
     assert abs(s.distance.value - 1.012) < 3 * s.distance.sigma
-    assert s.distance.sigma < 0.004
+    assert s.distance.sigma < 0.002
     assert abs(s.turn.value - 0.87) < 0.02
     # the same stream without a scale error stays at 1
     s1 = _drive(1.0, 1.0, seed=1)

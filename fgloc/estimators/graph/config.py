@@ -37,16 +37,17 @@ class OdomScaleConfig(_Section):
     matches and applied to every odometry increment (graph/odom_scale.py): a wheel radius off by
     e reports distances 1 / (1 + e) of the true ones, a skid-steer track reports turns too large."""
 
-    enabled: bool = False  # off by default: measured neutral to worse on the harsh benchmark (benchmarks/harsh.md)
+    enabled: bool = True
     prior_sigma: float = 0.02  # sigma of the distance scale's prior (1): radius errors of a few per cent
     walk_var_per_m: float = 1e-7  # variance per m driven of the distance scale's random walk (tyre wear, load)
     max_dev: float = 0.05  # the distance scale stays within 1 +- this
     turn_prior_sigma: float = 0.2  # sigma of the turn scale's prior (1): skid-steer tracks over-report turns by 10-50 %
     turn_walk_var_per_rad: float = 1e-5  # variance per rad turned of the turn scale's random walk (floor, load)
     turn_max_dev: float = 0.5  # the turn scale stays within 1 +- this
-    baseline_m: float = 0.5  # a measurement spans this much odometry distance ...
+    baseline_m: float = 1.0  # a measurement spans this much odometry distance ...
     baseline_rad: float = 0.5  # ... or this much turn (and only a turn this large measures the turn scale)
-    straight_max_rad: float = 0.1  # a baseline turning more than this does not measure the distance scale
+    straight_max_rad: float = 0.1  # a stretch ends when the odometry turns more than this (the distance scale is measured on straights)
+    random_var_per_m: float = 1e-5  # m^2 per m: the odometry's random walk along the track once its scale is taken out (slip, ticks)
     gate: float = 4.0  # innovation gate (sigmas): a slip burst or a wrong match is not taken
 
 

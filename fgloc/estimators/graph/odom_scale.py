@@ -9,14 +9,18 @@ stretch the scans cannot fix along the track (a corridor) is dead-reckoned with 
 
 Two scalar Kalman filters (distance scale, turn scale), each a random walk per metre driven /
 per radian turned around a prior of 1:
-- a measurement is a baseline between two accepted, non-degenerate matches: the matched
-  displacement projected on the direction of the odometry's displacement (rotated into the
-  map by the first match's heading) against the odometry's distance, or the matched heading
-  change against the odometry's turn; its variance is the two matches' covariances along that
-  direction plus the odometry's own random-walk variance over the baseline;
-- baselines do not overlap (the match errors of consecutive baselines are then independent),
-  and a baseline with a turn does not measure the distance (the chord of a turning path depends
-  on the turn scale too), nor a short turn the turn scale;
+- the distance scale is measured on straight stretches (the odometry turns at most
+  straight_max_rad from the stretch's first match): every accepted, non-degenerate match in the
+  stretch gives its displacement from the first one projected on the odometry's direction of
+  travel (rotated into the map by the first match's heading), against the odometry's distance;
+  the weighted least-squares slope of a line through them (its intercept takes the first
+  match's own error) is one measurement, with the slope's variance plus the odometry's random
+  walk (`random_var_per_m`) over the stretch. A stretch closes after baseline_m, or when it
+  turns (if it is at least baseline_m / 2 long by then);
+- the turn scale: the matched heading change between two matches against the odometry's turn,
+  once the odometry has turned baseline_rad; its variance is the two matches' yaw variances plus
+  the odometry's yaw random walk;
+- measurements do not overlap (the match errors of consecutive ones are then independent);
 - an innovation beyond `gate` sigmas (a slip burst, a match in a wrong minimum) is not taken;
 - the estimate is clamped to 1 +- max_dev (a scale beyond it is a wrong configuration, not wear).
 
@@ -76,7 +80,9 @@ class OdomScale:
         self.cfg, self.noise = cfg, noise
         self.distance = ScalarScale(cfg.prior_sigma, cfg.walk_var_per_m, cfg.max_dev, cfg.gate)
         self.turn = ScalarScale(cfg.turn_prior_sigma, cfg.turn_walk_var_per_rad, cfg.turn_max_dev, cfg.gate)
-        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (match pose, its covariance, odometry)
+        self._anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # turn: (match pose, its covariance, odometry)
+        self._stretch: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # distance: the matches of this straight stretch
+        self._turned = 0.0  # the odometry's turn since the turn anchor, summed step by step (no wrap at +-pi)
 
     def apply(self, delta: gtsam.Pose2) -> gtsam.Pose2:
         """The odometry increment with its distance and turn scaled by the current estimates."""
@@ -84,11 +90,14 @@ class OdomScale:
             return delta
         self.distance.travel(math.hypot(delta.x(), delta.y()))
         self.turn.travel(delta.theta())
+        self._turned += delta.theta()
         sd, st = self.distance.value, self.turn.value
         return gtsam.Pose2(sd * delta.x(), sd * delta.y(), st * delta.theta())
 
     def reset_baseline(self) -> None:
         self._anchor = None
+        self._stretch = []
+        self._turned = 0.0
 
     def observe(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray) -> None:
         """An accepted, non-degenerate match (`pose` x, y, yaw and its covariance in the map frame)
@@ -97,29 +106,67 @@ class OdomScale:
         if not self.cfg.enabled:
             return
         pose, cov = np.asarray(pose, float), np.asarray(cov, float)
+        self._observe_distance(pose, cov, odom_T)
+        self._observe_turn(pose, cov, odom_T)
+
+    def _observe_distance(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray) -> None:
+        cs = self.cfg
+        if not self._stretch:
+            self._stretch = [(pose, cov, odom_T)]
+            return
+        rel = np.linalg.inv(self._stretch[0][2]) @ odom_T
+        turned = abs(math.atan2(rel[1, 0], rel[0, 0])) > cs.straight_max_rad
+        dist = math.hypot(rel[0, 3], rel[1, 3])
+        if turned:
+            self._fit_stretch(min_m=0.5 * cs.baseline_m)
+            self._stretch = [(pose, cov, odom_T)]
+            return
+        self._stretch.append((pose, cov, odom_T))
+        if dist >= cs.baseline_m:
+            self._fit_stretch(min_m=cs.baseline_m)
+            self._stretch = [(pose, cov, odom_T)]  # the next stretch starts here (its own intercept)
+
+    def _fit_stretch(self, min_m: float) -> None:
+        """One distance-scale measurement from the matches of a straight stretch (module docstring)."""
+        p0, _, o0 = self._stretch[0]
+        inv0 = np.linalg.inv(o0)
+        last = inv0 @ self._stretch[-1][2]
+        length = math.hypot(last[0, 3], last[1, 3])
+        if len(self._stretch) < 4 or length < min_m:
+            return
+        ang = p0[2] + math.atan2(last[1, 3], last[0, 3])  # the stretch's direction in the map
+        u = np.array([math.cos(ang), math.sin(ang)])
+        o = np.array([u @ (np.array([[math.cos(p0[2]), -math.sin(p0[2])], [math.sin(p0[2]), math.cos(p0[2])]]) @ (inv0 @ T)[:2, 3])
+                      for _, _, T in self._stretch])  # odometry distance along u
+        z = np.array([u @ (p[:2] - p0[:2]) for p, _, _ in self._stretch])
+        w = 1.0 / np.array([u @ c[:2, :2] @ u for _, c, _ in self._stretch])
+        sw = w.sum()
+        om, zm = (w @ o) / sw, (w @ z) / sw
+        sxx = w @ (o - om) ** 2
+        if sxx <= 0:
+            return
+        slope = (w @ ((o - om) * (z - zm))) / sxx
+        r = 1.0 / sxx + self.cfg.random_var_per_m / length  # the slope's variance + the odometry's random walk
+        self.distance.update(slope, 1.0, r)
+
+    def _observe_turn(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray) -> None:
         if self._anchor is None:
-            self._anchor = (pose, cov, odom_T)
+            self._anchor, self._turned = (pose, cov, odom_T), 0.0
             return
         p0, c0, o0 = self._anchor
         rel = np.linalg.inv(o0) @ odom_T
-        odx, ody = float(rel[0, 3]), float(rel[1, 3])
-        odyaw = math.atan2(rel[1, 0], rel[0, 0])
-        dist = math.hypot(odx, ody)
-        if dist < self.cfg.baseline_m and abs(odyaw) < self.cfg.baseline_rad:
+        odyaw = self._turned
+        dist = math.hypot(rel[0, 3], rel[1, 3])
+        if abs(odyaw) < self.cfg.baseline_rad:
+            if dist >= self.cfg.baseline_m:  # a straight drive: the next turn is measured from here
+                self._anchor, self._turned = (pose, cov, odom_T), 0.0
             return
-        self._anchor = (pose, cov, odom_T)
-        cs = self.cfg
-        if abs(odyaw) <= cs.straight_max_rad and dist >= cs.baseline_m:
-            # the odometry's displacement direction in the map, from the first match's heading
-            ang = p0[2] + math.atan2(ody, odx)
-            u = np.array([math.cos(ang), math.sin(ang)])
-            z = float(u @ (pose[:2] - p0[:2]))
-            r = float(u @ (c0[:2, :2] + cov[:2, :2]) @ u) + self.noise.along_var_per_m * dist + 2 * self.noise.min_sigma_m**2
-            self.distance.update(z, dist, r)
-        if abs(odyaw) >= cs.baseline_rad:
-            z = odyaw + wrap_angle(pose[2] - p0[2] - odyaw)  # the matched turn, unwrapped near the odometry's
-            r = float(c0[2, 2] + cov[2, 2]) + self.noise.yaw_var_per_rad * abs(odyaw) + self.noise.yaw_var_per_m * dist
-            self.turn.update(z, odyaw, r)
+        self._anchor, self._turned = (pose, cov, odom_T), 0.0
+        if abs(odyaw) > 0.5 * math.pi:  # turned that far between two matches: the matched turn's wrap is ambiguous
+            return
+        z = odyaw + wrap_angle(pose[2] - p0[2] - odyaw)  # the matched turn, unwrapped near the odometry's
+        r = float(c0[2, 2] + cov[2, 2]) + self.noise.yaw_var_per_rad * abs(odyaw) + self.noise.yaw_var_per_m * dist
+        self.turn.update(z, odyaw, r)
 
     def summary(self) -> dict:
         return {"distance_scale": self.distance.value, "distance_scale_sigma": self.distance.sigma,
