@@ -10,6 +10,7 @@ floor generated from layout seed 1 (fgloc.sim.procedural) that no code was tuned
 
 Methods, all on the same records of each run (the start pose from the simulator's truth):
 - `fg`: the factor graph, online, scans deskewed (the default preprocessing);
+- `fg-noscale`: the same without the online odometry scale (`graph.odom_scale.enabled: false`);
 - `fg-nodeskew`: the same with the swept scans used as if instantaneous (`--no-deskew`);
 - `fg-instant`: fg on the same run simulated with an instantaneous lidar (`lidar.sweep: false`;
   every other random number is the same), the reference for the cost of the sweep;
@@ -37,7 +38,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 WORLDS = ("office", "warehouse", "apartment", "corridor", "floor-1")
 ROUTES = ("straight", "curve", "loop")
-METHODS = ("fg", "fg-nodeskew", "fg-instant", "mcl-nav2", "mcl-perscan")
+METHODS = ("fg", "fg-noscale", "fg-nodeskew", "fg-instant", "mcl-nav2", "mcl-perscan")
 RESERVED_SEEDS = range(500, 505)
 PER_SCAN = REPO / "configs" / "nav2_amcl_per_scan.yaml"
 
@@ -85,8 +86,8 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved
         grid = world_map(w)
         sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh")
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
-    label = f"{world}+moved" if moved else world
-    logs = {"harsh": sensor_log(sim, f"{label}/{route}/{seed}")}
+    world_label = f"{world}+moved" if moved else world
+    logs = {"harsh": sensor_log(sim, f"{world_label}/{route}/{seed}")}
     if "fg-instant" in methods:
         instant = simulate_records(world=w, route=route, seed=seed, sensors="harsh",
                                    config=SimConfig.model_validate({"lidar": {"sweep": False}}))
@@ -95,6 +96,8 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved
     for label in methods:
         name = "mcl" if label.startswith("mcl") else "fg"
         config = load_method_config(name, PER_SCAN if label == "mcl-perscan" else None)
+        if label == "fg-noscale":
+            config.graph.odom_scale.enabled = False
         options = MethodOptions(initial_pose=start, grid=grid, mode="online" if name == "fg" else None,
                                 deskew=label != "fg-nodeskew")
         result = api.localize(logs["instant" if label == "fg-instant" else "harsh"], name, config=config, options=options)
@@ -103,7 +106,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved
         timing = api.timing_document(result.run)
         own = timing.get("method", {})
         rows.append({
-            "world": label, "route": route, "seed": seed, "method": label,
+            "world": world_label, "route": route, "seed": seed, "method": label,
             "ate_m": ev.ate.rmse, "strict": ev.success["strict"].both, "paper": ev.success["paper"].both,
             "heading_mean_deg": ev.heading.mean, "along_std_m": along, "cross_std_m": cross,
             "median_ms": timing["median_update_ms"], "p99_ms": timing["p99_update_ms"],
