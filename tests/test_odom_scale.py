@@ -29,7 +29,7 @@ def _drive(true_dist_scale: float, true_turn_scale: float, *, seed: int = 0, sli
     every scan matches at the true pose plus white noise of the claimed covariance. `slip_at`:
     from that step on, 10 steps where the wheels report 30 % more distance than driven."""
     rng = np.random.default_rng(seed)
-    scale = OdomScale(cfg or OdomScaleConfig(enabled=True), OdomNoise())
+    scale = OdomScale(cfg or OdomScaleConfig(enabled=True, turn_max_dev=0.5), OdomNoise())
     truth = np.zeros(3)
     odom = np.eye(4)
     cov = np.diag([MATCH_SIGMA_M**2, MATCH_SIGMA_M**2, MATCH_SIGMA_RAD**2])
@@ -80,3 +80,5 @@ def test_scale_estimate_is_bounded_and_off_when_disabled():
     assert s.distance.value == 1.05  # 1 + max_dev: a 20 % error is a configuration fault, not wear
     off = _drive(1.012, 0.87, seed=3, cfg=OdomScaleConfig(enabled=False))
     assert off.distance.value == 1.0 and off.turn.value == 1.0 and off.distance.updates == 0
+    default = _drive(1.012, 0.87, seed=3, cfg=OdomScaleConfig())  # the default: distance only
+    assert default.turn.value == 1.0 and abs(default.distance.value - 1.012) < 0.003

@@ -43,7 +43,10 @@ class OdomScaleConfig(_Section):
     max_dev: float = 0.05  # the distance scale stays within 1 +- this
     turn_prior_sigma: float = 0.2  # sigma of the turn scale's prior (1): skid-steer tracks over-report turns by 10-50 %
     turn_walk_var_per_rad: float = 1e-5  # variance per rad turned of the turn scale's random walk (floor, load)
-    turn_max_dev: float = 0.5  # the turn scale stays within 1 +- this
+    # the turn scale stays within 1 +- this; 0 (default): not estimated. With a gyro (the default
+    # with an IMU) the gyro sets the heading and the turn scale changed nothing measured; without
+    # one, on a real differential-drive log (Freiburg mit-csail) it cost 5 % in rotation error
+    turn_max_dev: float = 0.0
     baseline_m: float = 1.0  # a measurement spans this much odometry distance ...
     baseline_rad: float = 0.5  # ... or this much turn (and only a turn this large measures the turn scale)
     straight_max_rad: float = 0.1  # a stretch ends when the odometry turns more than this (the distance scale is measured on straights)
