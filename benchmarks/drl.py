@@ -182,7 +182,7 @@ def _rigid_fit(a: Trajectory, b: Trajectory) -> np.ndarray:
 
 
 def guardian() -> list[str]:
-    from fgloc.maps.build import map_bag
+    from fgloc.api import map_bag
 
     OUT.mkdir(parents=True, exist_ok=True)
     given = read_map(GUARDIAN_MAP)

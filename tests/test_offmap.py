@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgloc.api import load_method_config, localize
+from fgloc.api import localize
 from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -39,8 +39,7 @@ def out_and_back(tmp_path_factory):
     data[x > MAPPED_X] = UNKNOWN
     half = dataclasses.replace(grid, data=data)
     log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
-    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
-    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
+    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
     T = r.trajectory
     truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
     return sim, r, truth
@@ -129,3 +128,9 @@ def test_offmap_benchmark_writes_its_numbers_with_the_command(tmp_path):
     text = path.read_text()
     assert text.startswith("$ python benchmarks/offmap.py intel\n")
     assert "| intel | fg | 100 | 0.0312 | 0.0200 | 0.4 | 0.0 | 10.0 | 0.21 | 12 |" in text
+
+
+def test_a_scan_carried_by_lidar_odometry_is_degraded_not_a_failure():
+    ev = Evidence(10.0, failures=0, why="fitness 0.31 < 0.5", carried=True)
+    assert status(State(Mode.TRACKING), ev, Rules()) == ("degraded", "scan match rejected (fitness 0.31 < 0.5); carried by lidar odometry")
+    assert status(State(Mode.TRACKING), dataclasses.replace(ev, carried=False), Rules()) == ("ok", "")

@@ -116,10 +116,11 @@ class RecoveryConfig(_Section):
 class LidarOdomConfig(_Section):
     """Lidar odometry (graph/lidar_odom.py): a scan that does not match the map is registered
     against the last few scans and enters the graph as a between factor beside the wheel
-    odometry; while every scan since the last map match was so carried the pose is not lost but
-    "degraded: off the map" (a rival pose is still taken by the recovery's one rule)."""
+    odometry; a scan so carried is not a failed match (the pose is "degraded", not lost: a loss
+    needs the map and the lidar odometry to fail together; a rival pose is still taken by the
+    recovery's one rule). A gap in the scans (recovery.gap_s) drops the submap."""
 
-    enabled: bool = False  # off by default until the kidnap trials are re-checked with it (configs/fg_offmap.yaml turns it on)
+    enabled: bool = True
     keyframes: int = 10  # scans held in the local submap
     keyframe_m: float = 0.1  # a scan becomes a keyframe after this much motion ...
     keyframe_deg: float = 5.0  # ... or this much turning since the last keyframe

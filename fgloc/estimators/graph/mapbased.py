@@ -124,6 +124,8 @@ class MapGraph(Estimator):
         self._last_stamp = scan.stamp_ns
         if gap_s > r.gap_s > 0 and self.state.mode is Mode.TRACKING:
             self._gap = gap_s
+        if gap_s > r.gap_s > 0:
+            self.tracker.gap()  # the robot may have been moved unseen: the scans before the gap are no reference
         mode = self.state.mode
         self.hyps.propagate(odom_T)
         outcome = None
@@ -208,7 +210,7 @@ class MapGraph(Estimator):
                 best = max(rivals, key=lambda h: h.mean())
                 rival_m = float(np.hypot(*(best.pose[:2] - tracked.pose[:2])))
         return Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
-                        offmap_m=None if outcome is None else outcome.offmap_m,
+                        offmap_m=None if outcome is None else outcome.offmap_m, carried=bool(outcome is not None and outcome.carried),
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,

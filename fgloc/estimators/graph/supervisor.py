@@ -100,6 +100,7 @@ class Evidence:
     rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
     continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
     offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
+    carried: bool = False  # the scan match was rejected, lidar odometry carried the pose
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
         return "degraded", f"off the map ({ev.offmap_m:.1f} m since the last map match){rival}"
     if ev.failures >= 1:
         return "degraded", f"scan match rejected ({ev.why})"
+    if ev.carried:
+        return "degraded", f"scan match rejected ({ev.why}); carried by lidar odometry{rival}"
     if mode is Mode.CONFIRMING:
         left = rules.confirm_s - (ev.stamp_s - state.since_s)
         return "degraded", ("relocalised, ambiguous" + rival) if rival else f"relocalised, confirming for {max(left, 0.0):.1f} s more"

@@ -55,6 +55,7 @@ class MatchOutcome:
     degenerate_run: int  # consecutive degenerate matches
     local_search: bool  # a local search found the match
     offmap_m: float | None = None  # not matching the map, carried by lidar odometry: odometry distance since the last map match
+    carried: bool = False  # the map match failed (the scan contradicts the map) and lidar odometry carried the pose
 
 
 class Tracker:
@@ -90,6 +91,13 @@ class Tracker:
         self.failures = 0
         self._fit_ref.clear()
         self._since_map = None
+        if self.lidar is not None:
+            self.lidar.reset()
+
+    def gap(self) -> None:
+        """The scans stopped for a while: the lidar odometry's submap is dropped (the robot may
+        have been carried meanwhile, and a chain of scans that restarts at a wrong pose would
+        vouch for it); it restarts from the next scan whose map match is fully accepted."""
         if self.lidar is not None:
             self.lidar.reset()
 
@@ -144,6 +152,11 @@ class Tracker:
         accepted = reason in ("ok", "partial")
         bridge = None if accepted or starts else self._bridge(pts, delta, q)
         off = bridge is not None and self._unmapped(pts, g)
+        # a scan the local submap explains, consistently with the odometry, is evidence that the pose
+        # holds although the map disagrees (a part of the map that is wrong or out of date): not a
+        # failure. A loss needs the map and the lidar odometry to fail together (a kidnapping: the
+        # scan no longer fits the scans before it where the odometry says the robot is)
+        carried_by_lidar = bridge is not None and not off
         if accepted:
             self.failures = 0
             if reason == "ok":
@@ -155,7 +168,7 @@ class Tracker:
                     # a match that fits as well as usual disagrees with the odometry beyond the gate: the step is the outlier
                     odom_scale = float(np.sqrt(min(chi2, 1e4)))
             graph.add(scan_to_map_factor(X(k), pose, cov, self.m.robust_k))
-        elif off:  # lidar odometry carried a scan the map does not cover: not a failure
+        elif bridge is not None:  # lidar odometry carried the scan: not a failure
             self.failures = 0
         elif reason != "degenerate" and not fast:
             self.failures += 1
@@ -182,12 +195,12 @@ class Tracker:
                 self.imu.update_bias(self.smoother, bkey)
             self.imu.observe(stamp_ns, float(res.pose[2]) if reason == "ok" else None, 0.0 if starts else delta.theta(),
                              0.0 if starts else float(np.hypot(delta.x(), delta.y())))
-        if self.lidar is not None:
-            self.lidar.insert(pts, est)
+        if self.lidar is not None and (reason == "ok" or (self.lidar.ready and (accepted or bridge is not None))):
+            self.lidar.insert(pts, est)  # only scans whose pose the map or the unbroken lidar chain vouches for
         beyond = bool(np.isfinite(chi2) and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2)
         return MatchOutcome(k, np.array([est.x(), est.y(), est.theta()]), self._last_cov, accepted, reason, why,
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
-                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap)
+                            float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap, carried_by_lidar)
 
     def _bridge(self, pts: np.ndarray, delta: gtsam.Pose2, q: np.ndarray):
         """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
