@@ -83,7 +83,7 @@ class LidarOdometry:
 
     def __init__(self, cfg, match, *, resolution_m: float) -> None:
         self.cfg, self.m, self.resolution = cfg, match, float(resolution_m)
-        self._frames: deque[np.ndarray] = deque(maxlen=max(1, int(cfg.keyframes)))
+        self._frames: deque[list] = deque(maxlen=max(1, int(cfg.keyframes)))  # [points (base), pose, points in the map filled in, or None]
         self._last_key: np.ndarray | None = None  # pose of the last keyframe
         self._matcher: FieldMatcher | None = None
         self.stats = {"lidar_odom": 0, "lidar_odom_degenerate": 0, "lidar_odom_rejected": 0}
@@ -107,13 +107,15 @@ class LidarOdometry:
                 return
         if len(pts) < 3:
             return
-        dense = _densify(pts, self.resolution / 2)
-        self._frames.append(dense @ _rot(p[2]).T + p[:2])
+        self._frames.append([pts, p, None])  # filled in when a registration first needs it (most scans match the map)
         self._last_key, self._matcher = p, None
 
     def _build(self) -> FieldMatcher:
         """The matcher on the submap's points rasterised at the map's resolution."""
-        pts = np.concatenate(list(self._frames))
+        for f in self._frames:
+            if f[2] is None:
+                f[2] = _densify(f[0], self.resolution / 2) @ _rot(f[1][2]).T + f[1][:2]
+        pts = np.concatenate([f[2] for f in self._frames])
         res, m = self.resolution, self.m
         lo = pts.min(axis=0) - res
         shape = np.ceil((pts.max(axis=0) + res - lo) / res).astype(int)[::-1]  # rows (y), cols (x)
