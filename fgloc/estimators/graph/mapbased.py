@@ -141,6 +141,7 @@ class MapGraph(Estimator):
         if gap_s > r.gap_s > 0:  # the robot may have been moved unseen: the odometry no longer says where it is
             self.dead.stop()
             self._unseen = True
+            self.tracker.gap()  # ... and the scans before the gap are no reference
         mode = self.state.mode
         self.hyps.propagate(odom_T)
         self.dead.step(odom_T)
@@ -232,7 +233,7 @@ class MapGraph(Estimator):
                 best = max(rivals, key=lambda h: h.mean())
                 rival_m = float(np.hypot(*(best.pose[:2] - tracked.pose[:2])))
         return Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
-                        offmap_m=None if outcome is None else outcome.offmap_m,
+                        offmap_m=None if outcome is None else outcome.offmap_m, carried=bool(outcome is not None and outcome.carried),
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
