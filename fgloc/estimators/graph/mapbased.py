@@ -26,6 +26,7 @@ from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
+from fgloc.estimators.graph.scanlog import ScanLog
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
@@ -88,9 +89,8 @@ class MapGraph(Estimator):
         self._unseen = False  # a gap in the scans since the pose was last settled: the robot may have been moved unseen
         self._evidence_odom: np.ndarray | None = None  # odometry at the last scan that counted as new evidence
         self.stats = {"relocalisations": 0, "switches": 0, "rearms": 0, "searches": 0}
-        self.converged_stamps_ns: list[int] = []  # stamps at which the graph was started at a candidate
-        self._lag_diag: dict[str, list] = {"lag_odom_s": [], "lag_imu_s": []}  # the applied lags, per scan
-        self._diag: dict[str, list] = {k: [] for k in ("stamp_ns", "x", "y", "yaw", "accepted", "reason", "fitness", "gate_chi2", "mode")}
+        self.scanlog = ScanLog()  # per-scan outcomes: diagnostics()
+        self.converged_stamps_ns = self.scanlog.converged_stamps_ns  # stamps at which the graph was started at a candidate
         if global_start or initial_pose is None:
             self.state = State(Mode.GLOBAL)
             self._spread()
@@ -179,8 +179,7 @@ class MapGraph(Estimator):
             if outcome is None:
                 self._record(scan.stamp_ns, p, False, "search", float("nan"))
         if self.lag is not None:
-            self._lag_diag["lag_odom_s"].append(self.lag.calib_lag_s + self.lag.odom.mean)
-            self._lag_diag["lag_imu_s"].append(self.lag.imu.mean if self.imu is not None else float("nan"))
+            self.scanlog.record_lag(self.lag.calib_lag_s + self.lag.odom.mean, self.lag.imu.mean if self.imu is not None else float("nan"))
         stamp = scan.stamp_ns if self.lag is None else self.lag.output_stamp_ns(scan.stamp_ns)
         return self.backend.put(Estimate(stamp, matrix_from_planar(*p), cov, status=st, reason=why), key)
 
@@ -371,36 +370,11 @@ class MapGraph(Estimator):
 
     # -- diagnostics ----------------------------------------------------------------------------
     def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float, chi2: float = float("nan")) -> None:
-        d = self._diag
-        for key, v in (("stamp_ns", stamp), ("x", float(pose[0])), ("y", float(pose[1])), ("yaw", float(pose[2])), ("accepted", accepted),
-                       ("reason", reason), ("fitness", float(fitness)), ("gate_chi2", float(chi2)), ("mode", self.state.mode.value)):
-            d[key].append(v)
+        self.scanlog.record(stamp, pose, accepted, reason, fitness, chi2, self.state.mode.value)
 
     def diagnostics(self) -> dict:
-        """The scan matches along the path, one entry per scan (numpy arrays of equal length):
-
-        - `stamp_ns` (int64): the scan stamp;
-        - `x`, `y`, `yaw` (float, m, m, rad, map frame): the registered pose (the guess when no
-          match ran; the pose put out while the map is searched);
-        - `accepted` (bool): the match entered the graph as a scan-to-map factor;
-        - `reason` (str): "ok" (accepted), "partial" (a degenerate match entered along the
-          directions it constrains), "fitness" (inlier share below match.min_fitness, or a sudden
-          drop), "degenerate", "gate" (the match disagrees with the prediction), "points" (too
-          few valid returns), "search" (no pose followed: the map is searched);
-        - `fitness` (float): inlier share of the match (NaN when none ran);
-        - `gate_chi2` (float): Mahalanobis^2 of the match against the prediction (NaN: not gated);
-        - `mode` (str): the supervisor's mode at the scan (graph/supervisor.py Mode);
-        - `converged_stamp_ns` (int64): the stamps at which the graph was started at a candidate;
-        - `lag_odom_s`, `lag_imu_s` (float, s; with graph.time_offset on): the estimated lag of
-          the scans behind the odometry (--calib's included) and the gyro (NaN: no IMU) after
-          each scan (graph/time_offset.py).
-        """
-        d = self._diag
-        out = {k: np.asarray(v, dtype=t) for (k, v), t in zip(d.items(), (np.int64, float, float, float, bool, str, float, float, str))}
-        out["converged_stamp_ns"] = np.asarray(self.converged_stamps_ns, dtype=np.int64)
-        if self.lag is not None:
-            out.update({k: np.asarray(v, dtype=float) for k, v in self._lag_diag.items()})
-        return out
+        """The scan matches along the path, one entry per scan (graph/scanlog.py lists the keys)."""
+        return self.scanlog.arrays(lags=self.lag is not None)
 
     def config_in_effect(self) -> dict:
         stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {})}
