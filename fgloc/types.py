@@ -6,6 +6,7 @@ matrices (REP-103: x forward, y left, z up); planar helpers work on (x, y, yaw).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Iterable, Iterator, Union
 
@@ -20,6 +21,8 @@ __all__ = [
     "SensorLog",
     "Trajectory",
     "matrix_from_planar",
+    "planar_between",
+    "planar_compose",
     "matrix_from_xyz_quat",
     "matrix_from_xyz_rpy",
     "interpolate_poses",
@@ -92,6 +95,19 @@ def planar_from_matrix(T: np.ndarray) -> np.ndarray:
     """(x, y, yaw) of pose(s): ... x 4 x 4 -> ... x 3."""
     yaw = np.arctan2(T[..., 1, 0], T[..., 0, 0])
     return np.stack([T[..., 0, 3], T[..., 1, 3], yaw], axis=-1)
+
+
+def planar_compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The planar pose `a` (x, y, yaw) moved by `d`, a step in a's own frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]])
+
+
+def planar_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The step from planar pose `a` to `b` in a's frame (yaw wrapped): planar_compose(a, it) = b."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(b[2] - a[2]))])
 
 
 def rpy_from_matrix(T: np.ndarray) -> np.ndarray:

@@ -53,7 +53,7 @@ from fgloc.sim.config import SimConfig
 from fgloc.sim.scenario import NS_PER_S, SimResult, make_controller, simulate_records, write_bag
 from fgloc.sim.world import CORRIDOR_LENGTH_M, World, get_world, world_map
 from fgloc.sim.world import _box, _inside_polygon, _outline, _point_segment_distance
-from fgloc.types import OdomRecord, SensorLog, Trajectory, interpolate_poses, planar_from_matrix
+from fgloc.types import OdomRecord, SensorLog, Trajectory, interpolate_poses, planar_between as _between, planar_compose as _compose, planar_from_matrix
 
 __all__ = [
     "kidnap_trial_run",
@@ -139,17 +139,6 @@ def time_offset(r: SimResult, kind: str, offset_s: float) -> SimResult:
 # ---------------------------------------------------------------- odometry
 def _odom_planar(odom: list[OdomRecord]) -> np.ndarray:
     return np.array([m.planar for m in odom])
-
-
-def _compose(p: np.ndarray, d: np.ndarray) -> np.ndarray:
-    c, s = np.cos(p[2]), np.sin(p[2])
-    return np.array([p[0] + c * d[0] - s * d[1], p[1] + s * d[0] + c * d[1], p[2] + d[2]])
-
-
-def _between(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    c, s = np.cos(p[2]), np.sin(p[2])
-    dx, dy = q[0] - p[0], q[1] - p[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(q[2] - p[2]), np.cos(q[2] - p[2]))])
 
 
 def _with_pose(m: OdomRecord, p: np.ndarray, stamp_ns: int | None = None, twist_scale: float = 1.0) -> OdomRecord:

@@ -45,7 +45,7 @@ import numpy as np
 
 from fgloc.estimators.graph.config import OdomNoise, TimeOffsetConfig
 from fgloc.estimators.graph.factors import odom_sigmas
-from fgloc.types import planar_from_matrix, wrap_angle
+from fgloc.types import planar_between as _between, planar_compose as _compose, planar_from_matrix, wrap_angle
 
 __all__ = ["LagFilter", "TimeOffset"]
 
@@ -104,17 +104,6 @@ class LagFilter:
             self.noise_scale = scale
             self._nis.clear()
         return True
-
-
-def _compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]])
-
-
-def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
 
 
 class TimeOffset:
