@@ -13,8 +13,9 @@ minimum, or a submap smeared along the corridor, pulls it off by tens of centime
 translation direction: the mean truncated point-to-line cost of the scan points, with the
 pose shifted by s, for s in [-window, window]. The offsets whose cost is within one standard
 error of the minimum (the spread of the per-point costs over sqrt(n): a difference the scan
-cannot tell from noise) form the set of poses the scan cannot tell apart; its extent, as a
-uniform distribution, is the match's honest variance along that direction (never below what
+cannot tell from noise) form the set of poses the scan cannot tell apart; its extent (the
+threshold's crossings interpolated between samples), as a uniform distribution, is the
+match's honest variance along that direction (never below what
 the information already says). A sharp basin keeps a few cm; a flat corridor gets the
 window's width, so the odometry prediction carries the motion along it.
 """
@@ -50,6 +51,18 @@ def _costs(submap: Submap, pts: np.ndarray, pose: np.ndarray, tau: np.ndarray) -
     return rho
 
 
+def _edge(offsets: np.ndarray, prof: np.ndarray, thr: float, k: int, side: int) -> float:
+    """Where the profile crosses `thr` beyond its outermost sample `k` at or below it, on
+    `side` (+1 / -1), by linear interpolation to the next sample (the window's edge when there
+    is none): the extent of the indistinguishable offsets to a fraction of a step, so that a
+    basin narrower than the sampling step is not widened to whole steps."""
+    j = k + side
+    if j < 0 or j >= len(offsets):
+        return float(offsets[k])
+    f = (thr - prof[k]) / max(prof[j] - prof[k], 1e-12)
+    return float(offsets[k] + np.clip(f, 0.0, 1.0) * (offsets[j] - offsets[k]))
+
+
 def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, information: np.ndarray, *,
                         window_m: float, step_m: float = 0.025, inlier_m: float = 0.05,
                         range_scale_m: float = 4.0) -> ProfileCheck | None:
@@ -72,8 +85,9 @@ def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, infor
         shifted = np.array([pose[0] + s * v[0], pose[1] + s * v[1], pose[2]])
         prof[k] = at0.mean() if abs(s) < 0.5 * step_m else _costs(submap, pts, shifted, tau).mean()
     se = float(at0.std()) / np.sqrt(len(at0))
-    plausible = offsets[prof <= prof.min() + se]
-    span = float(plausible.max() - plausible.min()) + step_m
+    thr = prof.min() + se
+    inside = np.flatnonzero(prof <= thr)
+    span = _edge(offsets, prof, thr, inside[-1], +1) - _edge(offsets, prof, thr, inside[0], -1)
     sd_p = span / np.sqrt(12.0)  # a uniform distribution over the indistinguishable offsets
     out = H
     if sd_p > sd_h:
