@@ -36,7 +36,8 @@ from fgloc.io import read_log
 from fgloc.io.mapfile import write_map
 from fgloc.io.relations import read_relations
 from fgloc.maps.build import build_map
-from fgloc.maps.thin import anchor_relations, odometry_trajectory, thin_scans
+from fgloc.eval.relations import anchor_relations
+from fgloc.maps.thin import odometry_trajectory, thin_scans
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BAGS = {

@@ -13,7 +13,8 @@ from fgloc.maps import build as build_module
 from fgloc.maps.build import MappingConfig, build_map
 from fgloc.maps.slam.checks import OdometryGate, information_covariance, loop_innovation_chi2
 from fgloc.maps.slam.matcher import IcpResult, compose, relative
-from fgloc.maps.thin import anchor_relations, odometry_trajectory, thin_scans
+from fgloc.eval.relations import anchor_relations
+from fgloc.maps.thin import odometry_trajectory, thin_scans
 from fgloc.types import OdomRecord, ScanRecord, SensorLog, planar_from_matrix
 
 MIT = ("freiburg-mit-csail", "mit-csail.sort.bag")

@@ -11,6 +11,7 @@ raw-odometry numbers of the benchmark logs' SOURCE.md files (intel 7.38 m / 39.3
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +24,7 @@ from fgloc.eval.metrics import ErrorStats, error_stats
 from fgloc.io.relations import Relations
 from fgloc.types import NS_PER_S, Trajectory
 
-__all__ = ["RelationsEvaluation", "evaluate_relations"]
+__all__ = ["RelationsEvaluation", "anchor_relations", "evaluate_relations"]
 
 log = logging.getLogger(__name__)
 
@@ -94,3 +95,61 @@ def evaluate_relations(
     rot = Rotation.from_matrix(E[:, :3, :3]).magnitude()
     log.debug("relations: %d of %d matched", len(matched), len(relations))
     return RelationsEvaluation(len(relations), max_diff_s, trans, rot, matched)
+
+
+def anchor_relations(relations: Relations, stamps_ns: np.ndarray, *, within_s: float = 0.05, max_hop_s: float = 3.0):
+    """Reference relations between the poses a thinned run has: each relation's end is moved to
+    a stamp of `stamps_ns` (the kept scans) reached through a chain of the reference's own
+    relations (each at most `max_hop_s` long; a chain gets the composed relative pose), the
+    nearest such stamp in time; relations whose ends find none, or the same one, are dropped.
+    A reference stamp counts as kept when a stamp of `stamps_ns` lies within `within_s`. At full
+    rate every end is kept and the relations come back unchanged. Returns a Relations."""
+    st = np.sort(np.asarray(stamps_ns, np.int64))
+    nodes = np.unique(np.concatenate([relations.t1_ns, relations.t2_ns]))
+    j = np.clip(np.searchsorted(st, nodes), 1, max(len(st) - 1, 1))
+    gap = np.minimum(np.abs(st[np.minimum(j, len(st) - 1)] - nodes), np.abs(st[j - 1] - nodes))
+    kept = gap <= int(round(within_s * 1e9))
+    index = {int(t): k for k, t in enumerate(nodes)}
+    adj: list[list[tuple[int, np.ndarray]]] = [[] for _ in nodes]
+    hop = int(round(max_hop_s * 1e9))
+    for a, b, T in zip(relations.t1_ns, relations.t2_ns, relations.poses):
+        if abs(int(b) - int(a)) <= hop:
+            ia, ib = index[int(a)], index[int(b)]
+            adj[ia].append((ib, T))  # pose(a)^-1 pose(b)
+            adj[ib].append((ia, np.linalg.inv(T)))
+    anchor: dict[int, tuple[int, np.ndarray]] = {}  # node -> (kept node, pose(kept)^-1 pose(node))
+
+    def find(n: int):
+        if n in anchor:
+            return anchor[n]
+        if kept[n]:
+            anchor[n] = (n, np.eye(4))
+            return anchor[n]
+        seen = {n: np.eye(4)}  # node -> pose(n)^-1 pose(node)
+        queue, best = deque([n]), None
+        while queue:
+            u = queue.popleft()
+            for v, T in adj[u]:
+                if v in seen:
+                    continue
+                seen[v] = seen[u] @ T
+                if abs(int(nodes[v]) - int(nodes[n])) > hop:
+                    continue
+                if kept[v]:
+                    if best is None or abs(int(nodes[v]) - int(nodes[n])) < abs(int(nodes[best]) - int(nodes[n])):
+                        best = v
+                    continue
+                queue.append(v)
+        anchor[n] = (best, None if best is None else np.linalg.inv(seen[best]))
+        return anchor[n]
+
+    t1, t2, poses = [], [], []
+    for a, b, T in zip(relations.t1_ns, relations.t2_ns, relations.poses):
+        ka, Ta = find(index[int(a)])
+        kb, Tb = find(index[int(b)])
+        if ka is None or kb is None or ka == kb:
+            continue
+        t1.append(nodes[ka])
+        t2.append(nodes[kb])
+        poses.append(Ta @ T @ np.linalg.inv(Tb))
+    return Relations(np.array(t1, np.int64), np.array(t2, np.int64), np.array(poses).reshape(-1, 4, 4), relations.source)

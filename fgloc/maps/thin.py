@@ -2,10 +2,9 @@
 
 `thin_scans` keeps one scan per `period_s` (or per `distance_m` driven by the odometry), the
 regime of robots whose laser runs at 1-2 Hz or whose logs keep a scan only after some motion;
-the odometry stays at its own rate. `anchor_relations` moves a reference's relations onto the
-scans a thinned run kept (through chains of the reference's own relations), so that the run is
-scored at its own poses; the raw odometry at the same stamps (`odometry_trajectory`) is the
-baseline the mapper must not be worse than.
+the odometry stays at its own rate. The raw odometry at the kept stamps (`odometry_trajectory`)
+is the baseline the mapper must not be worse than; `fgloc.eval.relations.anchor_relations`
+moves a reference's relations onto the kept scans, so that a thinned run is scored at its own poses.
 """
 
 from __future__ import annotations
@@ -14,7 +13,7 @@ import numpy as np
 
 from fgloc.types import SensorLog, Trajectory, interpolate_poses
 
-__all__ = ["anchor_relations", "odometry_trajectory", "thin_scans"]
+__all__ = ["odometry_trajectory", "thin_scans"]
 
 
 def thin_scans(sensor_log: SensorLog, *, period_s: float | None = None, distance_m: float | None = None,
@@ -80,65 +79,3 @@ def odometry_trajectory(sensor_log: SensorLog, stamps_ns: np.ndarray) -> Traject
     """The raw odometry interpolated at `stamps_ns`."""
     o_stamps = np.array([o.stamp_ns for o in sensor_log.odom], dtype=np.int64)
     return Trajectory(np.asarray(stamps_ns, np.int64), interpolate_poses(o_stamps, np.stack([o.matrix for o in sensor_log.odom]), stamps_ns))
-
-
-def anchor_relations(relations, stamps_ns: np.ndarray, *, within_s: float = 0.05, max_hop_s: float = 3.0):
-    """Reference relations between the poses a thinned run has: each relation's end is moved to
-    a stamp of `stamps_ns` (the kept scans) reached through a chain of the reference's own
-    relations (each at most `max_hop_s` long; a chain gets the composed relative pose), the
-    nearest such stamp in time; relations whose ends find none, or the same one, are dropped.
-    A reference stamp counts as kept when a stamp of `stamps_ns` lies within `within_s`. At full
-    rate every end is kept and the relations come back unchanged. Returns a Relations."""
-    from collections import deque
-
-    from fgloc.io.relations import Relations
-
-    st = np.sort(np.asarray(stamps_ns, np.int64))
-    nodes = np.unique(np.concatenate([relations.t1_ns, relations.t2_ns]))
-    j = np.clip(np.searchsorted(st, nodes), 1, max(len(st) - 1, 1))
-    gap = np.minimum(np.abs(st[np.minimum(j, len(st) - 1)] - nodes), np.abs(st[j - 1] - nodes))
-    kept = gap <= int(round(within_s * 1e9))
-    index = {int(t): k for k, t in enumerate(nodes)}
-    adj: list[list[tuple[int, np.ndarray]]] = [[] for _ in nodes]
-    hop = int(round(max_hop_s * 1e9))
-    for a, b, T in zip(relations.t1_ns, relations.t2_ns, relations.poses):
-        if abs(int(b) - int(a)) <= hop:
-            ia, ib = index[int(a)], index[int(b)]
-            adj[ia].append((ib, T))  # pose(a)^-1 pose(b)
-            adj[ib].append((ia, np.linalg.inv(T)))
-    anchor: dict[int, tuple[int, np.ndarray]] = {}  # node -> (kept node, pose(kept)^-1 pose(node))
-
-    def find(n: int):
-        if n in anchor:
-            return anchor[n]
-        if kept[n]:
-            anchor[n] = (n, np.eye(4))
-            return anchor[n]
-        seen = {n: np.eye(4)}  # node -> pose(n)^-1 pose(node)
-        queue, best = deque([n]), None
-        while queue:
-            u = queue.popleft()
-            for v, T in adj[u]:
-                if v in seen:
-                    continue
-                seen[v] = seen[u] @ T
-                if abs(int(nodes[v]) - int(nodes[n])) > hop:
-                    continue
-                if kept[v]:
-                    if best is None or abs(int(nodes[v]) - int(nodes[n])) < abs(int(nodes[best]) - int(nodes[n])):
-                        best = v
-                    continue
-                queue.append(v)
-        anchor[n] = (best, None if best is None else np.linalg.inv(seen[best]))
-        return anchor[n]
-
-    t1, t2, poses = [], [], []
-    for a, b, T in zip(relations.t1_ns, relations.t2_ns, relations.poses):
-        ka, Ta = find(index[int(a)])
-        kb, Tb = find(index[int(b)])
-        if ka is None or kb is None or ka == kb:
-            continue
-        t1.append(nodes[ka])
-        t2.append(nodes[kb])
-        poses.append(Ta @ T @ np.linalg.inv(Tb))
-    return Relations(np.array(t1, np.int64), np.array(t2, np.int64), np.array(poses).reshape(-1, 4, 4), relations.source)
