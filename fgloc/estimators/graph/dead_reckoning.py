@@ -30,15 +30,11 @@ import math
 import numpy as np
 
 from fgloc.estimators.graph.factors import odom_sigmas
-from fgloc.types import wrap_angle
+from fgloc.types import planar_from_matrix, wrap_angle
 
 __all__ = ["CHI2_3DOF_99", "DeadReckoning"]
 
 CHI2_3DOF_99 = 11.345  # 99 % quantile of the chi-square distribution with 3 degrees of freedom
-
-
-def _planar(T: np.ndarray) -> np.ndarray:
-    return np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])])
 
 
 class DeadReckoning:
@@ -68,7 +64,7 @@ class DeadReckoning:
         uncertainty swept along the step's translation (first-order propagation)."""
         if self.pose is None:
             return
-        d = _planar(np.linalg.inv(self._odom) @ odom_T)
+        d = planar_from_matrix(np.linalg.inv(self._odom) @ odom_T)
         self._odom = odom_T
         x, y, th = self.pose
         c, s = math.cos(th), math.sin(th)

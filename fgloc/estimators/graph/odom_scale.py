@@ -136,8 +136,8 @@ class OdomScale:
             return
         ang = p0[2] + math.atan2(last[1, 3], last[0, 3])  # the stretch's direction in the map
         u = np.array([math.cos(ang), math.sin(ang)])
-        o = np.array([u @ (np.array([[math.cos(p0[2]), -math.sin(p0[2])], [math.sin(p0[2]), math.cos(p0[2])]]) @ (inv0 @ T)[:2, 3])
-                      for _, _, T in self._stretch])  # odometry distance along u
+        R0 = np.array([[math.cos(p0[2]), -math.sin(p0[2])], [math.sin(p0[2]), math.cos(p0[2])]])  # odometry frame -> map
+        o = np.array([u @ (R0 @ (inv0 @ T)[:2, 3]) for _, _, T in self._stretch])  # odometry distance along u
         z = np.array([u @ (p[:2] - p0[:2]) for p, _, _ in self._stretch])
         w = 1.0 / np.array([u @ c[:2, :2] @ u for _, c, _ in self._stretch])
         sw = w.sum()
