@@ -4,7 +4,7 @@ four Freiburg logs without IMU (relations error against dead reckoning; full log
 simulator's loop on every world (final error / distance, ATE against the EKF's). Prints a
 markdown table per part.
 
-    .venv/bin/python benchmarks/mapless.py [--parts rl,freiburg,sim] [--seeds 1000-1002]
+    .venv/bin/python benchmarks/mapless.py [--parts rl,freiburg,sim] [--seeds 1000-1002] [--sensors harsh] [--standstill S]
 """
 
 from __future__ import annotations
@@ -81,16 +81,19 @@ def freiburg_part(tmp: Path) -> None:
         print(f"| {log} | {row['fg']} | {row['odom']} | {row['fg_code']} | {row['fg_wall']:.1f} | {row['fg_warn']} |", flush=True)
 
 
-def sim_part(seeds: list[int], sensors: str | None = None) -> None:
+def sim_part(seeds: list[int], sensors: str | None = None, standstill: float | None = None) -> None:
     from fgloc.api import localize
     from fgloc.eval import evaluate_trajectory
     from fgloc.sim import simulate_records
+    from fgloc.sim.config import SimConfig
     from fgloc.types import SensorLog
+
+    cfg = None if standstill is None else SimConfig.model_validate({"controller": {"standstill_s": standstill}})
 
     print("| world | seed | distance m | fg final error % of distance | fg ATE m | EKF ATE m | fg / EKF |\n|---|---:|---:|---:|---:|---:|---:|")
     for world in ("office", "warehouse", "apartment"):
         for seed in seeds:
-            sim = simulate_records(world=world, route="loop", seed=seed, sensors=sensors)
+            sim = simulate_records(world=world, route="loop", seed=seed, sensors=sensors, config=cfg)
             log = SensorLog(f"sim:{world}:{seed}", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
             ev = {m: evaluate_trajectory(sim.groundtruth, localize(log, m).trajectory, align_start=True) for m in ("fg", "ekf")}
             dist = sim.truth["path_length_m"]
@@ -103,6 +106,7 @@ def main() -> None:
     ap.add_argument("--parts", default="rl,freiburg,sim")
     ap.add_argument("--seeds", default="1000-1002")
     ap.add_argument("--sensors", default=None, help="the simulator's sensor profile (ideal, default, harsh)")
+    ap.add_argument("--standstill", type=float, default=None, help="the simulated standstill before and after each loop, s (default 1)")
     args = ap.parse_args()
     a, _, b = args.seeds.partition("-")
     seeds = list(range(int(a), int(b or a) + 1))
@@ -113,7 +117,7 @@ def main() -> None:
         if "freiburg" in parts:
             freiburg_part(Path(tmp))
         if "sim" in parts:
-            sim_part(seeds, args.sensors)
+            sim_part(seeds, args.sensors, args.standstill)
 
 
 if __name__ == "__main__":
