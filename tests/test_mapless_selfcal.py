@@ -60,7 +60,8 @@ def _drive(seed: int = 3, duration_s: float = 90.0):
     acc = np.gradient(v, dt)
     imu = [ImuRecord(t0 + int(round(t[i] * 1e9)), np.array([0.0, 0.0, gz[i]]),
                      np.array([acc[i], v[i] * w[i], 9.80665]) + rng.normal(0.0, 0.02, 3)) for i in range(n)]
-    return SensorLog("fabricated", odom=odom, imu=imu, extrinsics={"imu_link": np.eye(4)}), np.array([x[-1], y[-1], th[-1]]), float(np.sum(v) * dt)
+    sl = SensorLog("fabricated", odom=odom, imu=imu, extrinsics={"imu_link": np.eye(4)})
+    return sl, np.array([x[-1], y[-1], th[-1]]), float(np.sum(v) * dt)
 
 
 @pytest.fixture(scope="module")
