@@ -2,7 +2,7 @@
 (yaw per second), a known turn scale (the odometry's wheel base / skid error: true yaw per
 odometry yaw) and a known yaw per metre (a wheel radius ratio): the three are separable because
 the speed varies, the robot stands still at the start and at a stop, and it turns both ways at
-several rates; the fit must recover each of them and the heading must end where the truth does."""
+several rates; the fit must recover each of them and the track must end where the truth does."""
 
 from __future__ import annotations
 
