@@ -3,10 +3,11 @@ odometry, split into local relations (stamps at most 10 s apart) and long-range 
 apart: revisits, loop closures), with loop closures, front-end fallbacks, run time; maps (YAML +
 PGM + PNG) and the trajectories (TUM) under /tmp/fgloc-maps.
 
-    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [--thin S | --thin-m M] [--json OUT] [LOG ...]
+    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [--thin S | --thin-m M] [--json OUT] [--out DIR] [LOG ...]
         (default: mit-csail aces fr079 intel; the config's `map:` section sets the mapper;
         --thin S keeps one scan per S seconds, --thin-m M one per M metres of odometry path:
-        the sparse-scan regime of slower lasers)
+        the sparse-scan regime of slower lasers; --out DIR writes the maps and trajectories
+        there instead of /tmp/fgloc-maps, which other tools read)
 
 Both trajectories are scored at the scan stamps (nearest pose within 50 ms). Thinned, the kept
 scans are those due (one to two times the spacing after the last) nearest the relations' stamps,
@@ -74,13 +75,14 @@ def score(relations, trajectory) -> dict:
 
 
 def main(names: list[str], config_path: str | None = None, thin: tuple[str, float] | None = None,
-         json_out: str | None = None) -> None:
+         json_out: str | None = None, out_dir: str | None = None) -> None:
     from fgloc.config import load_config
     from fgloc.io.frames import StaticTransform
     from fgloc.io.tum import write_tum
 
     cfg = load_config(config_path).map if config_path else None
-    OUT.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir) if out_dir else OUT
+    out.mkdir(parents=True, exist_ok=True)
     rows = []
     tag = "" if thin is None else f"-thin{thin[1]:g}{'s' if thin[0] == 'period' else 'm'}"
     for name in names:
@@ -97,9 +99,9 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
         wall = time.perf_counter() - t0
         ev = score(relations, result.trajectory)
         ev_odom = score(relations, odometry_trajectory(log, result.trajectory.stamps_ns))
-        write_map(result.grid, OUT / f"{name}{tag}.yaml")
-        png(result.grid, OUT / f"{name}{tag}.png")
-        write_tum(result.trajectory, OUT / f"{name}{tag}.tum")
+        write_map(result.grid, out / f"{name}{tag}.yaml")
+        png(result.grid, out / f"{name}{tag}.png")
+        write_tum(result.trajectory, out / f"{name}{tag}.tum")
         row = {"log": name + tag, "scans": len(log.scans), "mapper": ev, "odometry": ev_odom, "wall_s": wall,
                "keyframes": len(result.keyframe_poses), "summary": getattr(result, "summary", {}), "loops": result.n_loop_closures}
         rows.append(row)
@@ -113,7 +115,7 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
         print(f"| {r['log']} | {r['scans']} | {m['local']['m']:.4f} / {m['local']['deg']:.2f} | {o['local']['m']:.4f} / {o['local']['deg']:.2f} "
               f"| {m['long']['m']:.3f} / {m['long']['deg']:.2f} | {o['long']['m']:.3f} / {o['long']['deg']:.2f} | {m['all']['m']:.4f} "
               f"| {s.get('loops_accepted', '-')} / {s.get('loops_rejected', '-')} | {s.get('frontend_fallbacks', '-')} | {r['wall_s']:.0f} |")
-    print(f"\nmaps (YAML + PGM + PNG) in {OUT}")
+    print(f"\nmaps (YAML + PGM + PNG) in {out}")
     if json_out:
         Path(json_out).write_text(json.dumps(rows, indent=1))
 
@@ -121,10 +123,10 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
 if __name__ == "__main__":
     args = sys.argv[1:]
     opts: dict[str, str] = {}
-    for flag in ("--config", "--thin", "--thin-m", "--json"):
+    for flag in ("--config", "--thin", "--thin-m", "--json", "--out"):
         if flag in args:
             i = args.index(flag)
             opts[flag] = args[i + 1]
             del args[i:i + 2]
     thin = ("period", float(opts["--thin"])) if "--thin" in opts else ("distance", float(opts["--thin-m"])) if "--thin-m" in opts else None
-    main(args or list(BAGS), opts.get("--config"), thin, opts.get("--json"))
+    main(args or list(BAGS), opts.get("--config"), thin, opts.get("--json"), opts.get("--out"))
