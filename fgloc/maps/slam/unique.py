@@ -39,8 +39,11 @@ class ProfileCheck:
     sd_profile_m: float  # ... from the cost profile (the extent of the indistinguishable offsets)
 
 
-def _costs(submap: Submap, pts: np.ndarray, pose: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Per-point truncated point-to-line cost (0 on the surface, 1 at `tau` or beyond / unmatched)."""
+def _costs(submap: Submap, pts: np.ndarray, pose: np.ndarray, tau: np.ndarray,
+           direction: np.ndarray | None = None) -> np.ndarray | tuple[np.ndarray, float]:
+    """Per-point truncated point-to-line cost (0 on the surface, 1 at `tau` or beyond / unmatched).
+    With a `direction` (2, unit) also the curvature of their mean along it at `pose`: the points
+    inside their width rise as (r + s n.v)^2 / tau^2 when the pose is shifted by s."""
     world = transform_points(pose, pts)
     dist, idx = submap.tree.query(world, distance_upper_bound=3.0 * float(tau.max()))
     ok = np.isfinite(dist) & (dist < 3.0 * tau)
@@ -48,7 +51,11 @@ def _costs(submap: Submap, pts: np.ndarray, pose: np.ndarray, tau: np.ndarray) -
     i = np.flatnonzero(ok)
     r = np.sum(submap.normals[idx[i]] * (world[i] - submap.points[idx[i]]), axis=1)
     rho[i] = np.minimum(r**2, tau[i] ** 2) / tau[i] ** 2
-    return rho
+    if direction is None:
+        return rho
+    inl = np.abs(r) < tau[i]
+    nv = submap.normals[idx[i[inl]]] @ direction
+    return rho, float(np.sum(nv**2 / tau[i[inl]] ** 2)) / len(pts)
 
 
 def _edge(offsets: np.ndarray, prof: np.ndarray, thr: float, k: int, side: int) -> float:
@@ -65,10 +72,11 @@ def _edge(offsets: np.ndarray, prof: np.ndarray, thr: float, k: int, side: int) 
 
 def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, information: np.ndarray, *,
                         window_m: float, step_m: float = 0.025, inlier_m: float = 0.05,
-                        range_scale_m: float = 4.0) -> ProfileCheck | None:
+                        range_scale_m: float = 4.0, calibrated: bool = True) -> ProfileCheck | None:
     """The registration's information with its weakest translation direction's variance raised
     to what the cost profile over +-`window_m` along it supports. `inlier_m` and
     `range_scale_m` are the ICP's (a point at range r has the width inlier_m * (1 + r / range_scale_m)).
+    `calibrated` False: the extent itself as the deviation (whatever the basin's shape).
     None when the match has too few points or no information to profile."""
     H = 0.5 * (np.asarray(information, float) + np.asarray(information, float).T)
     if submap.tree is None or len(pts) < 10 or H[2, 2] <= 0:
@@ -79,7 +87,7 @@ def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, infor
     sd_h = 1.0 / np.sqrt(max(lam[0], 1e-12))
     tau = inlier_m * (1.0 + np.hypot(pts[:, 0], pts[:, 1]) / range_scale_m)
     offsets = np.arange(-window_m, window_m + 0.5 * step_m, step_m)
-    at0 = _costs(submap, pts, pose, tau)
+    at0, curv = _costs(submap, pts, pose, tau, v)
     prof = np.empty(len(offsets))
     for k, s in enumerate(offsets):
         shifted = np.array([pose[0] + s * v[0], pose[1] + s * v[1], pose[2]])
@@ -89,6 +97,19 @@ def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, infor
     inside = np.flatnonzero(prof <= thr)
     span = _edge(offsets, prof, thr, inside[-1], +1) - _edge(offsets, prof, thr, inside[0], -1)
     sd_p = span / np.sqrt(12.0)  # a uniform distribution over the indistinguishable offsets
+    censored = inside[0] == 0 or inside[-1] == len(offsets) - 1  # flat to the window's edge
+    if calibrated and not censored:
+        # The same threshold on the profile the cost's own curvature at the match predicts (a
+        # quadratic basin: the mean cost rises by curv * s^2). A basin as sharp as its curvature
+        # says has the extent of that quadratic and keeps the information's deviation: the
+        # threshold's width is then a property of the threshold, not of the match. One flatter
+        # than its curvature (a dimple of a few points in a valley) is widened by the ratio of
+        # the two extents. Flat to the window's edge, the extent is censored: the uniform over
+        # the window stands.
+        pred = at0.mean() + curv * offsets**2
+        kq = np.flatnonzero(pred <= at0.mean() + se)
+        span_q = _edge(offsets, pred, at0.mean() + se, kq[-1], +1) - _edge(offsets, pred, at0.mean() + se, kq[0], -1)
+        sd_p = sd_h * span / max(span_q, 1e-9)
     out = H
     if sd_p > sd_h:
         C = np.linalg.inv(H + 1e-9 * np.eye(3))
