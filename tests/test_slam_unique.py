@@ -79,3 +79,25 @@ def test_a_flat_match_along_the_corridor_goes_back_to_the_prediction():
     # a sharp profile (not larger than the hessian's) changes nothing
     sharp = ProfileCheck(chk.information, chk.direction, 0.02, 0.015)
     assert np.array_equal(fuse_along_weak_direction(pred, matched, sharp, 0.1, None), matched)
+
+
+def test_a_noisy_but_sharp_basin_keeps_the_information():
+    """Scan noise (3 cm) over many points (400) spreads the per-point costs, so the threshold of
+    one standard error is crossed further out than the step's real deviation: the uncalibrated
+    extent claims 1.5x the ICP's deviation although the basin is the quadratic its own
+    curvature says. Calibrated against that quadratic's extent under the same threshold, the
+    match keeps (within 15 %) the deviation its information gives."""
+    rng = np.random.default_rng(5)
+    world = _scene(rng, end_wall=True)
+    submap = Submap(world)
+    true = np.array([0.4, 0.05, np.radians(2.0)])
+    pts = world[rng.choice(len(world), 400, replace=False)]
+    c, s = np.cos(true[2]), np.sin(true[2])
+    pts = (pts - true[:2]) @ np.array([[c, -s], [s, c]]) + rng.normal(0, 0.03, pts.shape)
+    res = icp_point_to_line(submap, pts, true)
+    raw = profile_information(submap, pts, res.pose, res.information, window_m=0.5, calibrated=False)
+    chk = profile_information(submap, pts, res.pose, res.information, window_m=0.5)
+    # measured: Hessian 0.0141 m, uncalibrated extent 0.0216 m, calibrated 0.0151 m
+    assert raw.sd_profile_m > 1.3 * raw.sd_hessian_m
+    assert chk.sd_profile_m < 1.15 * chk.sd_hessian_m
+    assert abs(chk.direction[0]) > 0.95
