@@ -271,7 +271,8 @@ def _honest_registration(submap: Submap, pts: np.ndarray, pred: np.ndarray, res,
     prediction along that direction. A match whose profile is flat over much more than its
     information says (more than twice its standard deviation and over 5 cm) is counted as not
     unique."""
-    chk = profile_information(submap, pts, res.pose, res.information, window_m=cfg.unique_window_m)
+    chk = profile_information(submap, pts, res.pose, res.information, window_m=cfg.unique_window_m,
+                              calibrated=cfg.unique_calibrated)
     if chk is None or chk.sd_profile_m <= chk.sd_hessian_m:
         return res
     counts["not_unique"] += int(chk.sd_profile_m > max(2.0 * chk.sd_hessian_m, 0.05))

@@ -29,6 +29,7 @@ class MappingConfig(BaseModel):
     step_refute_inliers: float = 0.15  # ... unless the scan refutes the odometry: this much larger a share of its points on the submap at the match than at the odometry's prediction
     step_gate_chi2: float = 16.27  # a match whose step differs from the odometry's by more than this chi-square (3 dof; 99.9 %) under the odometry's error (odom_prior_*, scaled by its measured errors) plus the match's own falls back to odometry (0: off)
     unique_window_m: float = 0.5  # each registration's cost is profiled over +- this along its weakest direction; where the scan cannot tell the offsets apart the match's variance there is raised to their extent and the odometry's prediction carries it (0: off)
+    unique_calibrated: bool = True  # ... and that extent is compared with the one the cost's own curvature at the match predicts under the same threshold: the information's deviation is widened by their ratio, so a basin as sharp as its curvature is left as it is (False: the extent itself is the deviation, widening every basin the threshold is wider than)
     recover_below_inliers: float = 0.6  # below this the front end also tries a correlative search ...
     recover_window_m: float = 0.4  # ... over this translation window around the prediction ...
     recover_window_deg: float = 40.0  # ... and this yaw window
