@@ -97,12 +97,17 @@ def test_a_wrong_registration_in_a_corridor_keeps_the_odometry_step(monkeypatch)
     calls["n"] = 0
     unchecked = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_window_m=0.0))
     assert _max_error(unchecked, truth) > 1.5
-    # The uniqueness check alone (no gate) does not catch this slide: one door period on, the
-    # scan sits in a real basin as sharp as its cost's curvature (the profile over +-0.5 m
-    # cannot see a repetition 2 m away), so it keeps the match. Catching it is the gate's job.
+    # the uniqueness check alone (no gate): the corridor's profile is flat around the slid pose,
+    # so most of the slide goes back to the odometry (measured 0.30 m)
     calls["n"] = 0
     profiled = build_map(log, MappingConfig(step_gate_chi2=0.0))
-    assert _max_error(profiled, truth) > 1.5  # measured 2.05 m
+    assert _max_error(profiled, truth) < 0.5
+    # Calibrated against the cost's curvature (`unique_calibrated`) it does not catch this slide:
+    # one door period on, the scan sits in a real basin as sharp as its cost's curvature (the
+    # profile over +-0.5 m cannot see a repetition 2 m away); that is the gate's to catch.
+    calls["n"] = 0
+    calibrated = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_calibrated=True))
+    assert _max_error(calibrated, truth) > 1.5  # measured 2.05 m
 
 
 def test_the_gate_lets_a_match_refuting_the_odometry_through_and_learns_its_scale():

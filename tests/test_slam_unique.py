@@ -95,8 +95,8 @@ def test_a_noisy_but_sharp_basin_keeps_the_information():
     c, s = np.cos(true[2]), np.sin(true[2])
     pts = (pts - true[:2]) @ np.array([[c, -s], [s, c]]) + rng.normal(0, 0.03, pts.shape)
     res = icp_point_to_line(submap, pts, true)
-    raw = profile_information(submap, pts, res.pose, res.information, window_m=0.5, calibrated=False)
-    chk = profile_information(submap, pts, res.pose, res.information, window_m=0.5)
+    raw = profile_information(submap, pts, res.pose, res.information, window_m=0.5)
+    chk = profile_information(submap, pts, res.pose, res.information, window_m=0.5, calibrated=True)
     # measured: Hessian 0.0141 m, uncalibrated extent 0.0216 m, calibrated 0.0151 m
     assert raw.sd_profile_m > 1.3 * raw.sd_hessian_m
     assert chk.sd_profile_m < 1.15 * chk.sd_hessian_m

@@ -72,11 +72,12 @@ def _edge(offsets: np.ndarray, prof: np.ndarray, thr: float, k: int, side: int) 
 
 def profile_information(submap: Submap, pts: np.ndarray, pose: np.ndarray, information: np.ndarray, *,
                         window_m: float, step_m: float = 0.025, inlier_m: float = 0.05,
-                        range_scale_m: float = 4.0, calibrated: bool = True) -> ProfileCheck | None:
+                        range_scale_m: float = 4.0, calibrated: bool = False) -> ProfileCheck | None:
     """The registration's information with its weakest translation direction's variance raised
     to what the cost profile over +-`window_m` along it supports. `inlier_m` and
     `range_scale_m` are the ICP's (a point at range r has the width inlier_m * (1 + r / range_scale_m)).
-    `calibrated` False: the extent itself as the deviation (whatever the basin's shape).
+    `calibrated`: compare the extent with the one the cost's own curvature predicts (below);
+    otherwise the extent itself is the deviation (whatever the basin's shape).
     None when the match has too few points or no information to profile."""
     H = 0.5 * (np.asarray(information, float) + np.asarray(information, float).T)
     if submap.tree is None or len(pts) < 10 or H[2, 2] <= 0:
