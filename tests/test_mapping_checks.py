@@ -102,6 +102,12 @@ def test_a_wrong_registration_in_a_corridor_keeps_the_odometry_step(monkeypatch)
     calls["n"] = 0
     profiled = build_map(log, MappingConfig(step_gate_chi2=0.0))
     assert _max_error(profiled, truth) < 0.5
+    # Calibrated against the cost's curvature (`unique_calibrated`) it does not catch this slide:
+    # one door period on, the scan sits in a real basin as sharp as its cost's curvature (the
+    # profile over +-0.5 m cannot see a repetition 2 m away); that is the gate's to catch.
+    calls["n"] = 0
+    calibrated = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_calibrated=True))
+    assert _max_error(calibrated, truth) > 1.5  # measured 2.05 m
 
 
 def test_the_gate_lets_a_match_refuting_the_odometry_through_and_learns_its_scale():
