@@ -2,9 +2,10 @@
 the simulator's `harsh` sensor profile, every world x route x the reserved seeds, start known.
 
     .venv/bin/python benchmarks/harsh.py [--worlds office,...] [--routes straight,curve,loop]
-        [--seeds 500-504] [--rows ROWS.jsonl] [--out benchmarks/harsh.md]
+        [--seeds 501-505] [--rows ROWS.jsonl] [--out benchmarks/harsh.md]
 
-Seeds 500-504 are reserved for this benchmark: nothing is tuned on them. Worlds: the three
+Seeds 501-505 are the benchmark's reserved seeds (the grid's default): nothing is tuned on them
+(seed 500, reserved too, was the before / after check of earlier changes and is no longer in the grid). Worlds: the three
 benchmark worlds, the fault suite's `corridor` (a 44 m bare corridor) and `floor-1`, an office
 floor generated from layout seed 1 (fgloc.sim.procedural) that no code was tuned on.
 
@@ -39,7 +40,8 @@ REPO = Path(__file__).resolve().parents[1]
 WORLDS = ("office", "warehouse", "apartment", "corridor", "floor-1")
 ROUTES = ("straight", "curve", "loop")
 METHODS = ("fg", "fg-noscale", "fg-nodeskew", "fg-instant", "mcl-nav2", "mcl-perscan")
-RESERVED_SEEDS = range(500, 505)
+RESERVED_SEEDS = range(500, 506)
+GRID_SEEDS = "501-505"
 PER_SCAN = REPO / "configs" / "nav2_amcl_per_scan.yaml"
 
 
@@ -190,7 +192,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--worlds", default=",".join(WORLDS))
     parser.add_argument("--routes", default=",".join(ROUTES))
-    parser.add_argument("--seeds", default=f"{RESERVED_SEEDS.start}-{RESERVED_SEEDS.stop - 1}")
+    parser.add_argument("--seeds", default=GRID_SEEDS)
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--rows", type=Path, default=Path("/tmp/fgloc-harsh-rows.jsonl"),
                         help="every run's measurements, appended as they finish; runs already there are skipped")

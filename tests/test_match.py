@@ -177,3 +177,49 @@ def test_corridor_match_covariance_is_honest_along_and_across():
     assert 0.6 < actual[1] / claimed[1] < 1.6, (actual, claimed)
     gn, _ = _corridor_match_scatter(huber_curvature=False, beam_correlation=False)
     assert actual[0] / gn[0] > 1.8 and gn[1] == pytest.approx(claimed[1], rel=0.05), (actual, gn)
+
+
+def _room_with_cabinet(shift_cells: int | None) -> OccupancyGrid:
+    """A 6 x 4 m room with a 3 m long, 0.5 m deep cabinet along its right wall, moved
+    `shift_cells` cells into the room (towards -x); None: no cabinet."""
+    w, h = int(6.0 / RES) + 1, int(4.0 / RES) + 1
+    data = np.full((h, w), FREE, np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = OCCUPIED
+    if shift_cells is not None:
+        c0 = 100 - shift_cells
+        data[10:70, c0:c0 + 10] = OCCUPIED
+    return OccupancyGrid(data, RES, origin=(-0.5 * RES, -0.5 * RES, 0.0))
+
+
+def test_redescending_weights_keep_a_moved_cabinet_from_dragging_the_match():
+    """The cabinet moved 0.15 m since mapping: 0.5 m from the robot, its face is the closest
+    surface and seen by a third of the beams. With Huber weights alone every one of those points
+    pulls (bounded, not zero) towards the map's copy of the face, and the match settles more than
+    10 cm across; with the redescending cut (0.08 m + 0.04 x range: 0.10 m there) those points have
+    no weight: the match stays within 1 cm of where the static room alone puts it (the same
+    scan matched on a map without the cabinet)."""
+    from fgloc.match.field import FieldMatcher, outlier_cuts
+
+    truth = np.array([4.2, 2.0, np.pi / 2])
+    rng = np.random.default_rng(3)
+
+    def points(grid):
+        scan = _scan_of(grid, truth, LASER)
+        r = scan.ranges.astype(float)
+        r = r + rng.standard_normal(len(r)) * (0.004 + 0.01 * np.where(np.isfinite(r), r, 0.0))
+        return scan_points_in_base(ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 12.0, r.astype(np.float32)), LASER)
+
+    mapped = _room_with_cabinet(0)
+    moved_pts = points(_room_with_cabinet(3))
+    reference = FieldMatcher(_room_with_cabinet(None), iterations=30).match(moved_pts, truth).pose
+    for redescend, bound in ((None, None), ((0.08, 0.04), 0.01)):
+        res = FieldMatcher(mapped, iterations=30, redescend=redescend).match(moved_pts, truth)
+        off = float(np.hypot(*(res.pose[:2] - reference[:2])))
+        if bound is None:
+            assert off > 0.10, off  # Huber alone: dragged
+        else:
+            assert off < bound, off
+            assert res.fitness > 0.9  # fitness still counts every point near the map
+    cuts = outlier_cuts(np.array([[1.0, 0.0], [0.0, 5.0]]), (0.08, 0.04))
+    assert np.allclose(cuts, [0.12, 0.28])
+    assert outlier_cuts(moved_pts, (0.0, 0.04)) is None

@@ -3,7 +3,9 @@
 Each scan point p_i (base_link) is moved by the pose (x, y, yaw): q_i = R(yaw) p_i + t; its
 residual is the map's distance field D(q_i) (distance to the nearest occupied cell), its
 Jacobian grad D(q_i)^T [I_2, dR/dyaw p_i]. Huber weights, points farther than
-`max_distance_m` from the map (unmapped clutter) are left out. The covariance is the sandwich
+`max_distance_m` from the map (unmapped clutter) are left out; with `redescend` = (a, b) the
+weights also fall to 0 at a + b x the point's range (Tukey's biweight: a surface that moved since
+mapping pulls nothing; `outlier_cuts`). The covariance is the sandwich
 H^-1 (sum w_i^2 r_i^2 J_i J_i^T) H^-1 of the inliers (the range noise grows with range, so the
 far walls that fix the along-corridor direction are the noisiest: one pooled residual variance
 gets the shape wrong; made the straight route overconfident along track and underconfident
@@ -100,10 +102,31 @@ def _residuals_jacobian(field: DistanceField, points: np.ndarray, pose: np.ndarr
     return d, J
 
 
-def _weights(d: np.ndarray, huber_m: float, max_distance_m: float) -> np.ndarray:
+def _weights(d: np.ndarray, huber_m: float, max_distance_m: float, cut: np.ndarray | None = None) -> np.ndarray:
+    """Huber weights, 0 beyond `max_distance_m`; with `cut` (per point, m) they also redescend
+    (Tukey's biweight (1 - (d / cut)^2)^2, 0 beyond the cut)."""
     w = np.where(d <= huber_m, 1.0, huber_m / np.maximum(d, 1e-12))
     w[d > max_distance_m] = 0.0
+    if cut is not None:
+        u = np.minimum(d / cut, 1.0)
+        w *= (1.0 - u * u) ** 2
     return w
+
+
+def outlier_cuts(points: np.ndarray, redescend: tuple[float, float] | None) -> np.ndarray | None:
+    """Per point residual beyond which it has no weight: a + b x its range (the point's distance
+    from base_link, the laser's range up to the mount offset), for `redescend` = (a, b); None
+    when off (a <= 0). A point's expected residual grows with range (range noise is a share of
+    the range, and a small heading error moves far points more), so a fixed cut would either
+    drop the far returns that fix the along-track position or keep near ones that are not on
+    any mapped surface. Huber alone gives every point within max_distance_m a pull bounded but
+    not zero: a surface that moved a few decimetres (furniture, a door), seen by many points,
+    then pulls the match onto the stale map's copy of it, a second minimum the gate cannot see
+    because the match drifts there scan by scan."""
+    if redescend is None or redescend[0] <= 0:
+        return None
+    a, b = redescend
+    return a + b * np.hypot(points[:, 0], points[:, 1])
 
 
 def field_statistics(
@@ -112,6 +135,7 @@ def field_statistics(
     pose: np.ndarray,
     *,
     huber_m: float,
+    redescend: tuple[float, float] | None = None,
     max_distance_m: float,
     covariance_scale: float,
     min_eigenvalue: float,
@@ -126,6 +150,7 @@ def field_statistics(
     the poses the ICP back ends return, so every back end reports the same kind of covariance)."""
     d, J = _residuals_jacobian(field, points, pose)
     return _statistics(d, J, pose, len(points), huber_m=huber_m, max_distance_m=max_distance_m, covariance_scale=covariance_scale,
+                       cut=outlier_cuts(points, redescend),
                        min_eigenvalue=min_eigenvalue, min_sigma_m=min_sigma_m, iterations=iterations,
                        beam_correlation=beam_correlation, floor_sigma=floor_sigma, sandwich=sandwich, huber_curvature=huber_curvature)
 
@@ -164,10 +189,11 @@ def _bounded(C: np.ndarray, C_ref: np.ndarray, kappa: float) -> np.ndarray:
 
 def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covariance_scale, min_eigenvalue, min_sigma_m, iterations,
                 beam_correlation: bool = True, floor_sigma: tuple[float, float] = (0.0, 0.0), sandwich: bool = True,
-                huber_curvature: bool = False) -> MatchResult:
-    w = _weights(d, huber_m, max_distance_m)
+                huber_curvature: bool = False, cut: np.ndarray | None = None) -> MatchResult:
+    w = _weights(d, huber_m, max_distance_m, cut)
     inl = w > 0
     n_in = int(inl.sum())
+    n_fit = int(np.count_nonzero(d <= max_distance_m))  # fitness: the share near the map, with or without the redescending cut
     H = (J * w[:, None]).T @ J  # 3 x 3
     if n_in < 10:
         return MatchResult(np.asarray(pose, float), np.eye(3) * 1e6, n_in / max(n_points, 1), n_in, np.inf, True, np.zeros(3), iterations)
@@ -221,7 +247,7 @@ def _statistics(d, J, pose, n_points: int, *, huber_m, max_distance_m, covarianc
     return MatchResult(
         pose=np.asarray(pose, float),
         covariance=0.5 * (cov + cov.T),
-        fitness=n_in / n_points,
+        fitness=n_fit / n_points,
         inliers=n_in,
         rmse_m=float(np.sqrt(np.mean(d[inl] ** 2))),
         degenerate=degenerate,
@@ -251,7 +277,9 @@ class FieldMatcher(ScanMatcher):
         floor_sigma: tuple[float, float] = (0.0, 0.0),
         sandwich: bool = True,
         huber_curvature: bool = False,
+        redescend: tuple[float, float] | None = None,
     ) -> None:
+        self.redescend = None if redescend is None else tuple(redescend)
         self.sandwich = sandwich
         self.huber_curvature = huber_curvature
         self.beam_correlation = beam_correlation
@@ -275,9 +303,10 @@ class FieldMatcher(ScanMatcher):
         pose = np.array(guess, dtype=float)
         it = 0
         d = J = None
+        cut = outlier_cuts(points_base, self.redescend)
         for it in range(1, self.iterations + 1):
             d, J = _residuals_jacobian(self.field, points_base, pose)
-            w = _weights(d, self.huber_m, self.max_distance_m)
+            w = _weights(d, self.huber_m, self.max_distance_m, cut)
             Jw = J * w[:, None]
             H = Jw.T @ J
             H[0, 0] += 1e-6
@@ -289,6 +318,6 @@ class FieldMatcher(ScanMatcher):
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break
         return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it,
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
                            beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
                            sandwich=self.sandwich, huber_curvature=self.huber_curvature)

@@ -56,7 +56,10 @@ class OdomScaleConfig(_Section):
 
 class MatchConfig(_Section):
     backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
-    max_points: int = 200  # scan points used per match (evenly thinned)
+    # scan points used per match (evenly thinned). The along-track position in a room comes from
+    # the few far returns on surfaces facing the track; thinning 800 beams to 200 threw 3/4 of them
+    # away (a match costs little more with 400: its time is mostly per-iteration overhead)
+    max_points: int = 400
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
@@ -69,6 +72,14 @@ class MatchConfig(_Section):
     # direction lie mostly beyond it), when larger: honest along-track sigmas (docs/odometry.md),
     # (a direction without such points is bounded at 4x the Gauss-Newton-weight variance)
     huber_curvature: bool = True
+    # redescending weights: a point farther from the map than redescend_m + redescend_per_m x
+    # its range has no pull on the match (Tukey's biweight on top of Huber, fgloc.match.field
+    # outlier_cuts): a moved surface seen by many points cannot drag the match onto the stale
+    # map's copy of it. Defaults: 4 x a point's expected residual, 2 cm (the map's cells, the
+    # deskew) + 1 % of the range (a triangulation / ToF lidar's range noise). redescend_m 0:
+    # Huber alone (every point within max_distance_m pulls)
+    redescend_m: float = 0.08
+    redescend_per_m: float = 0.04
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped

@@ -58,6 +58,7 @@ class MapGraph(Estimator):
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
                                     covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue,
                                     **({"iterations": m.iterations, "beam_correlation": m.beam_correlation, "sandwich": m.sandwich, "huber_curvature": m.huber_curvature,
+                                        "redescend": (m.redescend_m, m.redescend_per_m),
                                         "floor_sigma": (m.floor_sigma_m, m.floor_sigma_rad), "field": self.field} if m.backend == "field" else {}))
         self.rules = Rules(lost_after=r.lost_after, ratio=r.ratio, confirm_s=r.confirm_s, degenerate_after=m.degenerate_degraded_after)
         self.backend = make_backend(mode)
