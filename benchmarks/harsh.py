@@ -68,11 +68,13 @@ def track_errors(groundtruth, trajectory) -> tuple[float, float]:
     return float(np.std(along)), float(np.std(cross))
 
 
-def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved: bool = False) -> list[dict]:
+def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved: bool = False,
+                 fg_config: Path | None = None) -> list[dict]:
     """One harsh run (and its instantaneous-lidar twin when fg-instant is asked), every method.
     `moved`: the moved-furniture variant (fgloc.sim.faults.furniture_moved: the map drawn with the
     world's furniture where the world file puts it, the run after every piece moved 0.8 m and 3
-    new pieces appeared near the route); its rows name the world WORLD+moved (no fg-instant)."""
+    new pieces appeared near the route); its rows name the world WORLD+moved (no fg-instant).
+    `fg_config`: a YAML for every fg method (e.g. configs/fg_redescend.yaml)."""
     from fgloc import api
     from fgloc.estimators import MethodOptions, method_module
     from fgloc.method_config import load_method_config
@@ -97,7 +99,7 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved
     rows = []
     for label in methods:
         name = "mcl" if label.startswith("mcl") else "fg"
-        config = load_method_config(name, PER_SCAN if label == "mcl-perscan" else None)
+        config = load_method_config(name, PER_SCAN if label == "mcl-perscan" else (fg_config if name == "fg" else None))
         if label == "fg-noscale":
             config.graph.odom_scale.enabled = False
         options = MethodOptions(initial_pose=start, grid=grid, mode="online" if name == "fg" else None,
@@ -199,6 +201,7 @@ def main() -> int:
     parser.add_argument("--report-only", action="store_true", help="only make the tables from --rows")
     parser.add_argument("--moved", action="store_true",
                         help="run the moved-furniture variant of the worlds (rows named WORLD+moved) instead of the grid")
+    parser.add_argument("--fg-config", type=Path, default=None, help="a config YAML for fg (every fg method)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "harsh.md")
     args = parser.parse_args()
     seeds, methods = seeds_of(args.seeds), args.methods.split(",")
@@ -210,7 +213,7 @@ def main() -> int:
             label = f"{world}+moved" if args.moved else world
             if any((r["world"], r["route"], r["seed"]) == (label, route, seed) for r in done):
                 continue
-            rows = run_scenario(world, route, seed, methods, moved=args.moved)
+            rows = run_scenario(world, route, seed, methods, moved=args.moved, fg_config=args.fg_config)
             with args.rows.open("a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in rows)
             done += rows

@@ -56,10 +56,9 @@ class OdomScaleConfig(_Section):
 
 class MatchConfig(_Section):
     backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
-    # scan points used per match (evenly thinned). The along-track position in a room comes from
-    # the few far returns on surfaces facing the track; thinning 800 beams to 200 threw 3/4 of them
-    # away (a match costs little more with 400: its time is mostly per-iteration overhead)
-    max_points: int = 400
+    # scan points used per match (evenly thinned). 400 (configs/fg_redescend.yaml) gives more
+    # along-track information in rooms but made a corridor run worse (benchmarks/harsh.md)
+    max_points: int = 200
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
@@ -75,10 +74,11 @@ class MatchConfig(_Section):
     # redescending weights: a point farther from the map than redescend_m + redescend_per_m x
     # its range has no pull on the match (Tukey's biweight on top of Huber, fgloc.match.field
     # outlier_cuts): a moved surface seen by many points cannot drag the match onto the stale
-    # map's copy of it. Defaults: 4 x a point's expected residual, 2 cm (the map's cells, the
-    # deskew) + 1 % of the range (a triangulation / ToF lidar's range noise). redescend_m 0:
-    # Huber alone (every point within max_distance_m pulls)
-    redescend_m: float = 0.08
+    # map's copy of it. configs/fg_redescend.yaml: 0.08 + 0.04 / m, 4 x a point's expected
+    # residual (2 cm: the map's cells, the deskew; 1 % of the range: range noise). Off by default
+    # (redescend_m 0: Huber alone, every point within max_distance_m pulls): with it on,
+    # tests/test_graph.py::test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence fails
+    redescend_m: float = 0.0
     redescend_per_m: float = 0.04
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
