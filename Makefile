@@ -40,8 +40,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/run.py
 
 # The harsh-sensor benchmark (issue 17): fg vs MCL (nav2 defaults, per-scan updates) on the `harsh`
-# simulator profile, every world x route x reserved seeds 500-504 (long: about an hour on 2 cores).
-# `make bench-harsh HARSH_ARGS="--seeds 500 --routes loop"` runs a subset.
+# simulator profile, every world x route x reserved seeds 501-505 (long: an hour or more on 2 cores).
+# `make bench-harsh HARSH_ARGS="--seeds 501 --routes loop"` runs a subset (`--fg-config FILE` for fg).
 # Rows go to HARSH_ROWS as runs finish (started afresh each time).
 HARSH_ARGS ?=
 HARSH_ROWS ?= /tmp/fgloc-harsh-rows.jsonl

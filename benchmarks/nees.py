@@ -1,6 +1,6 @@
 """NEES per direction of fg's odometry steps and scan matches on the harsh simulator (issue 17 diagnostic;
 docs/odometry.md). Wraps the tracker to record each step's odometry, match and estimate, then compares
-them with the truth (along / across the true heading, yaw). Never run it on the reserved seeds 500-504.
+them with the truth (along / across the true heading, yaw). Never run it on the reserved seeds 500-505.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/nees.py - office/straight/510 warehouse/loop/511   (- : default config; else a YAML)
 """
