@@ -127,10 +127,16 @@ class LidarOdometry:
                             covariance_scale=m.covariance_scale * self.cfg.covariance_scale, min_eigenvalue=m.min_eigenvalue,
                             beam_correlation=m.beam_correlation, sandwich=m.sandwich, floor_sigma=(m.floor_sigma_m, m.floor_sigma_rad))
 
-    def register(self, pts: np.ndarray, prev, delta_odom: np.ndarray, q_odom: np.ndarray) -> LidarStep | None:
+    def register(self, pts: np.ndarray, prev, delta_odom: np.ndarray, q_odom: np.ndarray,
+                 prev_cov: np.ndarray | None = None) -> LidarStep | None:
         """The scan (base_link, n x 2) registered on the submap from the previous scan's pose
         `prev` (gtsam.Pose2) moved by the odometry increment `delta_odom` (dx, dy, dyaw) whose
-        covariance (tangent at the new pose) is `q_odom`; None when rejected or no submap is held."""
+        covariance (tangent at the new pose) is `q_odom`; None when rejected or no submap is held.
+        `prev_cov` (3 x 3, tangent at `prev`): the previous pose's marginal covariance. The submap
+        lies at poses the graph estimated before, so the registration is gated against the
+        prediction's whole uncertainty (previous pose + increment, as the map match is), not the
+        increment's alone: at a standstill the increment's covariance is at its floor, and the
+        registration's scatter against poses estimated scans ago would fail a gate that tight."""
         if not self._frames or len(pts) < 3:
             return None
         if self._matcher is None:
@@ -150,7 +156,7 @@ class LidarOdometry:
             P = np.eye(3) - np.outer(v, v)
             e = P @ e
             cov = P @ cov @ P + m.partial_weak_sigma**2 * np.outer(v, v)
-        pred = cov3_world(guess_p, q_odom)
+        pred = cov3_world(guess_p, q_odom if prev_cov is None else q_odom + prev_cov)
         S = pred + cov
         chi2 = float(e @ np.linalg.pinv(S, hermitian=True) @ e)
         if m.gate_chi2 > 0 and chi2 > m.gate_chi2:

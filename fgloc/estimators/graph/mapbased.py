@@ -22,6 +22,7 @@ from fgloc.estimators.graph.backends import make_backend, make_smoother  # noqa:
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.dead_reckoning import DeadReckoning
 from fgloc.estimators.graph.factors import cov3_world, cov6_from_pose2
+from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -153,16 +154,19 @@ class MapGraph(Estimator):
             self._why = outcome.why or self._why
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
         self._observe_lag(scan.stamp_ns, mode, outcome)
-        doubt = self._doubt_of(outcome)
+        score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
+        beyond = fits_beyond_gate(outcome, score, self._floor) if len(pts) >= MIN_POINTS else ""
+        doubt = self._doubt_of(outcome, beyond)
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
                 self._propose(scan, pts, origin, ext, odom_T)
+            if beyond:  # the map match beyond the gate is a candidate of its own
+                self.hyps.propose(outcome.match_pose, odom_T)
             alone = self.hyps.tracked if (mode is Mode.TRACKING and not doubt and len(self.hyps) == 1) else None
             if alone is not None:  # confident, with nothing to compare it with: a ratio needs two poses scored on one scan
                 alone.scores.clear()
                 alone.evidence.clear()
             else:
-                score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
                 self.hyps.observe(score, lambda pose: self._follow(pts, pose), self._new_evidence(pts, origin, odom_T))  # 3. every candidate scored
                 self.hyps.prune()
         ev = self._evidence(scan.stamp_ns, outcome, doubt)  # 4. the supervisor decides
@@ -183,14 +187,20 @@ class MapGraph(Estimator):
         stamp = scan.stamp_ns if self.lag is None else self.lag.output_stamp_ns(scan.stamp_ns)
         return self.backend.put(Estimate(stamp, matrix_from_planar(*p), cov, status=st, reason=why), key)
 
-    def _doubt_of(self, outcome) -> str:
+    def _doubt_of(self, outcome, beyond: str = "") -> str:
         """Why the tracked pose is in doubt after this scan's match ("" if not): the scans stopped
         for longer than recovery.gap_s (the robot may have been moved meanwhile, and a match
-        that is degenerate along the move, an aisle, cannot show it), or the recent matches
+        that is degenerate along the move, an aisle, cannot show it), a map match beyond the
+        gate fits better than the pose (`beyond`, graph/gate_doubt.py), or the recent matches
         fit worse than usual."""
+        # a scan carried by lidar odometry (the local submap registers it consistently with the
+        # wheel odometry) keeps the pose continuous as a map match does: two sensors observed
+        # the motion, so the robot was not carried off. Not so when a map match elsewhere fits
+        # better (`beyond`): then the pose itself may have drifted
+        held = outcome is not None and (outcome.accepted or outcome.offmap_m is not None or outcome.carried) and not beyond
         if self.state.mode is Mode.TRACKING:
-            self._continuous = outcome is not None and outcome.accepted  # until a gap raises the doubt or a match fails after it
-        elif outcome is None or not outcome.accepted:
+            self._continuous = held  # until a gap raises the doubt or a match fails after it
+        elif not held:
             self._continuous = False
         if self.state.mode is not Mode.TRACKING or outcome is None:
             return ""
@@ -200,6 +210,8 @@ class MapGraph(Estimator):
         if self._gap is not None:
             doubt, self._gap = f"no scan for {self._gap:.1f} s", None
             self._continuous = False
+        if not doubt and beyond:
+            doubt = beyond
         if not doubt and self.fit.dropped:
             doubt = f"scan matches fit worse than usual ({self.fit.recent_median:.2f} against {self.fit.usual:.2f})"
         return doubt

@@ -215,7 +215,7 @@ class Tracker:
         """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
         if self.lidar is None or not self.lidar.ready:
             return None
-        return self.lidar.register(pts, self._last_est, np.array([delta.x(), delta.y(), delta.theta()]), q)
+        return self.lidar.register(pts, self._last_est, np.array([delta.x(), delta.y(), delta.theta()]), q, self._last_cov)
 
     def _mapped(self, pts: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The scan points the map has something to say about at the predicted pose `g`: in a
