@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgloc.api import load_method_config, localize
+from fgloc.api import localize
 from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -39,8 +39,7 @@ def out_and_back(tmp_path_factory):
     data[x > MAPPED_X] = UNKNOWN
     half = dataclasses.replace(grid, data=data)
     log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
-    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
-    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
+    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
     T = r.trajectory
     truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
     return sim, r, truth
@@ -135,3 +134,27 @@ def test_a_scan_carried_by_lidar_odometry_is_degraded_not_a_failure():
     ev = Evidence(10.0, failures=0, why="fitness 0.31 < 0.5", carried=True)
     assert status(State(Mode.TRACKING), ev, Rules()) == ("degraded", "scan match rejected (fitness 0.31 < 0.5); carried by lidar odometry")
     assert status(State(Mode.TRACKING), dataclasses.replace(ev, carried=False), Rules()) == ("ok", "")
+
+
+def test_a_map_match_beyond_the_gate_raises_a_doubt_only_when_it_fits_better():
+    from types import SimpleNamespace
+
+    from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
+
+    pose = np.array([0.0, 0.0, 0.0])
+    far = np.array([1.2, 0.0, 0.0])  # a pose of its own (beyond hypotheses.SAME_M)
+
+    def outcome(reason, match_pose):
+        return SimpleNamespace(reason=reason, pose=pose, match_pose=match_pose, chi2=80.0)
+
+    # the scan fits at the matched pose (-0.2 per beam) and poorly at the tracked one (-1.5)
+    def score(p):
+        return -0.2 if np.allclose(p, far) else -1.5
+
+    floor = -1.0
+    assert fits_beyond_gate(outcome("gate", far), score, floor) == "a map match 1.20 m away fits better, beyond the gate (chi2 80)"
+    assert fits_beyond_gate(outcome("fitness", far), score, floor) == ""  # rejected for its fit, not by the gate
+    assert fits_beyond_gate(outcome("gate", np.array([0.3, 0.0, 0.0])), score, floor) == ""  # one hypothesis with the pose
+    assert fits_beyond_gate(outcome("gate", far), lambda p: -1.5 if np.allclose(p, far) else -0.2, floor) == ""  # fits worse
+    assert fits_beyond_gate(outcome("gate", far), lambda p: -1.2 if np.allclose(p, far) else -2.0, floor) == ""  # fits nowhere
+    assert fits_beyond_gate(None, score, floor) == ""

@@ -141,11 +141,11 @@ class LidarOdomConfig(_Section):
     against the last few scans and enters the graph as a between factor beside the wheel
     odometry; a scan so carried is not a failed match (the pose is "degraded", not lost: a loss
     needs the map and the lidar odometry to fail together; a rival pose is still taken by the
-    recovery's one rule). A gap in the scans (recovery.gap_s) drops the submap. Off by default:
-    while it carries the pose, a correct map match beyond the gate can be refused for long
-    (benchmarks/drl.md, benchmarks/offmap.md)."""
+    recovery's one rule). A gap in the scans (recovery.gap_s) drops the submap. A map match beyond
+    the gate that fits better than the carried pose raises a doubt and becomes a candidate
+    (graph/gate_doubt.py), so a pose that drifted off the map is moved back by the same rule."""
 
-    enabled: bool = False
+    enabled: bool = True
     keyframes: int = 10  # scans held in the local submap
     keyframe_m: float = 0.1  # a scan becomes a keyframe after this much motion ...
     keyframe_deg: float = 5.0  # ... or this much turning since the last keyframe
