@@ -1,6 +1,7 @@
 """Two real robots we did not tune on (`../shared/data/drl-crob-lab/`, see its SOURCE.md).
 
     .venv/bin/python benchmarks/drl.py [agv] [guardian]      (default: both; results.md-style tables on stdout)
+    .venv/bin/python benchmarks/drl.py guardian-fg           (guardian, fg's rows only)
     DRL_OUT=/tmp/drl ...                                      (scratch folder: maps, TUMs)
 
 agv: the industrial AGV (`jarvis_circular_path_fast.bag`, wheel odometry only on /tf), on its
@@ -181,7 +182,9 @@ def _rigid_fit(a: Trajectory, b: Trajectory) -> np.ndarray:
     return matrix_from_planar(t[0], t[1], yaw)
 
 
-def guardian() -> list[str]:
+def guardian(fg_only: bool = False) -> list[str]:
+    """The guardian tables (module docstring); `fg_only`: fg's rows alone (the others do not
+    depend on fg's code: `benchmarks/drl.py guardian-fg`)."""
     from fgloc.api import map_bag
 
     OUT.mkdir(parents=True, exist_ok=True)
@@ -200,6 +203,8 @@ def guardian() -> list[str]:
                                   ("odom (dead reckoning)", "odom", {}), ("ekf (odometry only)", "ekf", {}),
                                   ("mcl, nav2 defaults", "mcl", {"config": mcl_config(False), "grid": given, "map_path": GUARDIAN_MAP}),
                                   ("mcl, per-scan updates", "mcl", {"config": mcl_config(True), "grid": given, "map_path": GUARDIAN_MAP})):
+            if fg_only and method != "fg":
+                continue
             res[label] = run(logs[name], method, start=start, **kw)
         fg_given[name] = res["fg online"]["trajectory"]
         for label, r in res.items():
@@ -234,7 +239,7 @@ def guardian() -> list[str]:
     lines += ["", f"(fgloc map of guardian_3: {built.grid.width} x {built.grid.height} cells at {built.grid.resolution} m, "
               f"{built.n_loop_closures} loop closures; its frame fitted onto the lab map by fg's guardian_3 trajectory; "
               f"{100 * unknown:.1f} % of guardian_controller_2's poses (fg on the given map) stand on cells it does not know free)", ""]
-    for label, method, kw in (("mcl, per-scan updates", "mcl", {"config": mcl_config(True)}), ("fg online", "fg", {"mode": "online"})):
+    for label, method, kw in (("mcl, per-scan updates", "mcl", {"config": mcl_config(True)}), ("fg online", "fg", {"mode": "online"}))[int(fg_only):]:
         r = run(logs["guardian_controller_2"], method, grid=own, map_path=own_yaml, start=start, **kw)
         traj = r["trajectory"]
         in_lab = Trajectory(traj.stamps_ns, A @ traj.poses)
@@ -249,7 +254,7 @@ def guardian() -> list[str]:
 def main(parts: list[str]) -> None:
     out = []
     for part in parts or ["agv", "guardian"]:
-        out += {"agv": agv, "guardian": guardian}[part]() + [""]
+        out += {"agv": agv, "guardian": guardian, "guardian-fg": lambda: guardian(fg_only=True)}[part]() + [""]
     print("\n".join(out))
 
 

@@ -80,6 +80,7 @@ class Tracker:
         self._last_stamp: int | None = None
         self.failures = 0
         self.degenerate_run = 0
+        self.rejected_run = 0  # consecutive rejected map matches, carried by lidar odometry or not (the local search's trigger)
         self._recent_fitness: deque[float] = deque(maxlen=50)  # accepted matches of confirmed poses
         self._fit_ref: deque[float] = deque(maxlen=match.drop_window)  # accepted matches of this segment
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
@@ -90,7 +91,7 @@ class Tracker:
         carried on by the odometry since `odom_T`, the odometry at `pose`, when given)."""
         self._prior = (np.asarray(pose, float), np.asarray(cov, float), odom_T)
         self.running = True
-        self.failures = 0
+        self.failures = self.rejected_run = 0
         self._fit_ref.clear()
         self._since_map = None
         if self.lidar is not None:
@@ -163,6 +164,7 @@ class Tracker:
         # failure. A loss needs the map and the lidar odometry to fail together (a kidnapping: the
         # scan no longer fits the scans before it where the odometry says the robot is)
         carried_by_lidar = bridge is not None and not off
+        self.rejected_run = 0 if accepted or reason == "degenerate" or fast else self.rejected_run + 1
         if accepted:
             self.failures = 0
             if reason == "ok":
@@ -259,8 +261,10 @@ class Tracker:
         res = self.matcher.match(pts, g)
         failure, chi2 = self._judge(res, g, pred_cov)
         local = False
-        if failure is not None and failure[0] != "degenerate" and self.failures >= 1 and m.local_search_m > 0:
-            # the second failure in a row: search a window around the prediction before giving up
+        if failure is not None and failure[0] != "degenerate" and self.rejected_run >= 1 and m.local_search_m > 0:
+            # the second rejected match in a row (whether or not lidar odometry carried the one
+            # before: the map match is what is to be found again): search a window around the
+            # prediction before giving up
             alt = self._local_search(pts, g, *self._window(pred_cov), m.local_search_step_m)
             if alt is not None:
                 res, failure, chi2, local = alt, None, self._chi2(alt, g, pred_cov), True
