@@ -155,7 +155,9 @@ class MapGraph(Estimator):
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
         self._observe_lag(scan.stamp_ns, mode, outcome)
         score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
-        beyond = fits_beyond_gate(outcome, score, self._floor) if len(pts) >= MIN_POINTS else ""
+        # with lidar odometry off, a match rejected by the gate is a failed match and the loss
+        # path (local search, lost, the map searched) already moves a drifted pose back
+        beyond = fits_beyond_gate(outcome, score, self._floor) if self.tracker.lidar is not None and len(pts) >= MIN_POINTS else ""
         doubt = self._doubt_of(outcome, beyond)
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
