@@ -164,7 +164,10 @@ class Tracker:
         # failure. A loss needs the map and the lidar odometry to fail together (a kidnapping: the
         # scan no longer fits the scans before it where the odometry says the robot is)
         carried_by_lidar = bridge is not None and not off
-        self.rejected_run = 0 if accepted or reason == "degenerate" or fast else self.rejected_run + 1
+        if accepted:
+            self.rejected_run = 0
+        elif reason != "degenerate" and not fast:  # counted as failures are, carried or not
+            self.rejected_run += 1
         if accepted:
             self.failures = 0
             if reason == "ok":
