@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/drl.py [agv] [guardian]      (default: both; results.md-style tables on stdout)
     .venv/bin/python benchmarks/drl.py guardian-fg           (guardian, fg's rows only)
+    DRL_FG_CONFIG=configs/fg_offmap.yaml ...                 (fg's config, e.g. lidar odometry on)
     DRL_OUT=/tmp/drl ...                                      (scratch folder: maps, TUMs)
 
 agv: the industrial AGV (`jarvis_circular_path_fast.bag`, wheel odometry only on /tf), on its
@@ -73,6 +74,8 @@ def mcl_config(per_scan: bool):
 
 
 def run(sensor_log, method: str, *, grid=None, map_path=None, start=None, mode=None, config=None, calibration=None) -> dict:
+    if method == "fg" and config is None and os.environ.get("DRL_FG_CONFIG"):
+        config = api.load_method_config("fg", os.environ["DRL_FG_CONFIG"])
     t0 = time.perf_counter()
     res = api.localize(sensor_log, method, config=config, options=MethodOptions(
         initial_pose=start, grid=grid, map_path=map_path, mode=mode, calibration=calibration))

@@ -4,7 +4,7 @@ only what the first half saw, scored on the relations of the second half.
     .venv/bin/python benchmarks/offmap.py [LOG ...]         (default: intel aces fr079)
     OFFMAP_RUNS=fg .venv/bin/python benchmarks/offmap.py   (a subset of fg, mcl)
     OFFMAP_OUT=/tmp/f .venv/bin/python benchmarks/offmap.py (where maps and tables go)
-    OFFMAP_FG_CONFIG=FILE ...  (fg's config; default: fg's defaults, lidar odometry on)
+    OFFMAP_FG_CONFIG=FILE ...  (fg's config; default: configs/fg_offmap.yaml, lidar odometry on)
 
 For each log: `build_map` (fgloc's mapper, as `fgloc map`) over the odometry and scans stamped
 before the split (intel: 976054215.675, the stamp of issue 18; the others: the middle of the scan
@@ -42,7 +42,7 @@ SPLIT_S = {"intel": 976054215.675}  # the others: the middle of the scan time sp
 OUT = Path(os.environ.get("OFFMAP_OUT", "/tmp/fgloc-offmap"))
 RUNS = tuple(r for r in os.environ.get("OFFMAP_RUNS", "fg,mcl").split(",") if r)
 LOGS = ("intel", "aces", "fr079")
-FG_CONFIG = os.environ.get("OFFMAP_FG_CONFIG") or None
+FG_CONFIG = os.environ.get("OFFMAP_FG_CONFIG") or str(Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
 
 
 @dataclass

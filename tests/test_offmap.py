@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgloc.api import localize
+from fgloc.api import load_method_config, localize
 from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
@@ -39,7 +39,8 @@ def out_and_back(tmp_path_factory):
     data[x > MAPPED_X] = UNKNOWN
     half = dataclasses.replace(grid, data=data)
     log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
-    r = localize(log, "fg", options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
+    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
+    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
     T = r.trajectory
     truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
     return sim, r, truth

@@ -143,9 +143,11 @@ class LidarOdomConfig(_Section):
     needs the map and the lidar odometry to fail together; a rival pose is still taken by the
     recovery's one rule). A gap in the scans (recovery.gap_s) drops the submap. A map match beyond
     the gate that fits better than the carried pose raises a doubt and becomes a candidate
-    (graph/gate_doubt.py), so a pose that drifted off the map is moved back by the same rule."""
+    (graph/gate_doubt.py), so a pose that drifted off the map is moved back by the same rule.
+    Off by default (configs/fg_offmap.yaml turns it on): on a map of the whole log it leaves
+    accuracy as it is but more poses degraded (benchmarks/offmap.md)."""
 
-    enabled: bool = True
+    enabled: bool = False
     keyframes: int = 10  # scans held in the local submap
     keyframe_m: float = 0.1  # a scan becomes a keyframe after this much motion ...
     keyframe_deg: float = 5.0  # ... or this much turning since the last keyframe
