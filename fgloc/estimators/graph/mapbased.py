@@ -22,7 +22,7 @@ from fgloc.estimators.graph.backends import make_backend, make_smoother  # noqa:
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.dead_reckoning import DeadReckoning
 from fgloc.estimators.graph.factors import cov3_world, cov6_from_pose2
-from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
+from fgloc.estimators.graph.hypotheses import SAME_DEG, SAME_M, FitLevel, HypothesisSet, carried, near
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
@@ -291,6 +291,8 @@ class MapGraph(Estimator):
         f = self._filter
         if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
             for mean, _, _ in f.clusters(r.hypotheses, 0.02):
+                if self._held_near(mean):
+                    continue
                 found = self._refine(pts, origin, mean, r.local_m, 0.15, math.radians(6.0))
                 if found is not None:
                     self.hyps.propose(found, odom_T)
@@ -301,6 +303,8 @@ class MapGraph(Estimator):
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
+            if self._held_near(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])):
+                continue
             found = self._refine(pts, origin, seed, 2 * self._search.step_m, 0.1, math.radians(6.0))
             if found is not None:
                 h = self.hyps.propose(found, odom_T)
@@ -310,6 +314,11 @@ class MapGraph(Estimator):
             found = self._refine(pts, origin, carried(self._dead[0], self._dead[1], odom_T), r.local_m, 0.1, math.radians(REACQUIRE_DEG))
             if found is not None:
                 self.hyps.propose(found, odom_T)
+
+    def _held_near(self, pose: np.ndarray, dist_m: float = 0.0, yaw_deg: float = 0.0) -> bool:
+        """A held pose lies at `pose` (within the set's merge distance, or dist_m / yaw_deg: a lattice
+        cell's): not refined again, as the held pose follows its own scan match (HypothesisSet.observe)."""
+        return any(near(h.pose, pose, max(SAME_M, dist_m), max(SAME_DEG, yaw_deg)) for h in self.hyps.items)
 
     def _refine(self, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, radius_m: float, step_m: float, radius_rad: float):
         """The best-scoring scan match started from `centre` and from the best poses of a
@@ -339,8 +348,8 @@ class MapGraph(Estimator):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the
         graph starts at, else the pose held before the loss carried on by odometry (replaced by
         the candidate that fits and leads every other when that lies within recovery.local_m of
-        it), else the
-        filter's mean; with the filter's covariance."""
+        it), else (no pose held before) that leading candidate, else the filter's heaviest
+        cluster; with the filter's covariance."""
         if pose is not None:
             return pose, HANDOVER_COV, None
         mean, cov = self._filter.estimate(planar_from_matrix(odom_T)) if self._filter is not None else (None, np.eye(3) * 100.0)
@@ -350,7 +359,8 @@ class MapGraph(Estimator):
             if leader is not None and np.hypot(*(leader.pose[:2] - dead[:2])) <= self.cfg.recovery.local_m:
                 return leader.pose, cov, None  # the candidate leading near it (status lost: not yet taken)
             return dead, cov, None
-        return (mean if mean is not None else np.zeros(3)), cov, None
+        leader = self.hyps.get(self.state.leader)  # scan-matched: a better guess than a cluster's mean
+        return (leader.pose if leader is not None else mean if mean is not None else np.zeros(3)), cov, None
 
     # -- time offset ----------------------------------------------------------------------------
     def _odom_lag_ns(self) -> int:
