@@ -305,7 +305,7 @@ class MapGraph(Estimator):
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
             if self._held_near(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])):
                 continue
-            found = self._refine(pts, origin, seed, self._search.step_m, 0.1, math.radians(6.0))  # the cell: within 0.71 step of any pose
+            found = self._refine(pts, origin, seed, self._search.step_m, 0.1, math.radians(6.0))  # +-1 lattice step: the lattice point nearest a pose lies within 0.71 step of it
             if found is not None:
                 h = self.hyps.propose(found, odom_T)
                 if f is not None and not h.scores:  # sensor resetting: the filter's own samples can miss it
