@@ -4,6 +4,7 @@
     correlative_search(field, pts, centre, ...)        # best poses in a window (seeds of a match)
     GlobalSearch(field, ...).search(pts, top)          # best poses on a lattice over the free space
     scan_log_likelihood(field, pts, origin, poses, sigma_m=..., p_rand=..., p_through=...)
+    refine_near(matcher, field, pts, origin, centre, ...)  # the best-scoring match near a proposal
 
 `scan_log_likelihood` is the measure by which poses are compared: the mean over the beams of the
 log-likelihood of each return (an endpoint near a wall is likely, one far from every wall is a
@@ -20,7 +21,7 @@ import numpy as np
 from fgloc.maps.field import DistanceField
 from fgloc.types import wrap_angle
 
-__all__ = ["GlobalSearch", "correlative_search", "scan_log_likelihood", "shared_field"]
+__all__ = ["GlobalSearch", "correlative_search", "refine_near", "scan_log_likelihood", "shared_field"]
 
 log = logging.getLogger(__name__)
 
@@ -176,3 +177,22 @@ def scan_log_likelihood(
     through = field.see_through(R @ np.asarray(origin_base, float)[:2] + pose[:2], xy)
     like = np.where(through, p_through, like)
     return float(np.mean(np.log(like)))
+
+
+def refine_near(matcher, field: DistanceField, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, *, radius_m: float,
+                step_m: float, radius_rad: float, sigma_m: float, p_rand: float, p_through: float):
+    """The best-scoring (scan_log_likelihood) scan match started from `centre` and from the best
+    poses of a correlative search around it (a proposal can sit outside the matcher's basin);
+    None when every match leaves the window. A degenerate match (an aisle, a corridor) is kept
+    too: where the scans cannot tell positions apart, every look-alike must stay a candidate."""
+    seeds = [centre] + correlative_search(field, pts, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
+                                          step_rad=math.radians(2.0))
+    best, best_score = None, -math.inf
+    for seed in seeds:
+        res = matcher.match(pts, seed)
+        if np.hypot(*(res.pose[:2] - centre[:2])) > radius_m:
+            continue
+        s = scan_log_likelihood(field, pts, origin, res.pose, sigma_m=sigma_m, p_rand=p_rand, p_through=p_through)
+        if s > best_score:
+            best, best_score = res.pose, s
+    return best

@@ -32,7 +32,7 @@ from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rul
 from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
-from fgloc.match.search import GlobalSearch, correlative_search, scan_log_likelihood, shared_field
+from fgloc.match.search import GlobalSearch, refine_near, scan_log_likelihood, shared_field
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
 __all__ = ["MapGraph"]
@@ -154,7 +154,8 @@ class MapGraph(Estimator):
             self._last_cov = outcome.covariance
             self._why = outcome.why or self._why
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
-        self._observe_lag(scan.stamp_ns, mode, outcome)
+        if self.lag is not None:
+            self.lag.track(scan.stamp_ns, mode is Mode.TRACKING and self._gap is None, outcome, self.imu)
         score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
         # with lidar odometry off, a match rejected by the gate is a failed match and the loss
         # path (local search, lost, the map searched) already moves a drifted pose back
@@ -336,23 +337,9 @@ class MapGraph(Estimator):
         return any(near(h.pose, pose, max(SAME_M, dist_m), max(SAME_DEG, yaw_deg)) for h in self.hyps.items)
 
     def _refine(self, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, radius_m: float, step_m: float, radius_rad: float):
-        """The best-scoring scan match started from `centre` and from the best poses of a
-        correlative search around it (a proposal can sit outside the matcher's basin); None when
-        every match leaves the window. A degenerate match (an aisle, a corridor) is a candidate
-        too: where the scans cannot tell positions apart the set must hold the lookalikes, or
-        the tracked pose would seem to have no rival."""
         r = self.cfg.recovery
-        seeds = [centre] + correlative_search(self.field, pts, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
-                                              step_rad=math.radians(2.0))
-        best, best_score = None, -math.inf
-        for seed in seeds:
-            res = self.matcher.match(pts, seed)
-            if np.hypot(*(res.pose[:2] - centre[:2])) > radius_m:
-                continue
-            s = scan_log_likelihood(self.field, pts, origin, res.pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
-            if s > best_score:
-                best, best_score = res.pose, s
-        return best
+        return refine_near(self.matcher, self.field, pts, origin, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
+                           sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
 
     def _follow(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
         """A candidate's pose this scan: its scan match, if that fits (else None: it is carried by odometry)."""
@@ -380,18 +367,6 @@ class MapGraph(Estimator):
     # -- time offset ----------------------------------------------------------------------------
     def _odom_lag_ns(self) -> int:
         return 0 if self.lag is None else self.lag.odom_lag_ns()
-
-    def _observe_lag(self, stamp_ns: int, mode: Mode, outcome) -> None:
-        """A full match of a confirmed pose is a time-offset measurement; anything else that
-        breaks the tracking (no tracker, a failed match is fine) starts the pairs anew."""
-        if self.lag is None:
-            return
-        if outcome is None or mode is not Mode.TRACKING or outcome.key == 0 or self._gap is not None:
-            self.lag.reset()
-        elif outcome.reason == "ok" and outcome.match_covariance is not None:
-            gyro = self.imu is not None and self.imu.active
-            self.lag.observe(stamp_ns, outcome.match_pose, outcome.match_covariance,
-                             gyro_bias=self.imu.bias if gyro else None, gyro_sigma=self.imu.gyro_sigma if gyro else None)
 
     # -- diagnostics ----------------------------------------------------------------------------
     def _record(self, stamp: int, pose, accepted: bool, reason: str, fitness: float, chi2: float = float("nan")) -> None:

@@ -181,6 +181,17 @@ class TimeOffset:
         self._anchor = None
 
     # -- measurements ---------------------------------------------------------------------------
+    def track(self, stamp_ns: int, tracking: bool, outcome, imu=None) -> None:
+        """One scan's tracker outcome: a full match of a pose tracked with no gap is a measurement
+        (observe); no outcome, a new graph segment or a pose not tracked breaks the pairs (reset);
+        a failed match leaves them as they are."""
+        if outcome is None or not tracking or outcome.key == 0:
+            self.reset()
+        elif outcome.reason == "ok" and outcome.match_covariance is not None:
+            gyro = imu is not None and imu.active
+            self.observe(stamp_ns, outcome.match_pose, outcome.match_covariance,
+                         gyro_bias=imu.bias if gyro else None, gyro_sigma=imu.gyro_sigma if gyro else None)
+
     def observe(self, stamp_ns: int, pose: np.ndarray, cov: np.ndarray, *, gyro_bias: float | None = None,
                 gyro_sigma: float | None = None) -> None:
         """An accepted (full) map match of the tracked pose at scan stamp `stamp_ns`: pose (x, y,
