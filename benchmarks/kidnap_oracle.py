@@ -63,41 +63,16 @@ def _offsets(step_m: float, step_deg: float, n: int, centre=(0.0, 0.0, 0.0)) -> 
     return np.stack([dx.ravel(), dy.ravel(), dt.ravel()], axis=1) + np.asarray(centre)
 
 
-class Oracle:
-    """The scans after the set-down of one trial and the scoring of rigid copies of the true path."""
+class PathScorer:
+    """Rigid copies of a true path scored by fg's scan likelihood (module docstring): `truth`
+    (k x 3 poses at the scans), `t_s` (k scan times, s), `pts` / `origins` (each scan's returns
+    and beam origin in base_link), `rec` (fg's recovery config: sigma_m, p_rand, p_through, ratio)."""
 
-    def __init__(self, world: str, seed: int, *, max_points: int = 0, search_s: float = 2.0) -> None:
-        from fgloc.estimators import method_module
-        from fgloc.estimators.graph.mapbased import MapGraph
-        from fgloc.match import scan_points_in_base
-        from fgloc.sim import simulate_records
-        from fgloc.sim.faults import kidnap_trial_run
-        from fgloc.sim.world import get_world, world_map
-
-        self.world, self.seed = world, seed
-        base = simulate_records(world=world, route="loop", seed=seed)
-        self.sim = sim = kidnap_trial_run(base, seed)
-        self.grid = world_map(get_world(world))
-        cfg = method_module("fg").load_config(None).graph
-        self.rec = cfg.recovery
-        self.graph = MapGraph(self.grid, dict(sim.extrinsics), cfg, initial_pose=sim.truth["start_pose_map"], mode="online")
-        self.field = self.graph.field
-        fault = sim.truth["faults"][-1]
-        t0 = int(sim.groundtruth.stamps_ns[0])
-        self.down_ns = t0 + int(round(fault["end_s"] * NS))
-        scans = [s for s in sim.scans if s.stamp_ns >= self.down_ns]
-        stamps = np.array([s.stamp_ns for s in scans], dtype=np.int64)
-        truth = interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, stamps)
-        self.truth = np.array([planar_from_matrix(T) for T in truth])  # k x 3, base_link in map
-        self.t_s = (stamps - self.down_ns) / NS
-        self.pts, self.origins, self.full = [], [], []
-        for s in scans:
-            ext = sim.extrinsics.get(s.frame_id, np.eye(4)) if s.frame_id else np.eye(4)
-            self.pts.append(scan_points_in_base(s, ext, max_points=max_points or None))
-            self.full.append(scan_points_in_base(s, ext, max_points=cfg.match.max_points))  # what fg's searches see
-            self.origins.append(ext[:2, 3])
+    def __init__(self, field, rec, truth: np.ndarray, t_s: np.ndarray, pts: list, origins: list) -> None:
+        self.field, self.rec = field, rec
+        self.truth, self.t_s = np.asarray(truth, float), np.asarray(t_s, float)
+        self.pts, self.origins = pts, origins
         self.evidence = self._evidence_scans()
-        self.search_s = search_s
 
     def _evidence_scans(self) -> list[int]:
         """Indices of the scans fg would count as new evidence (MapGraph._new_evidence, true motion)."""
@@ -111,28 +86,6 @@ class Oracle:
             out.append(k)
             last = k
         return out
-
-    def lookalikes(self, top: int = 40) -> list[np.ndarray]:
-        """Start poses (at the set-down) of the rigid copies of the true path that fit the first
-        scans: a whole-map search on a scan every second of the first `search_s` s, each best pose
-        refined by fg's own proposal refinement and carried back by the true motion."""
-        from fgloc.match.search import GlobalSearch
-
-        g = GlobalSearch(self.field, yaw_step_rad=math.radians(2.5), max_positions=8000)
-        starts: list[np.ndarray] = []
-        picks = sorted({int(np.searchsorted(self.t_s, t)) for t in np.arange(0.0, self.search_s + 1e-9, 1.0)})
-        for k in picks:
-            if k >= len(self.pts):
-                continue
-            pts, origin = self.full[k], self.origins[k]
-            for seed in g.search(pts, top, separation_m=0.7):
-                found = self.graph._refine(pts, origin, seed, 2 * g.step_m, 0.05, math.radians(4.0))
-                if found is None:
-                    continue
-                start = _compose(found, _between(self.truth[k], self.truth[0]))  # carried back to the set-down
-                if not any(_close(start, q) for q in starts):
-                    starts.append(start)
-        return starts
 
     def _score_rows(self, start: np.ndarray, offsets: np.ndarray, idx: list[int]) -> np.ndarray:
         """(len(idx) x len(offsets)) mean log-likelihood per beam of each evidence scan at the
@@ -167,45 +120,105 @@ class Oracle:
         rows2 = self._score_rows(start, fine, idx)
         return np.maximum(np.cumsum(rows, axis=0).max(axis=1), np.cumsum(rows2, axis=0).max(axis=1))
 
-    def run(self, horizon_s: float = 20.0) -> dict:
-        idx = [k for k in self.evidence if self.t_s[k] <= horizon_s]
+    def leads(self, cands: list, idx: list[int]) -> list[np.ndarray]:
+        """The truth's lead over each copy (starts at the first scan) after each evidence scan of
+        `idx`. The copies are followed scan by scan on the coarse offset grid; one the truth
+        leads by PREFILTER even at its best offset is beaten for good (its lead is +inf after);
+        the others get the finer offsets too."""
         truth = self.cumulative(self.truth[0], idx)
-        cands = [c for c in self.lookalikes() if not _near_truth(c, self.truth[0])]
-        # the copies are followed scan by scan on the coarse offset grid; one the truth leads by
-        # PREFILTER even at its best offset is beaten for good (its lead stays >= ratio after)
         coarse = _offsets(0.03, 0.3, 5)
         head = np.cumsum(self._score_rows(self.truth[0], coarse, idx), axis=0).max(axis=1)
-        leads = {i: np.full(len(idx), np.inf) for i in range(len(cands))}
+        out = {i: np.full(len(idx), np.inf) for i in range(len(cands))}
         sums = {i: np.zeros(len(coarse)) for i in range(len(cands))}
         for j0 in range(0, len(idx), PREFILTER_SCANS):
             part = idx[j0:j0 + PREFILTER_SCANS]
             for i in list(sums):
                 cum = np.cumsum(self._score_rows(cands[i], coarse, part), axis=0) + sums[i]
                 sums[i] = cum[-1]
-                leads[i][j0:j0 + len(part)] = head[j0:j0 + len(part)] - cum.max(axis=1)
-                if leads[i][j0 + len(part) - 1] >= PREFILTER:
+                out[i][j0:j0 + len(part)] = head[j0:j0 + len(part)] - cum.max(axis=1)
+                if out[i][j0 + len(part) - 1] >= PREFILTER:
                     del sums[i]
-        per = []
-        for i, c in enumerate(cands):
-            lead = truth - self.cumulative(c, idx) if i in sums else leads[i]  # survivors: the finer offsets too
-            per.append((c, lead))
-        t = np.array([self.t_s[k] for k in idx])
-        if per:
-            worst = np.min(np.stack([p[1] for p in per]), axis=0)  # the truth's lead over its closest look-alike
-        else:
-            worst = np.full(len(idx), np.inf)
-        hit = np.flatnonzero(worst >= self.rec.ratio)
-        oracle_s = float(t[hit[0]]) if len(hit) else None
+        return [truth - self.cumulative(c, idx) if i in sums else out[i] for i, c in enumerate(cands)]
+
+    def oracle_time(self, leads: list[np.ndarray], idx: list[int]) -> float | None:
+        """The first evidence scan time (s) at which the truth leads every copy by rec.ratio."""
+        if not leads:
+            return float(self.t_s[idx[0]]) if idx else None
+        hit = np.flatnonzero(np.min(np.stack(leads), axis=0) >= self.rec.ratio)
+        return float(self.t_s[idx[hit[0]]]) if len(hit) else None
+
+
+class Oracle(PathScorer):
+    """One randomised kidnap trial (scripts/faults.py kidnap_trial): its scans after the set-down,
+    the true path, and its look-alikes on the world's map."""
+
+    def __init__(self, world: str, seed: int, *, max_points: int = 0, search_s: float = 2.0) -> None:
+        from fgloc.estimators import method_module
+        from fgloc.estimators.graph.mapbased import MapGraph
+        from fgloc.match import scan_points_in_base
+        from fgloc.sim import simulate_records
+        from fgloc.sim.faults import kidnap_trial_run
+        from fgloc.sim.world import get_world, world_map
+
+        self.world, self.seed, self.search_s = world, seed, search_s
+        base = simulate_records(world=world, route="loop", seed=seed)
+        self.sim = sim = kidnap_trial_run(base, seed)
+        self.grid = world_map(get_world(world))
+        cfg = method_module("fg").load_config(None).graph
+        self.graph = MapGraph(self.grid, dict(sim.extrinsics), cfg, initial_pose=sim.truth["start_pose_map"], mode="online")
+        down_ns = int(sim.groundtruth.stamps_ns[0]) + int(round(sim.truth["faults"][-1]["end_s"] * NS))
+        scans = [s for s in sim.scans if s.stamp_ns >= down_ns]
+        stamps = np.array([s.stamp_ns for s in scans], dtype=np.int64)
+        truth = np.array([planar_from_matrix(T) for T in interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, stamps)])
+        pts, origins, self.full = [], [], []
+        for s in scans:
+            ext = sim.extrinsics.get(s.frame_id, np.eye(4)) if s.frame_id else np.eye(4)
+            pts.append(scan_points_in_base(s, ext, max_points=max_points or None))
+            self.full.append(scan_points_in_base(s, ext, max_points=cfg.match.max_points))  # what fg's searches see
+            origins.append(ext[:2, 3])
+        super().__init__(self.graph.field, cfg.recovery, truth, (stamps - down_ns) / NS, pts, origins)
+
+    def lookalikes(self, top: int = 40) -> list[np.ndarray]:
+        """Start poses (at the set-down) of the rigid copies of the true path that fit the first
+        scans: a whole-map search on a scan every second of the first `search_s` s, each best pose
+        refined by fg's own proposal refinement and carried back by the true motion."""
+        from fgloc.match.search import GlobalSearch
+
+        g = GlobalSearch(self.field, yaw_step_rad=math.radians(2.5), max_positions=8000)
+        starts: list[np.ndarray] = []
+        picks = sorted({int(np.searchsorted(self.t_s, t)) for t in np.arange(0.0, self.search_s + 1e-9, 1.0)})
+        for k in picks:
+            if k >= len(self.pts):
+                continue
+            pts, origin = self.full[k], self.origins[k]
+            for seed in g.search(pts, top, separation_m=0.7):
+                found = self.graph._refine(pts, origin, seed, 2 * g.step_m, 0.05, math.radians(4.0))
+                if found is None:
+                    continue
+                start = _compose(found, _between(self.truth[k], self.truth[0]))  # carried back to the set-down
+                if not any(_close(start, q) for q in starts):
+                    starts.append(start)
+        return starts
+
+    def run(self, horizon_s: float = 20.0) -> dict:
+        idx = [k for k in self.evidence if self.t_s[k] <= horizon_s]
+        cands = [c for c in self.lookalikes() if not _near_truth(c, self.truth[0])]
+        leads = self.leads(cands, idx)
+        per = list(zip(cands, leads))
+        t = self.t_s[idx]
+        worst = np.min(np.stack(leads), axis=0) if leads else np.full(len(idx), np.inf)  # over the closest look-alike
         at15 = worst[t <= 15.0]
-        rivals = sorted(per, key=lambda p: float(p[1][min(len(t) - 1, int(np.searchsorted(t, 15.0)))]))[:3]
-        return {"world": self.world, "seed": self.seed, "oracle_s": oracle_s, "lookalikes": len(cands), "followed": len(sums),
+        j15 = max(0, int(np.searchsorted(t, 15.0, side="right")) - 1)
+        rivals = sorted(per, key=lambda p: float(p[1][j15]))[:3]
+        return {"world": self.world, "seed": self.seed, "oracle_s": self.oracle_time(leads, idx), "lookalikes": len(cands),
                 "evidence_scans": len(idx), "lead_at_15s": float(at15[-1]) if len(at15) else None,
                 "set_down": [round(float(v), 2) for v in self.truth[0]],
                 "closest": [{"start": [round(float(v), 2) for v in p[0]],
                              "from_truth_m": round(float(np.hypot(*(p[0][:2] - self.truth[0][:2]))), 2),
                              "turn_deg": round(math.degrees(wrap_angle(p[0][2] - self.truth[0][2])), 1),
-                             "lead_at_15s": round(float(p[1][t <= 15.0][-1]), 3) if (t <= 15.0).any() else None,
+                             "lead_at_15s": round(float(p[1][j15]), 3),
                              "beaten_s": _first(t, p[1], self.rec.ratio)} for p in rivals]}
+
 
 
 def _first(t, lead, ratio):
