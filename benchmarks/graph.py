@@ -28,6 +28,7 @@ from fgloc.io.mapfile import read_map
 from fgloc.match import BACKENDS, make_matcher, scan_points_in_base
 from fgloc.sim import simulate
 from fgloc.types import ScanRecord, SensorLog, interpolate_poses, planar_from_matrix, wrap_angle
+from settling import settling
 
 
 def seeds_of(text: str) -> list[int]:
@@ -81,14 +82,7 @@ def global_start(world: str, route: str, seeds: list[int], tmp: Path) -> None:
         grid = read_map(sim.map_yaml)
         maplog = SensorLog("sim", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
         r = localize(maplog, "fg", options=MethodOptions(grid=grid, global_start=True))
-        tr = r.trajectory
-        truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, tr.stamps_ns))
-        err = np.hypot(*(tr.planar[:, :2] - truth[:, :2]).T)
-        t = (tr.stamps_ns - tr.stamps_ns[0]) * 1e-9
-        bad = np.nonzero(err >= 0.10)[0]
-        t_ok = 0.0 if not len(bad) else (float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else np.inf)
-        conv = r.run.diagnostics["converged_stamp_ns"]
-        t_hand = (conv[0] - tr.stamps_ns[0]) * 1e-9 if len(conv) else np.inf
+        _, _, t_ok, t_hand = settling(r.trajectory, sim.groundtruth, r.run.diagnostics)
         settled.append(t_ok)
         print(f"  global {world}/{route} seed {seed}: hand-over {t_hand:.1f} s, error < 0.10 m from {t_ok:.1f} s on", flush=True)
     s = np.asarray(settled)

@@ -38,6 +38,7 @@ from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mapping import BAGS, DATA, STATIC_TF  # noqa: E402
+from settling import settling  # noqa: E402
 
 
 def timed(log, method: str, options: MethodOptions):
@@ -72,14 +73,7 @@ def global_start(bags: Path, seeds: list[str]) -> None:
         gt = read_tum(d / "groundtruth.tum")
         maplog = SensorLog("sim", odom=log.odom, scans=log.scans, extrinsics=log.extrinsics)
         r, wall, cpu = timed(maplog, "fg", MethodOptions(grid=read_map(d / "map.yaml"), map_path=d / "map.yaml", global_start=True))
-        tr = r.trajectory
-        truth = planar_from_matrix(interpolate_poses(gt.stamps_ns, gt.poses, tr.stamps_ns))
-        err = np.hypot(*(tr.planar[:, :2] - truth[:, :2]).T)
-        t = (tr.stamps_ns - tr.stamps_ns[0]) * 1e-9
-        bad = np.nonzero(err >= 0.10)[0]
-        t_ok = 0.0 if not len(bad) else (float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else np.inf)
-        conv = r.run.diagnostics["converged_stamp_ns"]
-        t_hand = (conv[0] - tr.stamps_ns[0]) * 1e-9 if len(conv) else np.inf
+        err, t, t_ok, t_hand = settling(r.trajectory, gt, r.run.diagnostics)
         settled.append(t_ok)
         print(f"seed {seed}: hand-over {t_hand:.1f} s, error < 0.10 m from {t_ok:.1f} s on, "
               f"mean error after 10 s {err[t > 10].mean():.4f} m, cpu {cpu:.1f} s", flush=True)
