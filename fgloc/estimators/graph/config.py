@@ -45,7 +45,7 @@ class OdomScaleConfig(_Section):
     turn_walk_var_per_rad: float = 1e-5  # variance per rad turned of the turn scale's random walk (floor, load)
     # the turn scale stays within 1 +- this; 0 (default): not estimated. With a gyro (the default
     # with an IMU) the gyro sets the heading and the turn scale changed nothing measured; without
-    # one, on a real differential-drive log (Freiburg mit-csail) it cost 5 % in rotation error
+    # one, on a real differential-drive robot it cost rotation accuracy (docs/odometry.md)
     turn_max_dev: float = 0.0
     baseline_m: float = 1.0  # a measurement spans this much odometry distance ...
     baseline_rad: float = 0.5  # ... or this much turn (and only a turn this large measures the turn scale)
@@ -56,8 +56,9 @@ class OdomScaleConfig(_Section):
 
 class MatchConfig(_Section):
     backend: Literal["field", "icp", "kiss"] = "field"  # scan-to-map registration back end
-    # scan points used per match (evenly thinned). 400 (configs/fg_redescend.yaml) gives more
-    # along-track information in rooms but made a corridor run worse (benchmarks/harsh.md)
+    # scan points used per match (evenly thinned). More points give more along-track information
+    # in rooms, but where the matches already claim too little along-track variance (corridors)
+    # they make it worse (benchmarks/harsh.md)
     max_points: int = 200
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
@@ -76,8 +77,8 @@ class MatchConfig(_Section):
     # outlier_cuts): a moved surface seen by many points cannot drag the match onto the stale
     # map's copy of it. configs/fg_redescend.yaml: 0.08 + 0.04 / m, 4 x a point's expected
     # residual (2 cm: the map's cells, the deskew; 1 % of the range: range noise). Off by default
-    # (redescend_m 0: Huber alone, every point within max_distance_m pulls): with it on,
-    # tests/test_graph.py::test_kidnapping_is_reported_and_no_wrong_pose_claims_confidence fails
+    # (redescend_m 0: Huber alone, every point within max_distance_m pulls): with it on the
+    # innovation gate can miss a kidnapping, and a real log's error grew (benchmarks/harsh.md)
     redescend_m: float = 0.0
     redescend_per_m: float = 0.04
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
@@ -173,8 +174,8 @@ class TimeOffsetConfig(_Section):
     integrated, at scan stamp - lag. Outputs keep the scan stamps."""
 
     # estimate (and report in the sidecar's config_in_effect.time_offset). Off by default: it
-    # helps on three of four Freiburg logs and the AGV, but the intel log (no lag) came out 3 %
-    # worse while the estimate settled (benchmarks/lag.md)
+    # helps on logs with a lag, but on a log with none the estimate's swing while it settles
+    # costs accuracy (benchmarks/lag.md)
     enabled: bool = False
     apply: bool = True  # ... and apply the estimate (False: estimate and report only)
     prior_sigma_s: float = 0.1  # 1-sigma of the prior (mean 0; with --calib: its lag, its sigma when given)

@@ -140,13 +140,19 @@ class HypothesisSet:
         for h in self.items:
             h.tracked = h.id == hid
 
+    def holding(self, pose: np.ndarray, dist_m: float = SAME_M, yaw_deg: float = SAME_DEG) -> Hypothesis | None:
+        """The held candidate at `pose` (within dist_m and yaw_deg, at least the set's merge
+        distance SAME_M / SAME_DEG), or None."""
+        dist_m, yaw_deg = max(SAME_M, dist_m), max(SAME_DEG, yaw_deg)
+        return next((h for h in self.items if near(h.pose, pose, dist_m, yaw_deg)), None)
+
     def propose(self, pose: np.ndarray, odom_T: np.ndarray, score: float | None = None) -> Hypothesis:
         """Add a candidate pose (optionally with this scan's score); one near a held pose is
         that pose (which keeps its history)."""
         pose = np.asarray(pose, float)
-        for h in self.items:
-            if near(h.pose, pose):
-                return h
+        held = self.holding(pose)
+        if held is not None:
+            return held
         h = Hypothesis(next(self._ids), pose, odom_T)
         if score is not None:
             h.scores.append(float(score))

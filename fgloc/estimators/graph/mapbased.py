@@ -23,7 +23,7 @@ from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.dead_reckoning import DeadReckoning
 from fgloc.estimators.graph.factors import cov3_world, cov6_from_pose2
 from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
-from fgloc.estimators.graph.hypotheses import SAME_DEG, SAME_M, FitLevel, HypothesisSet, carried, near
+from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
@@ -307,7 +307,7 @@ class MapGraph(Estimator):
         f = self._filter
         if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
             for mean, _, _ in f.clusters(r.hypotheses, 0.02):
-                if self._held_near(mean):
+                if self.hyps.holding(mean) is not None:  # the held pose follows its own scan match (observe)
                     continue
                 found = self._refine(pts, origin, mean, r.local_m, 0.15, math.radians(6.0))
                 if found is not None:
@@ -319,8 +319,8 @@ class MapGraph(Estimator):
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
-            if self._held_near(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])):
-                continue
+            if self.hyps.holding(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])) is not None:
+                continue  # a held pose lies within this seed's lattice cell
             found = self._refine(pts, origin, seed, self._search.step_m, 0.1, math.radians(6.0))  # +-1 lattice step: the lattice point nearest a pose lies within 0.71 step of it
             if found is not None:
                 h = self.hyps.propose(found, odom_T)
@@ -330,11 +330,6 @@ class MapGraph(Estimator):
             found = self._refine(pts, origin, carried(self._dead[0], self._dead[1], odom_T), r.local_m, 0.1, math.radians(REACQUIRE_DEG))
             if found is not None:
                 self.hyps.propose(found, odom_T)
-
-    def _held_near(self, pose: np.ndarray, dist_m: float = 0.0, yaw_deg: float = 0.0) -> bool:
-        """A held pose lies at `pose` (within the set's merge distance, or dist_m / yaw_deg: a lattice
-        cell's): not refined again, as the held pose follows its own scan match (HypothesisSet.observe)."""
-        return any(near(h.pose, pose, max(SAME_M, dist_m), max(SAME_DEG, yaw_deg)) for h in self.hyps.items)
 
     def _refine(self, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, radius_m: float, step_m: float, radius_rad: float):
         r = self.cfg.recovery
