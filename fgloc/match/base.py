@@ -68,4 +68,7 @@ def scan_points_in_base(scan: ScanRecord, extrinsic: np.ndarray, *, max_points: 
     if max_points is not None and len(idx) > max_points:
         idx = idx[np.linspace(0, len(idx) - 1, max_points).astype(np.int64)]
     r = scan.ranges[idx].astype(float)
+    if scan.beam_angles is not None:  # a deskewed scan's own bearings: only the kept beams' directions
+        a = scan.beam_angles[idx]
+        return r[:, None] * (np.stack([np.cos(a), np.sin(a)], axis=1) @ extrinsic[:2, :2].T) + extrinsic[:2, 3]
     return r[:, None] * _directions(scan, extrinsic)[idx] + extrinsic[:2, 3]

@@ -22,6 +22,7 @@ graph's partial factor replace it there).
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -85,20 +86,60 @@ def bilinear_distance_and_gradient(field: DistanceField, xy: np.ndarray) -> tupl
     return d, g
 
 
+def _patches(field: DistanceField) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per field, built once: the bilinear patches' coefficients (a, b, c, e) with
+    D = a + b fc + c fr + e fr fc inside a patch (fr, fc the fractional row and column), as
+    (H-1) (W-1) x 4; the world -> (column, row) map (2 x 2, and its offset: cell centres at
+    integers); the last patch index per axis (column, row)."""
+    cached = getattr(field, "_fgloc_patches", None)
+    if cached is None:
+        f4 = _corners(field)
+        f00, f10, f01, f11 = f4[..., 0], f4[..., 1], f4[..., 2], f4[..., 3]
+        coef = np.ascontiguousarray(np.stack([f00, f01 - f00, f10 - f00, f11 - f10 - f01 + f00], axis=-1).reshape(-1, 4))
+        grid = field.grid
+        x0, y0, yaw = grid.origin
+        c, s = np.cos(yaw), np.sin(yaw)
+        A = np.array([[c, -s], [s, c]]) / grid.resolution  # world xy (row vector) -> (column, row)
+        off = -np.array([x0, y0]) @ A - 0.5
+        h, w = field.distance_grid.shape
+        cached = coef, A, off, np.array([w - 2.0, h - 2.0])
+        field._fgloc_patches = cached  # cached on the field (DistanceField has no __slots__)
+    return cached
+
+
 def _residuals_jacobian(field: DistanceField, points: np.ndarray, pose: np.ndarray):
-    """Residuals (n) and Jacobians (n x 3) of the distance field at the moved points."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
+    """Residuals (n) and Jacobians (n x 3) of the distance field at the moved points: the
+    bilinear interpolant of bilinear_distance_and_gradient and its exact gradient, with the
+    pose and the grid's placement folded into one 2 x 2 map (a few array operations per call:
+    at a few hundred points numpy's per-call cost, not the arithmetic, is what a match costs)."""
+    coef, A, off, last = _patches(field)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
     px, py = points[:, 0], points[:, 1]
     rx = c * px - s * py  # rotated points, n
     ry = s * px + c * py
-    q = np.empty((len(points), 2))  # n x 2
-    q[:, 0] = rx + pose[0]
-    q[:, 1] = ry + pose[1]
-    d, g = bilinear_distance_and_gradient(field, q)  # n, n x 2
+    x, y = float(pose[0]), float(pose[1])
+    gc = A[0, 0] * rx + A[1, 0] * ry + (x * A[0, 0] + y * A[1, 0] + off[0])  # continuous column and row, n
+    gr = A[0, 1] * rx + A[1, 1] * ry + (x * A[0, 1] + y * A[1, 1] + off[1])
+    c0, r0 = np.floor(gc), np.floor(gr)
+    out = (c0 < 0.0) | (c0 > last[0]) | (r0 < 0.0) | (r0 > last[1])  # outside the field's patches
+    clipped = bool(out.any())
+    if clipped:
+        np.minimum(np.maximum(c0, 0.0, out=c0), last[0], out=c0)
+        np.minimum(np.maximum(r0, 0.0, out=r0), last[1], out=r0)
+    fc, fr = gc - c0, gr - r0  # in [0, 1) inside (clipped to [0, 1] outside, where the result is replaced)
+    k = np.take(coef, (r0 * (last[0] + 1.0) + c0).astype(np.int64), axis=0)  # n x 4
+    d_row = k[:, 2] + k[:, 3] * fc  # the interpolant's slope along the row axis (per cell), and along the column axis
+    d_col = k[:, 1] + k[:, 3] * fr
+    d = k[:, 0] + k[:, 1] * fc + fr * d_row
     J = np.empty((len(points), 3))
-    J[:, 0] = g[:, 0]
-    J[:, 1] = g[:, 1]
-    J[:, 2] = g[:, 0] * -ry + g[:, 1] * rx
+    gx = A[0, 0] * d_col + A[0, 1] * d_row  # world gradient: (column, row) slopes through the grid map
+    gy = A[1, 0] * d_col + A[1, 1] * d_row
+    J[:, 0] = gx
+    J[:, 1] = gy
+    J[:, 2] = gy * rx - gx * ry
+    if clipped:
+        d[out] = field.max_distance_m
+        J[out] = 0.0
     return d, J
 
 

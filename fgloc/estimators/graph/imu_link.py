@@ -35,6 +35,7 @@ keeps the <= fault_windows windows before the drop).
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections import deque
@@ -141,6 +142,7 @@ class ImuLink:
         self._fresh = False
         self.dropped = False
         self._intervals: deque[float] = deque(maxlen=100)  # s between consecutive scans
+        self._sorted: list[float] = []  # the same, sorted (their median and MAD per scan without numpy's per-call cost)
         self._jitter_s, self._offset_s = 0.0, 0.1
         self._rate: float | None = None  # the last step's mean yaw rate
         self.time_offset_ns = 0  # the scans' lag behind the IMU (graph/time_offset.py): the scan stamped s is the IMU's s - this
@@ -235,14 +237,16 @@ class ImuLink:
         """The scan stamps' scatter (robust, from consecutive intervals) and the stamp offset
         allowed (graph.imu_stamp_sigma_s, else the median scan period)."""
         if t0 is not None and t1 > t0:
-            self._intervals.append((t1 - t0) * 1e-9)
-        if len(self._intervals) >= 10:
-            iv = np.asarray(self._intervals)
-            med = float(np.median(iv))
-            self._jitter_s = 1.4826 * float(np.median(np.abs(iv - med))) / math.sqrt(2.0)
-            period = med
+            if len(self._intervals) == self._intervals.maxlen:  # the oldest leaves the window
+                del self._sorted[bisect.bisect_left(self._sorted, self._intervals[0])]
+            iv = (t1 - t0) * 1e-9
+            self._intervals.append(iv)
+            bisect.insort(self._sorted, iv)
+        if len(self._sorted) >= 10:
+            period = _median_sorted(self._sorted)
+            self._jitter_s = 1.4826 * _mad_sorted(self._sorted, period) / math.sqrt(2.0)
         else:
-            period = float(np.median(self._intervals)) if self._intervals else 0.1
+            period = _median_sorted(self._sorted) if self._sorted else 0.1
         cfg = self.cfg.imu_stamp_sigma_s
         self._offset_s = period if cfg is None else float(cfg)
 
@@ -345,6 +349,29 @@ class ImuLink:
         return {"active": self.active, "dropped": self.dropped, "gyro_bias_z": self.bias, "gyro_bias_sigma": math.sqrt(self.bias_var),
                 "gyro_noise_rad_s_sqrt_hz": self.gyro_sigma, "windows": mon.windows, "turn_windows_passed": mon.turn_windows_passed,
                 "slip_windows": mon.slip_windows, "reasons": dict(mon.reasons), **self.stats}
+
+
+def _median_sorted(s: list[float]) -> float:
+    """Median of a sorted non-empty list (the mean of the two middle values for an even count, as numpy)."""
+    m = len(s) // 2
+    return s[m] if len(s) % 2 else (s[m - 1] + s[m]) / 2
+
+
+def _mad_sorted(s: list[float], med: float) -> float:
+    """Median of |x - med| over a sorted non-empty list: the deviations grow outward from med on
+    both sides, so merging the two runs up to the middle rank gives it in O(n / 2)."""
+    n = len(s)
+    j = bisect.bisect_left(s, med)  # s[:j] < med <= s[j:]
+    i = j - 1
+    dev: list[float] = []
+    while len(dev) <= n // 2:
+        if i >= 0 and (j >= n or med - s[i] <= s[j] - med):
+            dev.append(med - s[i])
+            i -= 1
+        else:
+            dev.append(s[j] - med)
+            j += 1
+    return dev[-1] if n % 2 else (dev[-2] + dev[-1]) / 2
 
 
 def yaw_factor(k0: int, k1: int, b0: int, lin0: gtsam.Pose2, lin1: gtsam.Pose2, blin: float, g: GyroStep) -> gtsam.LinearContainerFactor:

@@ -15,6 +15,7 @@ end; the batch one also keeps every factor for one Levenberg-Marquardt solve at 
 from __future__ import annotations
 
 import logging
+import statistics
 from collections import deque
 from dataclasses import dataclass
 
@@ -120,7 +121,7 @@ class Tracker:
         there are 10): what "fits as well as usual" means."""
         if len(self._recent_fitness) < 10:
             return None
-        return self.m.local_fitness_ratio * float(np.median(self._recent_fitness))
+        return self.m.local_fitness_ratio * statistics.median(self._recent_fitness)  # a median of <= 50 floats: sorted() beats numpy's per-call cost
 
     def step(self, pts: np.ndarray, odom_T: np.ndarray, stamp_ns: int, *, confirmed: bool) -> MatchOutcome:
         """Predict from the odometry, match the scan points (base_link, n x 2), gate, add the
@@ -292,7 +293,7 @@ class Tracker:
         if res.fitness < m.min_fitness:
             return ("fitness", f"fitness {res.fitness:.2f} < {m.min_fitness:g}"), float("nan")
         if m.drop_ratio > 0 and len(self._fit_ref) >= 5:
-            before = float(np.median(self._fit_ref))
+            before = statistics.median(self._fit_ref)
             if res.fitness < m.drop_ratio * before:
                 return ("fitness", f"fitness {res.fitness:.2f}, down from {before:.2f}"), float("nan")
         if res.degenerate:
