@@ -125,6 +125,7 @@ class ImuLink:
         self.rate_hz = rate_hz
         self.period_s = 1.0 / max(rate_hz, 1e-6)
         self._warn = warn or (lambda msg: log.warning("%s", msg))
+        self._gyro_sigma: tuple = (None, 0.0)  # (the densities it was computed from, gyro_sigma)
         self.densities = densities_from(self.noise, first_imu or ImuRecord(0, np.zeros(3), np.zeros(3)), rate_hz, calibration)
         self.monitor = ScanRefereedMonitor(cfg.imu_check, self.noise.gravity_mps2, self.imu_T[:3, :3], self._warn)
         self.monitor.set_referee(self._scan_turn)
@@ -152,8 +153,10 @@ class ImuLink:
     @property
     def gyro_sigma(self) -> float:
         """rad/s/sqrt(Hz): white noise density of the yaw rate (the IMU axes' densities along base z)."""
-        g = np.asarray(self.densities.gyro, dtype=float)
-        return float(math.sqrt(np.sum((self.Rz**2) * g**2)))
+        if self._gyro_sigma[0] is not self.densities:  # once per densities object (read every scan)
+            g = np.asarray(self.densities.gyro, dtype=float)
+            self._gyro_sigma = (self.densities, float(math.sqrt(np.sum((self.Rz**2) * g**2))))
+        return self._gyro_sigma[1]
 
     @property
     def active(self) -> bool:

@@ -145,11 +145,11 @@ class Tracker:
                 delta = self.scale.apply(delta)
             guess = self._last_est.compose(delta)
             q = np.diag(odom_sigmas(np.array([delta.x(), delta.y(), delta.theta()]), self.odom_noise) ** 2)
-            pred_cov = cov3_world(self._last_est, self._last_cov + q)
         gyro = None if self.imu is None else self.imu.gyro_between(self._last_stamp, stamp_ns)
         slip = 1.0
         if gyro is not None and not starts:  # the gyro turns the prediction; wheels that disagree with it count less
             guess, q[2, 2], slip = self.imu.predict(gyro, self._last_est, delta, q[2, 2])
+        if not starts:
             pred_cov = cov3_world(self._last_est, self._last_cov + q)
         dt = None if self._last_stamp is None else (stamp_ns - self._last_stamp) * 1e-9
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
