@@ -1,6 +1,6 @@
 """Map-based fg's CPU cost per scan, broken down by step, and fg / MCL per-scan in one process.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/speed.py harsh [--world office --route loop --seed 500]
+    PYTHONPATH=. .venv/bin/python benchmarks/speed.py harsh [--world office --route loop --seed 500] [--repeat 2] [--keyframes K]
     PYTHONPATH=. .venv/bin/python benchmarks/speed.py demo [--sim DIR]   # DIR: `fgloc simulate DIR --world office --route loop --seed 0`
     PYTHONPATH=. .venv/bin/python benchmarks/speed.py floor   # the smoother update and one scan match alone
 
@@ -190,7 +190,7 @@ def print_breakdown(label: str, s: Sections, scans: int, cpu: float, prep: float
         print(f"| {name} | {1e3 * t / scans:.3f} | {100 * t / tot:.1f} | {s.calls[name] / scans:.2f} |")
 
 
-def harsh(world: str, route: str, seed: int, repeat: int) -> None:
+def harsh(world: str, route: str, seed: int, repeat: int, keyframes: int = 1) -> None:
     from fgloc.estimators import MethodOptions
     from fgloc.eval import evaluate_trajectory
     from fgloc.method_config import load_method_config
@@ -205,18 +205,24 @@ def harsh(world: str, route: str, seed: int, repeat: int) -> None:
     fg_cfg, mcl_cfg = load_method_config("fg", None), load_method_config("mcl", PER_SCAN)
     fg_opt = MethodOptions(initial_pose=start, grid=grid, mode="online")
     mcl_opt = MethodOptions(initial_pose=start, grid=grid)
+    runs = [("fg", "fg", fg_cfg, fg_opt), ("mcl-perscan", "mcl", mcl_cfg, mcl_opt)]
+    if keyframes > 1:
+        kf_cfg = load_method_config("fg", None)
+        kf_cfg.graph.keyframe_every = keyframes
+        runs.append((f"fg-keyframe{keyframes}", "fg", kf_cfg, fg_opt))
     med = defaultdict(list)
-    for i in range(repeat):  # interleaved, so both see the same load
-        for label, method, cfg, opt in (("fg", "fg", fg_cfg, fg_opt), ("mcl-perscan", "mcl", mcl_cfg, mcl_opt)):
+    for i in range(repeat):  # interleaved, so all see the same load
+        for label, method, cfg, opt in runs:
             r, ms, cpu, prep = run(log, method, cfg, opt)
             ate = evaluate_trajectory(sim.groundtruth, r.trajectory).ate.rmse
             med[label].append(float(np.median(ms)))
             print(f"{world}/{route}/{seed} {label} (pass {i + 1}): ATE {ate:.4f} m, CPU per scan median {np.median(ms):.3f} ms, "
                   f"mean {ms.mean():.3f} ms, p99 {np.percentile(ms, 99):.3f} ms, {len(ms)} scans, CPU {cpu:.2f} s "
                   f"(deskew {prep:.2f} s)", flush=True)
-    ratios = [a / b for a, b in zip(med["fg"], med["mcl-perscan"])]
-    print(f"fg / mcl-perscan median CPU per scan: {', '.join(f'{x:.3f}' for x in ratios)} (passes), "
-          f"median {np.median(ratios):.3f}x", flush=True)
+    for label in [r[0] for r in runs if r[1] == "fg"]:
+        ratios = [a / b for a, b in zip(med[label], med["mcl-perscan"])]
+        print(f"{label} / mcl-perscan median CPU per scan: {', '.join(f'{x:.3f}' for x in ratios)} (passes), "
+              f"median {np.median(ratios):.3f}x", flush=True)
     s, scans, cpu = breakdown(log, "fg", fg_cfg, fg_opt)
     print_breakdown(f"fg {world}/{route}/{seed}", s, scans, cpu, prep)
 
@@ -308,6 +314,10 @@ def floor(n: int = 600) -> None:
     m = n - 100
     print(f"smoother, per scan: factors built {1e3 * build / m:.3f} ms, ISAM2 fixed-lag update {1e3 * upd / m:.3f} ms, "
           f"estimate + marginal {1e3 * est / m:.3f} ms")
+    for every in (2, 3, 5):
+        one, kth = _keyframe_cost(cfg, every, n)
+        print(f"keyframes: the smoother updated on every {every}th scan with the factors since: {1e3 * kth:.3f} ms per scan "
+              f"(update, estimate, marginal) against {1e3 * one:.3f} ms on every scan, interleaved in one loop: {kth / one:.2f}x")
     w = get_world("office")
     sim = simulate_records(world=w, route="loop", seed=500, sensors="harsh")
     log = sensor_log(sim, "office/loop/500")
@@ -328,6 +338,52 @@ def floor(n: int = 600) -> None:
     print(f"scan match ({mc.max_points} points, {np.mean(its):.1f} Gauss-Newton steps on average): {1e3 * (c1 - c0) / len(pts):.3f} ms")
 
 
+def _keyframe_cost(cfg, every: int, n: int) -> tuple[float, float]:
+    """CPU s per scan of two smoothers fed the same factors (odometry between and scan prior per
+    scan), one updated on every scan, one on every `every`-th scan, alternating scan by scan so
+    both see the same load."""
+    import gtsam
+
+    from fgloc.estimators.graph.backends import make_smoother
+    from fgloc.estimators.graph.factors import odom_between_pose2, scan_to_map_factor
+    from fgloc.estimators.graph.keys import X
+
+    rng = np.random.default_rng(1)
+    cov = np.diag([1e-4, 1e-4, 1e-5])
+    a, b = make_smoother("incremental", cfg.lag_s), make_smoother("incremental", cfg.lag_s)
+    pend = (gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap())
+    ta = tb = 0.0
+    for k in range(n):
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        truth = gtsam.Pose2(0.04 * k, 0.0, 0.01 * k)
+        if k == 0:
+            g.add(gtsam.PriorFactorPose2(X(0), truth, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.1, 0.1, 0.05]))))
+        else:
+            g.add(odom_between_pose2(X(k - 1), X(k), gtsam.Pose2(0.04, 0.0, 0.01), cfg.odom))
+        z = np.array([truth.x(), truth.y(), truth.theta()]) + rng.normal(0, 0.005, 3)
+        g.add(scan_to_map_factor(X(k), z, cov, 1.345))
+        v.insert(X(k), gtsam.Pose2(*z))
+        st = gtsam.FixedLagSmootherKeyTimestampMap()
+        st.insert((X(k), 0.1 * k))
+        c0 = time.process_time()
+        a.update(g, v, st)
+        a.calculateEstimatePose2(X(k))
+        a.marginalCovariance(X(k))
+        c1 = time.process_time()
+        pend[0].push_back(g)
+        pend[1].insert(v)
+        pend[2].insert((X(k), 0.1 * k))
+        if k % every == 0:
+            b.update(*pend)
+            b.calculateEstimatePose2(X(k))
+            b.marginalCovariance(X(k))
+            pend = (gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap())
+        c2 = time.process_time()
+        if k >= 100:
+            ta, tb = ta + c1 - c0, tb + c2 - c1
+    return ta / (n - 100), tb / (n - 100)
+
+
 def main(argv=None) -> int:
     import fgloc
 
@@ -338,13 +394,14 @@ def main(argv=None) -> int:
     h.add_argument("--route", default="loop")
     h.add_argument("--seed", type=int, default=500)
     h.add_argument("--repeat", type=int, default=2, help="plain fg / MCL passes (interleaved)")
+    h.add_argument("--keyframes", type=int, default=1, help="also fg with graph.keyframe_every this (> 1)")
     d = sub.add_parser("demo")
     d.add_argument("--sim", type=Path)
     sub.add_parser("floor")
     args = ap.parse_args(argv)
     print(f"fgloc from {Path(fgloc.__file__).parent}", flush=True)
     if args.what == "harsh":
-        harsh(args.world, args.route, args.seed, args.repeat)
+        harsh(args.world, args.route, args.seed, args.repeat, args.keyframes)
     elif args.what == "floor":
         floor()
     else:
