@@ -86,3 +86,30 @@ def test_deskewed_scan_points_equal_the_full_computation():
     idx = idx[np.linspace(0, len(idx) - 1, 200).astype(np.int64)]
     full = scan.ranges[idx].astype(float)[:, None] * _directions(scan, ext)[idx] + ext[:2, 3]
     assert np.array_equal(scan_points_in_base(scan, ext, max_points=200), full)
+
+
+def test_keyframes_update_the_smoother_on_every_kth_scan_at_the_same_accuracy():
+    """graph.keyframe_every 3: the smoother runs on about a third of the scans (every third, and
+    any scan without an accepted match), with every scan's factors; the poses in between (the
+    prediction fused with the match) keep the accuracy of the smoother on every scan."""
+    from fgloc.api import localize
+    from fgloc.estimators import MethodOptions
+    from fgloc.eval import evaluate_trajectory
+    from fgloc.method_config import default_method_config
+    from fgloc.sim import get_world, simulate_records, world_map
+    from fgloc.sim.faults import sensor_log
+
+    world = get_world("office")
+    sim = simulate_records(world=world, route="straight", seed=3)
+    options = MethodOptions(initial_pose=tuple(float(v) for v in sim.truth["start_pose_map"]), grid=world_map(world), mode="online")
+    ate, updates = {}, {}
+    for k in (1, 3):
+        cfg = default_method_config("fg")
+        cfg.graph.keyframe_every = k
+        r = localize(sensor_log(sim, "office/straight/3"), "fg", config=cfg, options=options)
+        ate[k] = evaluate_trajectory(sim.groundtruth, r.trajectory).ate.rmse
+        updates[k] = r.run.config["stats"]["smoother_updates"]
+        assert len(r.trajectory) == len(sim.scans)
+    assert updates[1] >= len(sim.scans) - 2
+    assert updates[3] <= 0.45 * updates[1]
+    assert ate[1] < 0.02 and ate[3] <= 1.15 * ate[1] + 0.001, ate

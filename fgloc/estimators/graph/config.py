@@ -240,6 +240,10 @@ class GraphConfig(_Section):
     mode: Literal["online", "batch"] = "online"  # default of --mode
     smoother: Literal["incremental", "batch"] = "incremental"  # fixed-lag smoother of the online mode
     lag_s: float = 2.0  # fixed-lag window (online)
+    # online: the smoother updates on every k-th scan with the factors of the scans since (a scan
+    # without an accepted match updates it at once); between, a pose is the prediction fused with
+    # its match. 1: every scan (benchmarks/speed.md: what k costs and saves)
+    keyframe_every: int = Field(1, ge=1, le=10)
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)  # m, m, rad of the initial-pose prior
     odom: OdomNoise = Field(default_factory=OdomNoise)
     odom_scale: OdomScaleConfig = Field(default_factory=OdomScaleConfig)

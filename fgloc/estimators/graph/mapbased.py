@@ -65,7 +65,8 @@ class MapGraph(Estimator):
         self.backend = make_backend(mode)
         lidar = LidarOdometry(cfg.lidar_odom, m, resolution_m=grid.resolution) if cfg.lidar_odom.enabled else None
         self.tracker = Tracker(self.matcher, self.field, m, cfg.odom, smoother=cfg.smoother, lag_s=cfg.lag_s, backend=self.backend,
-                               imu=imu, lidar_odom=lidar, odom_scale=OdomScale(cfg.odom_scale, cfg.odom))
+                               imu=imu, lidar_odom=lidar, odom_scale=OdomScale(cfg.odom_scale, cfg.odom),
+                               keyframe_every=cfg.keyframe_every if mode == "online" else 1)
         self.hyps = HypothesisSet(r.hypotheses)
         self.fit = FitLevel(m.local_fitness_ratio)
         # a pose "fits at all" when at least min_fitness of its returns hit a wall

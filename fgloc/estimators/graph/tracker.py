@@ -64,8 +64,10 @@ class Tracker:
     """Tracks one pose with scan-to-map and odometry factors (module docstring)."""
 
     def __init__(self, matcher, field, match: MatchConfig, odom: OdomNoise, *, smoother: str, lag_s: float, backend,
-                 imu=None, lidar_odom=None, odom_scale=None) -> None:
+                 imu=None, lidar_odom=None, odom_scale=None, keyframe_every: int = 1) -> None:
         self.matcher, self.field, self.m, self.odom_noise = matcher, field, match, odom
+        self.keyframe_every = max(1, int(keyframe_every))  # the smoother updates on every k-th scan (_smooth)
+        self._pending = None  # (graph, values, stamps, [scans]) not yet given to the smoother
         self.scale = odom_scale  # graph/odom_scale.py OdomScale: the odometry's distance / turn scales (None: raw odometry)
         self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
         self.lidar = lidar_odom  # graph/lidar_odom.py LidarOdometry, or None
@@ -85,7 +87,7 @@ class Tracker:
         self._recent_fitness: deque[float] = deque(maxlen=50)  # accepted matches of confirmed poses
         self._fit_ref: deque[float] = deque(maxlen=match.drop_window)  # accepted matches of this segment
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
-                      "partial": 0, "local_recoveries": 0}
+                      "partial": 0, "local_recoveries": 0, "smoother_updates": 0}
 
     def start(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray | None = None) -> None:
         """Begin a new segment at `pose` (x, y, yaw) with prior `cov` at the next step (`pose`
@@ -137,6 +139,7 @@ class Tracker:
             guess = gtsam.Pose2(*map(float, pose0))
             graph.add(pose_prior_pose2(X(k), pose0, cov0))
             self.smoother = make_smoother(self.smoother_kind, self.lag_s)
+            self._pending = None
             pred_cov, delta, starts, self._last_stamp = cov0, gtsam.Pose2(), True, None
         else:
             starts = False
@@ -197,15 +200,10 @@ class Tracker:
         bkey = None if self.imu is None else self.imu.add_factors(graph, values, k, starts, self._last_est, values.atPose2(X(k)), gyro, stamp_ns)
         self.k, self._last_odom = k, odom_T
         self.backend.add(graph, values, k)
-        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
-        stamps.insert((X(k), stamp_ns * 1e-9))
-        if bkey is not None:
-            stamps.insert((bkey, stamp_ns * 1e-9))
-        self.smoother.update(graph, values, stamps)
-        est = self.smoother.calculateEstimatePose2(X(k))
-        self._last_est, self._last_cov = est, self.smoother.marginalCovariance(X(k))
+        smoothed = self._smooth(graph, values, k, stamp_ns, bkey, starts or not accepted, g, pred_cov, pose, cov)
+        est = self._last_est
         if self.imu is not None:
-            if bkey is not None:
+            if bkey is not None and smoothed:
                 self.imu.update_bias(self.smoother, bkey)
             self.imu.observe(stamp_ns, float(res.pose[2]) if reason == "ok" else None, 0.0 if starts else delta.theta(),
                              0.0 if starts else float(np.hypot(delta.x(), delta.y())))
@@ -216,6 +214,39 @@ class Tracker:
                             g if res is None else np.asarray(pose if accepted else res.pose, float),
                             float("nan") if res is None else float(res.fitness), chi2, beyond, self.failures, self.degenerate_run, local, offmap,
                             cov if accepted else None, carried_by_lidar)
+
+    def _smooth(self, graph, values, k: int, stamp_ns: int, bkey: int | None, now: bool, g: np.ndarray, pred_cov: np.ndarray,
+                pose: np.ndarray, cov: np.ndarray | None) -> bool:
+        """This scan's factors into the smoother, which updates on every keyframe_every-th scan
+        (and at once when `now`: a segment's start, a scan without an accepted match) with the
+        factors of the scans since; sets the pose estimate and its covariance (body frame).
+        Between two updates the estimate is the prediction (`g`, `pred_cov`, map frame) fused
+        with the accepted match (`pose`, `cov`) by one Kalman update: what the smoother's newest
+        pose would be without relinearising the poses before it. Whether the smoother ran."""
+        pend = self._pending
+        if pend is None:
+            pend = self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), gtsam.FixedLagSmootherKeyTimestampMap(), [0])
+        pend[0].push_back(graph)
+        pend[1].insert(values)
+        pend[2].insert((X(k), stamp_ns * 1e-9))
+        if bkey is not None:
+            pend[2].insert((bkey, stamp_ns * 1e-9))
+        pend[3][0] += 1
+        if now or pend[3][0] >= self.keyframe_every:
+            self.smoother.update(pend[0], pend[1], pend[2])
+            self.stats["smoother_updates"] += 1
+            self._pending = None
+            est = self.smoother.calculateEstimatePose2(X(k))
+            self._last_est, self._last_cov = est, self.smoother.marginalCovariance(X(k))
+            return True
+        gain = pred_cov @ np.linalg.inv(pred_cov + cov)  # 3 x 3, map frame
+        x = g + gain @ np.array([pose[0] - g[0], pose[1] - g[1], wrap_angle(pose[2] - g[2])])
+        P = (np.eye(3) - gain) @ pred_cov
+        c, s = np.cos(x[2]), np.sin(x[2])
+        R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # map -> body
+        Pb = R @ P @ R.T
+        self._last_est, self._last_cov = gtsam.Pose2(float(x[0]), float(x[1]), float(wrap_angle(x[2]))), 0.5 * (Pb + Pb.T)
+        return False
 
     def _bridge(self, pts: np.ndarray, delta: gtsam.Pose2, q: np.ndarray):
         """The lidar odometry step of a scan that did not match the map (None: none, or rejected)."""
