@@ -45,9 +45,15 @@ GRID_SEEDS = "501-505"
 PER_SCAN = REPO / "configs" / "nav2_amcl_per_scan.yaml"
 
 
-def seeds_of(text: str) -> list[int]:
+def seeds_of(text: str, dev: bool = False) -> list[int]:
+    """Seeds "A-B" or "A": the reserved ones, or with `dev` only non-reserved ones (development
+    runs, never reported as the benchmark)."""
     a, _, b = text.partition("-")
     seeds = list(range(int(a), int(b or a) + 1))
+    if dev:
+        if any(s in RESERVED_SEEDS for s in seeds):
+            raise SystemExit(f"--dev seeds must not be reserved ({RESERVED_SEEDS.start}-{RESERVED_SEEDS.stop - 1}), got {text}")
+        return seeds
     if any(s not in RESERVED_SEEDS for s in seeds):
         raise SystemExit(f"the harsh benchmark's seeds are {RESERVED_SEEDS.start}-{RESERVED_SEEDS.stop - 1}, got {text}")
     return seeds
@@ -202,9 +208,10 @@ def main() -> int:
     parser.add_argument("--moved", action="store_true",
                         help="run the moved-furniture variant of the worlds (rows named WORLD+moved) instead of the grid")
     parser.add_argument("--fg-config", type=Path, default=None, help="a config YAML for fg (every fg method)")
+    parser.add_argument("--dev", action="store_true", help="development runs on non-reserved seeds (e.g. --seeds 510-512)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "harsh.md")
     args = parser.parse_args()
-    seeds, methods = seeds_of(args.seeds), args.methods.split(",")
+    seeds, methods = seeds_of(args.seeds, args.dev), args.methods.split(",")
     done = [json.loads(line) for line in args.rows.read_text().splitlines() if line.strip()] if args.rows.exists() else []
     t0 = time.perf_counter()
     if not args.report_only:
