@@ -187,14 +187,16 @@ def _measured(rows_path: Path | None) -> dict:
     return out
 
 
-def table(bounds: list[dict], measured: dict) -> str:
+def table(bounds: list[dict], measured: dict, by_route: bool = False) -> str:
+    """The bounds beside the measured stds, per world (or per world / route) and over all."""
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float("nan")  # noqa: E731
-    out = ["| world | runs | scan-alone bound along / cross mm (median) | ratio | scans unconstrained along % | filter bound along / cross mm | ratio | "
-           "fg along / cross mm | ratio | fg along / filter bound along | MCL per-scan along / cross mm | ratio |",
+    group = (lambda b: f"{b['world']}/{b['route']}") if by_route else (lambda b: b["world"])
+    out = [f"| {'world / route' if by_route else 'world'} | runs | scan-alone bound along / cross mm (median) | ratio | scans unconstrained along % | filter bound along / cross mm | ratio | "
+           "fg along / cross mm | ratio | fg / filter bound, along / cross | MCL per-scan along / cross mm | ratio |",
            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    worlds = list(dict.fromkeys(b["world"] for b in bounds)) + ["all"]
+    worlds = list(dict.fromkeys(group(b) for b in bounds)) + ["all"]
     for world in worlds:
-        sel = [b for b in bounds if world in ("all", b["world"])]
+        sel = [b for b in bounds if world in ("all", group(b))]
         sa, sc = rms([b["scan_along_m"] for b in sel]), rms([b["scan_cross_m"] for b in sel])
         fa, fc = rms([b["filter_along_m"] for b in sel]), rms([b["filter_cross_m"] for b in sel])
         cells = []
@@ -203,7 +205,7 @@ def table(bounds: list[dict], measured: dict) -> str:
             ma, mc = rms([g[0] for g in got]), rms([g[1] for g in got])
             cells.append((ma, mc, len(got)))
         (ga, gc, gn), (ma, mc, mn) = cells
-        fgc = f"{1e3 * ga:.2f} / {1e3 * gc:.2f} | {ga / gc:.2f} | {ga / fa:.1f}" if gn else "n/a | n/a | n/a"
+        fgc = f"{1e3 * ga:.2f} / {1e3 * gc:.2f} | {ga / gc:.2f} | {ga / fa:.1f} / {gc / fc:.1f}" if gn else "n/a | n/a | n/a"
         mcc = f"{1e3 * ma:.2f} / {1e3 * mc:.2f} | {ma / mc:.2f}" if mn else "n/a | n/a"
         un = 100 * float(np.mean([b["scan_unobservable"] for b in sel]))
         scan = f"{1e3 * sa:.2f} / {1e3 * sc:.2f} | {sa / sc:.2f}" if sa < 1.0 else f"unbounded / {1e3 * sc:.2f} | inf"
@@ -250,7 +252,8 @@ def main() -> int:
                       f"filter {1e3 * b['filter_along_m']:.2f} / {1e3 * b['filter_cross_m']:.2f} mm", flush=True)
     text = (f"`benchmarks/track_bound.py {' '.join(sys.argv[1:])}` ({time.perf_counter() - t0:.0f} s): scan-alone: the median over "
             "scans (a scan may leave the along-track direction unconstrained), the share of such scans (std > 1 m); filter bound: the RMS "
-            "over scans; both RMS over runs; measured stds (RMS over runs) from the rows file.\n\n" + table(bounds, _measured(args.rows)))
+            "over scans; both RMS over runs; measured stds (RMS over runs) from the rows file.\n\n" + table(bounds, _measured(args.rows))
+            + "\n" + table(bounds, _measured(args.rows), by_route=True))
     print(text)
     if args.out:
         args.out.write_text(text)
