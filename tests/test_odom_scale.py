@@ -82,3 +82,42 @@ def test_scale_estimate_is_bounded_and_off_when_disabled():
     assert off.distance.value == 1.0 and off.turn.value == 1.0 and off.distance.updates == 0
     default = _drive(1.012, 0.87, seed=3, cfg=OdomScaleConfig())  # the default: distance only
     assert default.turn.value == 1.0 and abs(default.distance.value - 1.012) < 0.003
+
+
+def _ramped_drive(lag_steps: int, cfg: OdomScaleConfig, *, seed: int = 4, stamps: bool = True) -> OdomScale:
+    """Straights on which the speed ramps up (0.1 -> 0.4 m/s at 10 Hz) between in-place turns;
+    the odometry reports distances / 1.012; each scan is stamped `lag_steps` steps (0.1 s each)
+    after the moment it shows, so its match is the truth of that earlier step."""
+    rng = np.random.default_rng(seed)
+    scale = OdomScale(cfg, OdomNoise())
+    truth = [np.zeros(3)]
+    odom = np.eye(4)
+    cov = np.diag([MATCH_SIGMA_M**2, MATCH_SIGMA_M**2, MATCH_SIGMA_RAD**2])
+    legs = [("straight", 40), ("turn", 16)] * 8
+    k = 0
+    for kind, n in legs:
+        for i in range(n):
+            d, a = (0.01 + 0.03 * i / (n - 1), 0.0) if kind == "straight" else (0.0, 0.1)
+            mid = truth[-1][2] + 0.5 * a
+            truth.append(truth[-1] + np.array([d * math.cos(mid), d * math.sin(mid), a]))
+            odom = odom @ _T(*pose_step(d / 1.012, a))
+            k += 1
+            shown = truth[max(k - lag_steps, 0)]
+            match = shown + rng.normal(0.0, [MATCH_SIGMA_M, MATCH_SIGMA_M, MATCH_SIGMA_RAD])
+            scale.observe(match, cov, odom, k * 100_000_000 if stamps else None)
+    return scale
+
+
+def test_scale_estimate_is_not_biased_by_a_scan_stamp_offset_where_the_speed_ramps():
+    """Scans stamped 0.1 s late show the robot v * 0.1 s behind the odometry; on a ramp that lag
+    grows along the stretch and, unmodelled, reads as a distance scale several per cent low."""
+    cfg = OdomScaleConfig(enabled=True, gate=1e9)
+    on_time = _ramped_drive(0, cfg)
+    late = _ramped_drive(1, cfg)
+    late_no_term = _ramped_drive(1, OdomScaleConfig(enabled=True, gate=1e9, lag_sigma_s=0.0))
+    late_no_stamps = _ramped_drive(1, cfg, stamps=False)
+    assert on_time.distance.updates >= 8 and late.distance.updates >= 8
+    assert abs(on_time.distance.value - 1.012) < 0.004
+    assert abs(late.distance.value - 1.012) < 0.004
+    assert late_no_term.distance.value < 1.012 - 0.01  # what the speed term removes
+    assert late_no_stamps.distance.value == late_no_term.distance.value  # without stamps: the plain line fit

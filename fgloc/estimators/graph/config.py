@@ -51,6 +51,7 @@ class OdomScaleConfig(_Section):
     baseline_rad: float = 0.5  # ... or this much turn (and only a turn this large measures the turn scale)
     straight_max_rad: float = 0.1  # a stretch ends when the odometry turns more than this (the distance scale is measured on straights)
     random_var_per_m: float = 1e-5  # m^2 per m: the odometry's random walk along the track once its scale is taken out (slip, ticks)
+    lag_sigma_s: float = 0.2  # prior sigma of the scans' stamp offset the distance fit takes with a speed term (0: no such term)
     gate: float = 4.0  # innovation gate (sigmas): a slip burst or a wrong match is not taken
 
 

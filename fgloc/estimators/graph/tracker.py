@@ -175,7 +175,7 @@ class Tracker:
                 if confirmed:
                     self._recent_fitness.append(res.fitness)
                     if self.scale is not None and not local:
-                        self.scale.observe(res.pose, res.covariance, odom_T)
+                        self.scale.observe(res.pose, res.covariance, odom_T, stamp_ns)
                 usual = self.usual_fitness()
                 if self.m.odom_outlier and self.m.gate_chi2 > 0 and chi2 > self.m.gate_chi2 and usual is not None and res.fitness >= usual:
                     # a match that fits as well as usual disagrees with the odometry beyond the gate: the step is the outlier
