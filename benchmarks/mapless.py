@@ -88,16 +88,23 @@ def sim_part(seeds: list[int], sensors: str | None = None, standstill: float | N
     from fgloc.sim.config import SimConfig
     from fgloc.types import SensorLog
 
-    cfg = None if standstill is None else SimConfig.model_validate({"controller": {"standstill_s": standstill}})
+    # --standstill S: a fixed standstill of S before and after the loop and no stops on the way
+    # (the harsh profile before it followed the real recordings' stands and stops)
+    cfg = None if standstill is None else SimConfig.model_validate(
+        {"controller": {"standstill_s": standstill, "standstill_max_s": 0.0, "stops_per_m": 0.0}})
 
-    print("| world | seed | distance m | fg final error % of distance | fg ATE m | EKF ATE m | fg / EKF |\n|---|---:|---:|---:|---:|---:|---:|")
+    print("| world | seed | distance m | still start / end s, stops (s) | fg final error % of distance | fg ATE m | EKF ATE m | fg / EKF |\n"
+          "|---|---:|---:|---|---:|---:|---:|---:|")
     for world in ("office", "warehouse", "apartment"):
         for seed in seeds:
             sim = simulate_records(world=world, route="loop", seed=seed, sensors=sensors, config=cfg)
             log = SensorLog(f"sim:{world}:{seed}", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
             ev = {m: evaluate_trajectory(sim.groundtruth, localize(log, m).trajectory, align_start=True) for m in ("fg", "ekf")}
             dist = sim.truth["path_length_m"]
-            print(f"| {world} | {seed} | {dist:.1f} | {100 * ev['fg'].position_error_m[-1] / dist:.2f} | {ev['fg'].ate.rmse:.3f} | "
+            st = sim.truth["standstill"]
+            stops = ", ".join(f"{x['duration_s']:.1f}" for x in st["stops"]) or "none"
+            stills = f"{st['start_s']:.1f} / {st['end_s']:.1f}, {stops}"
+            print(f"| {world} | {seed} | {dist:.1f} | {stills} | {100 * ev['fg'].position_error_m[-1] / dist:.2f} | {ev['fg'].ate.rmse:.3f} | "
                   f"{ev['ekf'].ate.rmse:.3f} | {ev['fg'].ate.rmse / ev['ekf'].ate.rmse:.3f} |", flush=True)
 
 

@@ -63,7 +63,8 @@ def _final_pct(sim, log) -> float:
 
 
 def one(world: str, seed: int, deltas: list[float], standstill: float | None) -> str:
-    cfg = None if standstill is None else SimConfig.model_validate({"controller": {"standstill_s": standstill}})
+    cfg = None if standstill is None else SimConfig.model_validate(  # fixed, no stops (as benchmarks/mapless.py)
+        {"controller": {"standstill_s": standstill, "standstill_max_s": 0.0, "stops_per_m": 0.0}})
     sim = simulate_records(world=world, route="loop", seed=seed, sensors="harsh", config=cfg)
     log = SensorLog(f"sim:{world}:{seed}", odom=sim.odom, imu=sim.imu, scans=sim.scans, extrinsics=sim.extrinsics)
     bs = sim.truth["gyro"]["bias_samples"]

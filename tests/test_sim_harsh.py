@@ -43,10 +43,40 @@ def test_default_profile_is_the_default_car_and_changes_nothing():
     assert _same_records(plain, named)
     assert plain.truth["sensors"] == named.truth["sensors"] == "default"
     assert all(s.time_increment == 0.0 for s in plain.scans)
-    harsh = simulate_records(world="office", route="calib-1m", seed=SEED, sensors="harsh")
-    assert harsh.truth["sensors"] == "harsh"
-    # the harsh effects have random streams of their own: the IMU (untouched by the profile) is the same
+    assert plain.truth["standstill"] == {"start_s": 1.0, "end_s": 1.0, "stops": []}
+    # the harsh effects have random streams of their own: with the default car's stands (the
+    # motion the same), the IMU (untouched by the profile) is the same
+    stands = {"controller": {"standstill_s": 1.0, "standstill_max_s": 0.0, "stops_per_m": 0.0}}
+    harsh = simulate_records(world="office", route="calib-1m", seed=SEED, sensors="harsh", config=_cfg(**stands))
+    assert harsh.truth["sensors"] == "harsh+custom"
+    assert len(harsh.imu) == len(plain.imu)
     assert all(np.array_equal(x.angular_velocity, y.angular_velocity) for x, y in zip(plain.imu, harsh.imu))
+
+
+def test_harsh_stands_and_stops_are_drawn_per_seed_recorded_and_read_zero():
+    """The harsh profile's start / end standstills (log-uniform 4-28 s) and its stops on the way
+    (Poisson per metre, log-normal durations): recorded in the truth document, different per
+    seed, and the wheels report exactly no motion throughout each."""
+    draws, stops = [], 0
+    more = _cfg(controller={"stops_per_m": 0.1})  # more stops than the profile's 0.03 per m, to see several
+    for seed in (SEED, SEED + 1):
+        sim = simulate_records(world="apartment", route="loop", seed=seed, sensors="harsh", config=more)
+        st = sim.truth["standstill"]
+        stops += len(st["stops"])
+        draws.append(st["start_s"])
+        assert 4.0 <= st["start_s"] <= 28.0 and 4.0 <= st["end_s"] <= 28.0
+        t0 = sim.truth["start_stamp_ns"]
+        t = (np.array([o.stamp_ns for o in sim.odom]) - t0) * 1e-9
+        pos = np.array([o.position[:2] for o in sim.odom])
+        moving = np.flatnonzero(np.abs(np.diff(pos, axis=0)).max(axis=1) > 0)
+        assert abs(t[moving[0]] - st["start_s"]) < 0.1  # the wheels first turn when the standstill ends
+        assert abs((t[-1] - t[moving[-1] + 1]) - st["end_s"]) < 0.1
+        for stop in st["stops"]:
+            assert 0.5 <= stop["duration_s"] <= 40.0
+            inside = (t > stop["t_s"] + 0.06) & (t < stop["t_s"] + stop["duration_s"] - 0.06)
+            assert inside.sum() >= 2 and np.ptp(pos[inside], axis=0).max() == 0.0
+            assert np.abs(np.diff(pos[(t > stop["t_s"] - 1.0) & (t < stop["t_s"])], axis=0)).max() > 0  # it drove up to it
+    assert len(set(draws)) == 2 and stops >= 3
 
 
 def test_profile_fields_yield_to_explicit_config_and_unknown_profiles_fail():

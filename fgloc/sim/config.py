@@ -128,6 +128,10 @@ class ControllerConfig(_Section):
     calib_speed_mps: float = Field(0.2, gt=0)  # cruise speed of the calib-1m run
     calib_yaw_rate_rps: float = Field(0.6, gt=0)  # cruise yaw rate of calib-360 and in-place turns
     standstill_s: float = Field(1.0, ge=0)  # the car stands still this long before and after a route
+    standstill_max_s: float = Field(0.0, ge=0)  # > standstill_s: each of the two drawn log-uniform in [standstill_s, this] per seed
+    stops_per_m: float = Field(0.0, ge=0)  # stops along a followed path (Poisson in distance; people, doors), per metre
+    stop_median_s: float = Field(1.5, gt=0)  # a stop's duration: log-normal with this median ...
+    stop_sigma_ln: float = Field(1.0, ge=0)  # ... and this std of its log, clipped to [0.5, 40] s
 
 
 class PhysicsConfig(_Section):

@@ -9,8 +9,11 @@
   time_increment = 0.1 s / beams as real drivers report), scan and odometry stamps late by a
   fixed lag plus jitter, coarse encoders (x1 decoding of a 13 PPR motor encoder behind a
   30:1 gear: 390 counts per wheel revolution), wheel slip bursts, a per-run wheel radius
-  error of up to +-1 % per wheel on top of the default's, and unmapped objects added at
-  random along the walls and in rooms.
+  error of up to +-1 % per wheel on top of the default's, unmapped objects added at
+  random along the walls and in rooms, and the standstills and stops of real robots: 4-28 s
+  at rest before and after the route (log-uniform per seed; the real recordings that start at
+  rest stand 4.4-27.6 s), a stop every ~33 m along the way (log-normal, median 1.5 s; real: one
+  per 25-32 m, median 1.2 s).
 
 A profile is a set of SimConfig fields; fields set explicitly in a config (a `sim` section of
 `--config FILE`) win over the profile's.
@@ -45,6 +48,9 @@ SENSOR_PROFILES: dict[str, dict] = {
         "odometry": {"stamp_lag_s": 0.004, "stamp_jitter_s": 0.003},
         "lidar": {"sweep": True, "stamp_lag_s": 0.01, "stamp_jitter_s": 0.002},
         "clutter": {"extra": 8},
+        # stands and stops as the real recordings do (benchmarks/standstill_real.md)
+        "controller": {"standstill_s": 4.0, "standstill_max_s": 28.0, "stops_per_m": 0.03,
+                       "stop_median_s": 1.5, "stop_sigma_ln": 1.0},
     },
 }
 

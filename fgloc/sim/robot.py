@@ -8,7 +8,7 @@ body speed `v[k]`, yaw rate `w[k]` are held over [k, k+1) (exact arc integration
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,8 @@ class Motion:
     poses: np.ndarray  # (K + 1) x 3: x, y, yaw of base_link in map
     v: np.ndarray  # K body forward speed over each step, m/s
     w: np.ndarray  # K yaw rate over each step, rad/s
+    still_s: tuple[float, float] = (0.0, 0.0)  # standstill before and after the route, s
+    stops: list = field(default_factory=list)  # (time from the start, duration) of each stop during it, s
 
     @property
     def steps(self) -> int:
@@ -113,6 +115,11 @@ class RouteController:
         calib_yaw_rate: float = 0.6,
         standstill_s: float = 1.0,
         fillet_radius: float = 0.45,
+        standstill_max_s: float = 0.0,
+        stops_per_m: float = 0.0,
+        stop_median_s: float = 1.5,
+        stop_sigma_ln: float = 1.0,
+        rng: np.random.Generator | None = None,
     ) -> None:
         self.dt = dt
         self.max_speed, self.max_accel = max_speed, max_accel
@@ -120,14 +127,37 @@ class RouteController:
         self.max_lateral_accel, self.lookahead = max_lateral_accel, lookahead
         self.calib_speed, self.calib_yaw_rate = calib_speed, calib_yaw_rate
         self.standstill_s, self.fillet_radius = standstill_s, fillet_radius
+        self.standstill_max_s, self.stops_per_m = standstill_max_s, stops_per_m
+        self.stop_median_s, self.stop_sigma_ln = stop_median_s, stop_sigma_ln
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self._stops: list[tuple[float, float]] = []  # (time, duration) of the stops made, s
+
+    def _standstill(self) -> float:
+        lo, hi = self.standstill_s, self.standstill_max_s
+        if hi <= lo or lo <= 0:
+            return lo
+        return float(np.exp(self.rng.uniform(np.log(lo), np.log(hi))))
+
+    def _draw_stops(self, total: float) -> list[tuple[float, float]]:
+        """(arc length, duration) of the stops along a followed path of `total` metres: Poisson
+        in distance, not within 0.5 m of its ends; durations log-normal, clipped to [0.5, 40] s."""
+        if self.stops_per_m <= 0 or total <= 1.0:
+            return []
+        n = int(self.rng.poisson(self.stops_per_m * (total - 1.0)))
+        at = np.sort(self.rng.uniform(0.5, total - 0.5, n))
+        dur = np.clip(self.stop_median_s * np.exp(self.stop_sigma_ln * self.rng.standard_normal(n)), 0.5, 40.0)
+        return [(float(a), float(d)) for a, d in zip(at, dur)]
 
     def run(self, route: Route) -> Motion:
         pose = np.array(route.start, dtype=float)
         vs: list[np.ndarray] = []
         ws: list[np.ndarray] = []
-        still = int(round(self.standstill_s / self.dt))
+        still_s = (self._standstill(), self._standstill())
+        self._stops = []
+        still = int(round(still_s[0] / self.dt))
         vs.append(np.zeros(still))
         ws.append(np.zeros(still))
+        self._t = still * self.dt  # time since the start, for the stops' record
         for leg in route.legs:
             if isinstance(leg, Wait):
                 n = int(round(leg.duration_s / self.dt))
@@ -146,6 +176,8 @@ class RouteController:
                 pose = _arc_step(pose, vk, wk, self.dt)
             vs.append(v)
             ws.append(w)
+            self._t += len(v) * self.dt
+        still = int(round(still_s[1] / self.dt))
         vs.append(np.zeros(still))
         ws.append(np.zeros(still))
         v_all, w_all = np.concatenate(vs), np.concatenate(ws)
@@ -154,7 +186,7 @@ class RouteController:
         for k in range(len(v_all)):
             poses[k + 1] = _arc_step(poses[k], v_all[k], w_all[k], self.dt)
         poses[:, 2] = wrap_angle(poses[:, 2])
-        return Motion(self.dt, poses, v_all, w_all)
+        return Motion(self.dt, poses, v_all, w_all, still_s, list(self._stops))
 
     def _follow(self, pose: np.ndarray, waypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ds = 0.01
@@ -174,6 +206,12 @@ class RouteController:
         for i in range(len(vlim) - 2, -1, -1):  # braking pass
             vlim[i] = min(vlim[i], np.sqrt(vlim[i + 1] ** 2 + 2 * 0.8 * self.max_accel * (s[i + 1] - s[i])))
         total = s[-1]
+        stops = self._draw_stops(total)
+        for at, _ in stops:  # brake to a halt at each stop
+            i = min(int(np.searchsorted(s, at)), len(vlim) - 1)
+            vlim[i] = 0.0
+            for j in range(i - 1, -1, -1):
+                vlim[j] = min(vlim[j], np.sqrt(vlim[j + 1] ** 2 + 2 * 0.8 * self.max_accel * (s[j + 1] - s[j])))
         x, y, th = pose
         v = w = 0.0
         idx = 0
@@ -186,6 +224,20 @@ class RouteController:
             remaining = total - s[idx]
             if remaining < 0.004 and abs(v) < 1e-3 and abs(w) < 1e-3:
                 break
+            if stops and s[idx] >= stops[0][0] - 0.01:  # at a stop: halt, stand, go on
+                v = float(max(v - self.max_accel * self.dt, 0.0))
+                w = float(np.clip(0.0, w - self.max_yaw_accel * self.dt, w + self.max_yaw_accel * self.dt))
+                if v == 0.0 and w == 0.0:
+                    n = int(round(stops[0][1] / self.dt))
+                    self._stops.append((self._t + len(out_v) * self.dt, n * self.dt))
+                    out_v += [0.0] * n
+                    out_w += [0.0] * n
+                    stops.pop(0)
+                    continue
+                out_v.append(v)
+                out_w.append(w)
+                x, y, th = _arc_step(np.array([x, y, th]), v, w, self.dt)
+                continue
             target_s = min(s[idx] + self.lookahead, total)
             j = min(int(np.searchsorted(s, target_s)), len(path) - 1)
             dx, dy = path[j, 0] - x, path[j, 1] - y

@@ -71,7 +71,9 @@ class SimResult:
 
 
 # ---------------------------------------------------------------- factories (config -> plain args)
-def make_controller(cfg: SimConfig) -> RouteController:
+def make_controller(cfg: SimConfig, rng: np.random.Generator | None = None) -> RouteController:
+    """`rng` draws the standstills and stops; without one (or with stops_per_m 0 and no
+    standstill_max_s) the motion is the same on every seed."""
     c = cfg.controller
     return RouteController(
         dt=1.0 / cfg.physics.rate_hz,
@@ -84,6 +86,11 @@ def make_controller(cfg: SimConfig) -> RouteController:
         calib_speed=c.calib_speed_mps,
         calib_yaw_rate=c.calib_yaw_rate_rps,
         standstill_s=c.standstill_s,
+        standstill_max_s=c.standstill_max_s,
+        stops_per_m=c.stops_per_m,
+        stop_median_s=c.stop_median_s,
+        stop_sigma_ln=c.stop_sigma_ln,
+        rng=rng,
     )
 
 
@@ -180,7 +187,8 @@ def simulate_records(
     slip_ss, gyro_ss, accel_ss, lidar_ss, bias_ss = root.spawn(5)
     # the harsher effects' streams come after, so the default car's numbers never change
     burst_ss, wheel_ss, odom_stamp_ss, scan_stamp_ss, clutter_ss = root.spawn(5)
-    motion: Motion = make_controller(cfg).run(r)
+    (stops_ss,) = root.spawn(1)  # after the others: earlier streams keep their numbers
+    motion: Motion = make_controller(cfg, np.random.default_rng(stops_ss)).run(r)
     K = motion.steps
     stamps = t0 + dt_ns * np.arange(K + 1, dtype=np.int64)  # physics grid
     wheel_extra = tuple(float(e) for e in wheel_error_draw(cfg.wheels.error_spread, np.random.default_rng(wheel_ss)))
@@ -354,6 +362,8 @@ def _truth_document(cfg, w, route, seed, stamps, imu_idx, bg, ba, imu_model, ext
         "start_pose_map": [float(v) for v in motion.poses[0]],
         "path_length_m": float(np.abs(motion.v).sum() * motion.dt),
         "turned_rad": float(np.abs(motion.w).sum() * motion.dt),
+        "standstill": {"start_s": motion.still_s[0], "end_s": motion.still_s[1],
+                       "stops": [{"t_s": t, "duration_s": d} for t, d in motion.stops]},
         "frames": {"map": "map", "odom": cfg.odometry.frame_id, "base": cfg.odometry.child_frame_id,
                    "laser": cfg.lidar.frame_id, "imu": cfg.imu.frame_id},
         "topics": TOPICS,
