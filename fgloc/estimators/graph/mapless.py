@@ -368,6 +368,7 @@ class MaplessGraph(Estimator):
             gyro_yaw = self._gyro_yaw - gyro_bias_z * dt  # bias-corrected gyro yaw of this step
             dist = float(np.hypot(trans[0], trans[1]))
             self.monitor.add_odom(oyaw, dist)
+            raw_yaw = oyaw  # the wheels' own turn reading: its error scales with it, not with the corrected value
             if self._calib:
                 oyaw = self._calibrate(oyaw, dist, dt)
             else:
@@ -376,7 +377,7 @@ class MaplessGraph(Estimator):
             trans = _rz(0.5 * true_yaw) @ trans  # the chord at the midpoint heading
             delta = gtsam.Pose3(gtsam.Rot3.Yaw(oyaw), trans)
             pose = self._pose.compose(gtsam.Pose3(gtsam.Rot3.Yaw(true_yaw), trans))
-            graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok)))
+            graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok, raw_yaw=raw_yaw)))
             if self.long_yaw is not None and self._imu_on and self.monitor.gyro_ok and self.monitor.odom_yaw_ok:
                 span_var = float(np.max(self.densities.gyro)) ** 2 * self.cfg.odom_yaw_span_s
                 long = self.long_yaw.add(k, stamp, oyaw, gyro_yaw, span_var)
@@ -423,10 +424,13 @@ class MaplessGraph(Estimator):
         self._last_cov = cov6_from_pose3(est, cov)
         return Estimate(stamp, est.matrix(), self._last_cov)
 
-    def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool) -> gtsam.BetweenFactorPose3:
+    def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool,
+                     raw_yaw: float | None = None) -> gtsam.BetweenFactorPose3:
         """Wheel-odometry between-factor (tangent roll pitch yaw, x y z). Translation sigmas from
         the twist covariance when filled, else the alpha model; yaw loose while turning when the
-        gyro leads, and free once the odometry's rotation was found contradicted."""
+        gyro leads (per rad of the wheels' raw turn reading: a self-calibrated yaw that the
+        yaw-per-metre correction cancels to ~0 is no more certain than the ticks it came from),
+        and free once the odometry's rotation was found contradicted."""
         cfg = self.cfg
         t = delta.translation()
         yaw = delta.rotation().yaw()
@@ -438,7 +442,8 @@ class MaplessGraph(Estimator):
             sx = sy = sig[0]
             sz = tilt if self.two_d else sig[0]
         if gyro:
-            s_yaw = cfg.odom_yaw_sigma_with_imu * abs(yaw) + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
+            turn = abs(yaw) if raw_yaw is None else max(abs(yaw), abs(raw_yaw))
+            s_yaw = cfg.odom_yaw_sigma_with_imu * turn + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
         else:
             s_yaw = sig[2]
         if not self.monitor.odom_yaw_ok or (gyro and self.long_yaw is not None):
