@@ -112,7 +112,7 @@ def build_map(
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
     counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0, "not_unique": 0}
-    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2, floor=cfg.odom_scale_floor)
     last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
     loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}
@@ -162,7 +162,7 @@ def build_map(
                     counts["matched"] += 1
                     pose = res.pose
                     last_info = res.information
-                    gate.observe(pred, res.pose, res.information, d_odom)
+                    gate.observe(pred, res.pose, res.information, d_odom, prior=center, prior_sigma=sig)
         front[i] = pose
         new_kf = not kf_front
         if kf_front:

@@ -24,6 +24,7 @@ class MappingConfig(BaseModel):
     submap_keyframes: int = 30  # the front end matches against the last N keyframes
     odom_prior_xy: tuple[float, float] = (0.02, 0.2)  # ICP prior sigma on the odometry prediction: a + b * distance (m)
     odom_prior_yaw: tuple[float, float] = (0.01, 0.2)  # a + b * |turn| (rad)
+    odom_scale_floor: float = 1.0  # the odometry's error scale over odom_prior_* (measured online: the robust scatter of the odometry's steps against the well-constrained registrations, the scan data's own, without the prior) is not let below this; it sets the ICP prior and the step check (1: the model is a lower bound)
     scan_factor: Literal["diagonal", "shaped"] = "shaped"  # shaped: the keyframe scan-match factor is weak along the match's weak direction (corridors), so the odometry carries it there
     min_inlier_ratio: float = 0.3  # front-end matches below this fall back to odometry
     step_refute_inliers: float = 0.15  # ... unless the scan refutes the odometry: this much larger a share of its points on the submap at the match than at the odometry's prediction

@@ -37,17 +37,26 @@ class OdometryGate:
 
     The odometry step's standard deviations follow the model `xy` (a + b * distance, m) and
     `yaw` (a + b * |turn| + c * distance, rad), scaled by how large this robot's odometry
-    errors really are: a robust (median-based) scale of the recent innovations of the accepted
-    registrations, normalised by the model, never below 1. So a robot with poor wheels does not
-    have its good matches refused, and a registration that jumps far outside what the wheels
-    have been doing is refused on every robot."""
+    errors really are: a robust (median-based) scale of the recent innovations of the accepted,
+    well-constrained registrations, normalised by the model, never below `floor`. So a robot
+    with poor wheels does not have its good matches refused, one with good wheels has them
+    weigh as much as they deserve against the scans (the model is a generic bound, several
+    times looser than good wheels), and a registration that jumps far outside what the wheels
+    have been doing is refused on every robot.
+
+    The innovations are those of the scan data alone: a registration fused with the odometry
+    prior is pulled toward it by the prior's weight, and measuring the odometry's scatter on
+    the fused pose would shrink the scale step by step as the prior tightens. The scatter also
+    holds the registration's own noise: it is an upper bound of the odometry's error, which is
+    the safe side (the scans are never trusted more than the data shows)."""
 
     def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
-                 min_history: int = 20) -> None:
+                 min_history: int = 20, floor: float = 1.0) -> None:
         self.xy = tuple(float(v) for v in xy)
         self.yaw = tuple(float(v) for v in yaw)
         self.chi2 = float(chi2)
         self.min_history = min_history
+        self.floor = float(floor)
         self._z_xy: deque[float] = deque(maxlen=history)
         self._z_yaw: deque[float] = deque(maxlen=history)
 
@@ -58,10 +67,13 @@ class OdometryGate:
         return np.array([sxy, sxy, syaw])
 
     def scale(self) -> tuple[float, float]:
-        """The odometry's error scale (xy, yaw) over the model, from the recent innovations."""
-        def robust(z: deque) -> float:
-            return max(1.0, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
-        return robust(self._z_xy), robust(self._z_yaw)
+        """The odometry's error scale (xy, yaw) over the model, from the recent innovations: the
+        median of |e| / model over the median of |e| / sigma under a Gaussian (xy: a 2-d
+        error's norm, Rayleigh median sqrt(2 ln 2); yaw: 0.6745); the model itself until
+        `min_history` innovations are in."""
+        def robust(z: deque, median_of_unit: float) -> float:
+            return max(self.floor, float(np.median(z)) / median_of_unit) if len(z) >= self.min_history else 1.0
+        return robust(self._z_xy, np.sqrt(2.0 * np.log(2.0))), robust(self._z_yaw, 0.6745)
 
     def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
         s_xy, s_yaw = self.scale()
@@ -75,16 +87,27 @@ class OdometryGate:
         d2 = float(e @ np.linalg.solve(S, e))
         return d2 <= self.chi2, d2
 
-    def observe(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> None:
+    def observe(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray, *,
+                prior: np.ndarray | None = None, prior_sigma: np.ndarray | None = None) -> None:
         """Feed the error scale with an accepted registration's innovation, in the directions
-        the match pins down (the others say nothing about the odometry's error)."""
-        e, R = self._innovation(pred, pose)
+        the match pins down (the others say nothing about the odometry's error). `pose` was
+        fused with a Gaussian prior at `prior` with `prior_sigma` (x, y, yaw; None: no prior):
+        its shrinkage toward the prior is undone first (at the fused optimum the data's
+        gradient balances the prior's, so the data alone sit at pose + C P (pose - prior), C
+        the data's covariance, P the prior's information)."""
+        cov = information_covariance(information)
+        x = np.asarray(pose, float).copy()
+        if prior is not None and prior_sigma is not None:
+            d = x - np.asarray(prior, float)
+            d[2] = _wrap(d[2])
+            x = x + cov @ (d / np.asarray(prior_sigma, float) ** 2)
+        e, R = self._innovation(pred, x)
         model = self.model_sigmas(d_odom)
         body = R.T @ e
-        cov = information_covariance(information)
-        if cov[0, 0] < model[0] ** 2 and cov[1, 1] < model[1] ** 2:
-            self._z_xy.append(float(np.hypot(body[0], body[1])) / model[0] / np.sqrt(2.0))
-        if cov[2, 2] < model[2] ** 2:
+        cov_body = R.T @ cov @ R
+        if cov_body[0, 0] < model[0] ** 2 and cov_body[1, 1] < model[1] ** 2:
+            self._z_xy.append(float(np.hypot(body[0], body[1])) / model[0])
+        if cov_body[2, 2] < model[2] ** 2:
             self._z_yaw.append(abs(body[2]) / model[2])
 
     @staticmethod
