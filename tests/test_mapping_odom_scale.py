@@ -76,3 +76,31 @@ def test_weak_registrations_say_nothing_about_the_odometry():
         gate.observe(pred, pred + np.array([0.5, 0.0, 0.0]), corridor, step)
     assert gate.scale()[0] == 1.0  # no evidence: the model
     assert gate.scale()[1] == 0.05  # the yaw is pinned down, and the odometry's is exact
+
+
+def test_a_systematic_yaw_error_per_metre_is_measured_and_corrected():
+    """Wheels of slightly different size turn the odometry by a fixed angle per metre: its
+    scatter hides it (a tight prior would then let it add up step after step in the submap the
+    front end matches against); measured as a bias and corrected, the scatter left is the noise."""
+    step = np.array([0.06, 0.0, 0.0])
+    bias_per_m = np.radians(3.0)
+    sharp = np.diag([1e8, 1e8, 1e9])
+    rng = np.random.default_rng(4)
+    gate = OdometryGate(MODEL_XY, MODEL_YAW, chi2=16.27, floor=0.05, learn_bias=True)
+    plain = OdometryGate(MODEL_XY, MODEL_YAW, chi2=16.27, floor=0.05)
+    noise = np.radians(0.05)
+    pred = np.zeros(3)
+    for _ in range(200):
+        # the truth turns less than the odometry says by bias_per_m per metre (plus noise)
+        true_step = step + np.array([0.0, 0.0, -bias_per_m * 0.06 + rng.normal(0.0, noise)])
+        for g in (gate, plain):
+            corrected = g.correct(step)
+            g.observe(compose(pred, corrected), compose(pred, true_step), sharp, step)
+    b_x, b_yaw = gate.bias()
+    # measured: -3.00 deg/m, along 0.0
+    assert abs(np.degrees(b_yaw) + 3.0) < 0.2 and abs(b_x) < 0.01, (b_x, np.degrees(b_yaw))
+    assert abs(gate.correct(step)[2] - (-bias_per_m * 0.06)) < np.radians(0.02)
+    model_yaw = gate.model_sigmas(step)[2]
+    # measured: 0.089 around the bias; without it the scatter holds the bias, 0.47
+    assert gate.scale()[1] < 0.1 < 0.2 < plain.scale()[1], (gate.scale(), plain.scale(), model_yaw)
+    assert plain.bias() == (0.0, 0.0) and np.array_equal(plain.correct(step), step)

@@ -112,7 +112,8 @@ def build_map(
     submap_lik: LikelihoodGrid | None = None
     n_recovered = 0
     counts = {"matched": 0, "fallback_inconsistent": 0, "fallback_weak": 0, "refuted": 0, "not_unique": 0}
-    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2, floor=cfg.odom_scale_floor)
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2, floor=cfg.odom_scale_floor,
+                        learn_bias=cfg.odom_bias_from_log)
     last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
     loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}
@@ -127,7 +128,7 @@ def build_map(
             pose = odom_at_scan[0].copy() if initial_pose is None else np.asarray(initial_pose, dtype=float)
         else:
             d_odom = relative(odom_at_scan[i - 1], odom_at_scan[i])
-            pred = compose(front[i - 1], d_odom)
+            pred = compose(front[i - 1], gate.correct(d_odom))  # less the odometry's measured systematic error
             pose = pred
             if submap is not None and len(pts) >= 10:
                 sig = gate.sigmas(d_odom)  # the odometry's error model, scaled by its measured errors

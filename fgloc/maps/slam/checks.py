@@ -51,14 +51,17 @@ class OdometryGate:
     the safe side (the scans are never trusted more than the data shows)."""
 
     def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
-                 min_history: int = 20, floor: float = 1.0) -> None:
+                 min_history: int = 20, floor: float = 1.0, learn_bias: bool = False) -> None:
         self.xy = tuple(float(v) for v in xy)
         self.yaw = tuple(float(v) for v in yaw)
         self.chi2 = float(chi2)
         self.min_history = min_history
         self.floor = float(floor)
-        self._z_xy: deque[float] = deque(maxlen=history)
-        self._z_yaw: deque[float] = deque(maxlen=history)
+        self.learn_bias = learn_bias
+        # raw innovations (against the uncorrected odometry) in the step's body frame, with the
+        # step's length and model sigma: (e_x, e_y, distance, model_xy) and (e_yaw, distance, model_yaw)
+        self._xy: deque[tuple[float, float, float, float]] = deque(maxlen=history)
+        self._yaw: deque[tuple[float, float, float]] = deque(maxlen=history)
 
     def model_sigmas(self, d_odom: np.ndarray) -> np.ndarray:
         dist = float(np.hypot(d_odom[0], d_odom[1]))
@@ -71,9 +74,37 @@ class OdometryGate:
         median of |e| / model over the median of |e| / sigma under a Gaussian (xy: a 2-d
         error's norm, Rayleigh median sqrt(2 ln 2); yaw: 0.6745); the model itself until
         `min_history` innovations are in."""
-        def robust(z: deque, median_of_unit: float) -> float:
+        b_x, b_yaw = self.bias()
+        z_xy = [np.hypot(ex - b_x * d, ey) / m for ex, ey, d, m in self._xy]
+        z_yaw = [abs(e - b_yaw * d) / m for e, d, m in self._yaw]
+
+        def robust(z: list, median_of_unit: float) -> float:
             return max(self.floor, float(np.median(z)) / median_of_unit) if len(z) >= self.min_history else 1.0
-        return robust(self._z_xy, np.sqrt(2.0 * np.log(2.0))), robust(self._z_yaw, 0.6745)
+        return robust(z_xy, np.sqrt(2.0 * np.log(2.0))), robust(z_yaw, 0.6745)
+
+    def bias(self) -> tuple[float, float]:
+        """The odometry's systematic error per metre travelled (along-track scale, yaw), when
+        `learn_bias`: the median of the recent raw innovations over their steps' length (steps
+        of at least 2 cm). A systematic error never shows in the scatter, yet it adds up step
+        after step; corrected (`correct`), the scatter around it is the odometry's noise."""
+        if not self.learn_bias:
+            return 0.0, 0.0
+
+        def per_m(rows: list) -> float:
+            r = [e / d for e, d in rows if d >= 0.02]
+            return float(np.median(r)) if len(r) >= self.min_history else 0.0
+        return per_m([(ex, d) for ex, _, d, _ in self._xy]), per_m([(e, d) for e, d, _ in self._yaw])
+
+    def correct(self, d_odom: np.ndarray) -> np.ndarray:
+        """The odometry step with its measured systematic error (`bias`) removed."""
+        b_x, b_yaw = self.bias()
+        dist = float(np.hypot(d_odom[0], d_odom[1]))
+        if dist == 0.0 or (b_x == 0.0 and b_yaw == 0.0):
+            return np.asarray(d_odom, float)
+        out = np.asarray(d_odom, float).copy()
+        out[:2] *= 1.0 + b_x
+        out[2] = _wrap(out[2] + b_yaw * dist)
+        return out
 
     def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
         s_xy, s_yaw = self.scale()
@@ -104,11 +135,15 @@ class OdometryGate:
         e, R = self._innovation(pred, x)
         model = self.model_sigmas(d_odom)
         body = R.T @ e
+        dist = float(np.hypot(d_odom[0], d_odom[1]))
+        b_x, b_yaw = self.bias()  # `pred` is the corrected prediction (`correct`): add the correction back
+        body[0] += b_x * dist
+        body[2] += b_yaw * dist
         cov_body = R.T @ cov @ R
         if cov_body[0, 0] < model[0] ** 2 and cov_body[1, 1] < model[1] ** 2:
-            self._z_xy.append(float(np.hypot(body[0], body[1])) / model[0])
+            self._xy.append((float(body[0]), float(body[1]), dist, float(model[0])))
         if cov_body[2, 2] < model[2] ** 2:
-            self._z_yaw.append(abs(body[2]) / model[2])
+            self._yaw.append((float(body[2]), dist, float(model[2])))
 
     @staticmethod
     def _innovation(pred: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
