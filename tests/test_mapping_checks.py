@@ -97,10 +97,12 @@ def test_a_wrong_registration_in_a_corridor_keeps_the_odometry_step(monkeypatch)
     calls["n"] = 0
     unchecked = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_window_m=0.0))
     assert _max_error(unchecked, truth) > 1.5
-    # the uncalibrated uniqueness check alone (no gate): the corridor's profile is flat around the slid pose,
+    # the uncalibrated uniqueness check alone (no gate) with shaped keyframe factors (with the
+    # diagonal ones of the default the slide stays, measured 1.71 m: the gate is what catches it):
+    # the corridor's profile is flat around the slid pose,
     # so most of the slide goes back to the odometry (measured 0.30 m)
     calls["n"] = 0
-    profiled = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_calibrated=False))
+    profiled = build_map(log, MappingConfig(step_gate_chi2=0.0, unique_calibrated=False, scan_factor="shaped"))
     assert _max_error(profiled, truth) < 0.5
     # Calibrated against the cost's curvature (`unique_calibrated`) it does not catch this slide:
     # one door period on, the scan sits in a real basin as sharp as its cost's curvature (the
