@@ -3,11 +3,12 @@ odometry, split into local relations (stamps at most 10 s apart) and long-range 
 apart: revisits, loop closures), with loop closures, front-end fallbacks, run time; maps (YAML +
 PGM + PNG) and the trajectories (TUM) under /tmp/fgloc-maps.
 
-    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [--thin S | --thin-m M] [--json OUT] [--out DIR] [LOG ...]
+    .venv/bin/python benchmarks/mapping.py [--config FGLOC.yaml] [--thin S | --thin-m M] [--scans N] [--json OUT] [--out DIR] [LOG ...]
         (default: mit-csail aces fr079 intel; the config's `map:` section sets the mapper;
         --thin S keeps one scan per S seconds, --thin-m M one per M metres of odometry path:
         the sparse-scan regime of slower lasers; --out DIR writes the maps and trajectories
-        there instead of /tmp/fgloc-maps, which other tools read)
+        there instead of /tmp/fgloc-maps, which other tools read; --scans N maps the first N scans
+        only, scored on the relations within them)
 
 Both trajectories are scored at the scan stamps (nearest pose within 50 ms). Thinned, the kept
 scans are those due (one to two times the spacing after the last) nearest the relations' stamps,
@@ -74,8 +75,21 @@ def score(relations, trajectory) -> dict:
     return out
 
 
+def first_scans(log, relations, n: int):
+    """The log's first `n` scans (the odometry as it is) and the relations whose both ends lie
+    before the last of them: a stretch of a long log to compare mapper settings on."""
+    import dataclasses
+
+    log.scans = log.scans[:n]
+    end = log.scans[-1].stamp_ns
+    keep = (relations.t1_ns <= end) & (relations.t2_ns <= end)
+    return log, type(relations)(**{f.name: getattr(relations, f.name)[keep]
+                                   if isinstance(getattr(relations, f.name), np.ndarray) and len(getattr(relations, f.name)) == len(keep)
+                                   else getattr(relations, f.name) for f in dataclasses.fields(relations)})
+
+
 def main(names: list[str], config_path: str | None = None, thin: tuple[str, float] | None = None,
-         json_out: str | None = None, out_dir: str | None = None) -> None:
+         json_out: str | None = None, out_dir: str | None = None, scans: int | None = None) -> None:
     from fgloc.config import load_config
     from fgloc.io.frames import StaticTransform
     from fgloc.io.tum import write_tum
@@ -84,7 +98,7 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
     out = Path(out_dir) if out_dir else OUT
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    tag = "" if thin is None else f"-thin{thin[1]:g}{'s' if thin[0] == 'period' else 'm'}"
+    tag = ("" if thin is None else f"-thin{thin[1]:g}{'s' if thin[0] == 'period' else 'm'}") + (f"-first{scans}" if scans else "")
     for name in names:
         bag = DATA / BAGS[name]
         relations = read_relations(bag.parent / f"{name}.relations")
@@ -94,6 +108,8 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
             ref = np.concatenate([relations.t1_ns, relations.t2_ns])
             log = thin_scans(log, **{"period_s" if thin[0] == "period" else "distance_m": thin[1]}, prefer_ns=ref)
             relations = anchor_relations(relations, np.array([s.stamp_ns for s in log.scans]))
+        if scans:
+            log, relations = first_scans(log, relations, scans)
         t0 = time.perf_counter()
         result = build_map(log, cfg)
         wall = time.perf_counter() - t0
@@ -123,10 +139,11 @@ def main(names: list[str], config_path: str | None = None, thin: tuple[str, floa
 if __name__ == "__main__":
     args = sys.argv[1:]
     opts: dict[str, str] = {}
-    for flag in ("--config", "--thin", "--thin-m", "--json", "--out"):
+    for flag in ("--config", "--thin", "--thin-m", "--json", "--out", "--scans"):
         if flag in args:
             i = args.index(flag)
             opts[flag] = args[i + 1]
             del args[i:i + 2]
     thin = ("period", float(opts["--thin"])) if "--thin" in opts else ("distance", float(opts["--thin-m"])) if "--thin-m" in opts else None
-    main(args or list(BAGS), opts.get("--config"), thin, opts.get("--json"), opts.get("--out"))
+    main(args or list(BAGS), opts.get("--config"), thin, opts.get("--json"), opts.get("--out"),
+         int(opts["--scans"]) if "--scans" in opts else None)
