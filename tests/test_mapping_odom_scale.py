@@ -28,8 +28,8 @@ def test_good_wheels_give_a_scale_below_the_model_down_to_the_floor():
     for _ in range(200):  # the odometry errs 0.25x its model in x, y and yaw
         gate.observe(pred, pred + rng.normal(0.0, 0.25 * model), sharp, step)
     s_xy, s_yaw = gate.scale()
-    # measured: 0.23 / 0.23
-    assert 0.2 < s_xy < 0.3 and 0.2 < s_yaw < 0.3, (s_xy, s_yaw)
+    # measured: 0.28 / 0.23 (xy: 1.23x a Gaussian's sigma by construction, the safe side)
+    assert 0.2 < s_xy < 0.35 and 0.2 < s_yaw < 0.3, (s_xy, s_yaw)
     # the ICP prior and the step check follow the scale
     assert np.allclose(gate.sigmas(step), model * np.array([s_xy, s_xy, s_yaw]))
     # the model stays the lower bound with the default floor (the previous behaviour) ...
@@ -61,8 +61,10 @@ def test_the_prior_pull_is_undone_before_the_scatter_is_measured():
         fused = _fused(truth, H, pred, prior_sigma)  # the data's optimum at the truth
         gate.observe(pred, fused, H, step, prior=pred, prior_sigma=prior_sigma)
         naive.observe(pred, fused, H, step)
-    # measured: 0.30 / 0.29 undone, 0.079 / 0.077 on the fused poses
-    assert all(0.24 < s < 0.36 for s in gate.scale()), gate.scale()
+    # measured: 0.37 / 0.29 undone (the xy estimate is 1.23x a Gaussian's sigma by construction,
+    # the safe side: 0.3 x 1.23), 0.097 / 0.077 on the fused poses
+    s_xy, s_yaw = gate.scale()
+    assert 0.3 < s_xy < 0.45 and 0.24 < s_yaw < 0.36, gate.scale()
     assert all(s < 0.15 for s in naive.scale()), naive.scale()
 
 

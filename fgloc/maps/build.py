@@ -163,7 +163,11 @@ def build_map(
                     counts["matched"] += 1
                     pose = res.pose
                     last_info = res.information
-                    gate.observe(pred, res.pose, res.information, d_odom, prior=center, prior_sigma=sig)
+                    # the prior's pull on the registration is undone when the prior may be tight; with
+                    # the model as its lower bound it is loose and its pull small (scale measured as before)
+                    measured_prior = (cfg.odom_scale_floor < 1.0 or cfg.odom_bias_from_log) and center is not None
+                    gate.observe(pred, res.pose, res.information, d_odom,
+                                 prior=center if measured_prior else None, prior_sigma=sig if measured_prior else None)
         front[i] = pose
         new_kf = not kf_front
         if kf_front:

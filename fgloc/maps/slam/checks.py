@@ -70,17 +70,17 @@ class OdometryGate:
         return np.array([sxy, sxy, syaw])
 
     def scale(self) -> tuple[float, float]:
-        """The odometry's error scale (xy, yaw) over the model, from the recent innovations: the
-        median of |e| / model over the median of |e| / sigma under a Gaussian (xy: a 2-d
-        error's norm, Rayleigh median sqrt(2 ln 2); yaw: 0.6745); the model itself until
-        `min_history` innovations are in."""
+        """The odometry's error scale (xy, yaw) over the model, from the recent innovations:
+        1.4826 times the median of |e| / model (yaw: a Gaussian's sigma; xy, with |e| the 2-d
+        error's norm over sqrt(2): 1.23 times a Gaussian's, the safe side); the model itself
+        until `min_history` innovations are in."""
         b_x, b_yaw = self.bias()
         z_xy = [np.hypot(ex - b_x * d, ey) / m for ex, ey, d, m in self._xy]
         z_yaw = [abs(e - b_yaw * d) / m for e, d, m in self._yaw]
 
         def robust(z: list, median_of_unit: float) -> float:
             return max(self.floor, float(np.median(z)) / median_of_unit) if len(z) >= self.min_history else 1.0
-        return robust(z_xy, np.sqrt(2.0 * np.log(2.0))), robust(z_yaw, 0.6745)
+        return robust(z_xy, np.sqrt(2.0) / 1.4826), robust(z_yaw, 1.0 / 1.4826)
 
     def bias(self) -> tuple[float, float]:
         """The odometry's systematic error per metre travelled (along-track scale, yaw), when
@@ -139,10 +139,9 @@ class OdometryGate:
         b_x, b_yaw = self.bias()  # `pred` is the corrected prediction (`correct`): add the correction back
         body[0] += b_x * dist
         body[2] += b_yaw * dist
-        cov_body = R.T @ cov @ R
-        if cov_body[0, 0] < model[0] ** 2 and cov_body[1, 1] < model[1] ** 2:
+        if cov[0, 0] < model[0] ** 2 and cov[1, 1] < model[1] ** 2:
             self._xy.append((float(body[0]), float(body[1]), dist, float(model[0])))
-        if cov_body[2, 2] < model[2] ** 2:
+        if cov[2, 2] < model[2] ** 2:
             self._yaw.append((float(body[2]), dist, float(model[2])))
 
     @staticmethod
