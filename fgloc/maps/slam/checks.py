@@ -37,19 +37,31 @@ class OdometryGate:
 
     The odometry step's standard deviations follow the model `xy` (a + b * distance, m) and
     `yaw` (a + b * |turn| + c * distance, rad), scaled by how large this robot's odometry
-    errors really are: a robust (median-based) scale of the recent innovations of the accepted
-    registrations, normalised by the model, never below 1. So a robot with poor wheels does not
-    have its good matches refused, and a registration that jumps far outside what the wheels
-    have been doing is refused on every robot."""
+    errors really are: a robust (median-based) scale of the recent innovations of the accepted,
+    well-constrained registrations, normalised by the model, never below `floor`. So a robot
+    with poor wheels does not have its good matches refused, one with good wheels has them
+    weigh as much as they deserve against the scans (the model is a generic bound, several
+    times looser than good wheels), and a registration that jumps far outside what the wheels
+    have been doing is refused on every robot.
+
+    The innovations are those of the scan data alone: a registration fused with the odometry
+    prior is pulled toward it by the prior's weight, and measuring the odometry's scatter on
+    the fused pose would shrink the scale step by step as the prior tightens. The scatter also
+    holds the registration's own noise: it is an upper bound of the odometry's error, which is
+    the safe side (the scans are never trusted more than the data shows)."""
 
     def __init__(self, xy: Sequence[float], yaw: Sequence[float], *, chi2: float, history: int = 200,
-                 min_history: int = 20) -> None:
+                 min_history: int = 20, floor: float = 1.0, learn_bias: bool = False) -> None:
         self.xy = tuple(float(v) for v in xy)
         self.yaw = tuple(float(v) for v in yaw)
         self.chi2 = float(chi2)
         self.min_history = min_history
-        self._z_xy: deque[float] = deque(maxlen=history)
-        self._z_yaw: deque[float] = deque(maxlen=history)
+        self.floor = float(floor)
+        self.learn_bias = learn_bias
+        # raw innovations (against the uncorrected odometry) in the step's body frame, with the
+        # step's length and model sigma: (e_x, e_y, distance, model_xy) and (e_yaw, distance, model_yaw)
+        self._xy: deque[tuple[float, float, float, float]] = deque(maxlen=history)
+        self._yaw: deque[tuple[float, float, float]] = deque(maxlen=history)
 
     def model_sigmas(self, d_odom: np.ndarray) -> np.ndarray:
         dist = float(np.hypot(d_odom[0], d_odom[1]))
@@ -58,10 +70,41 @@ class OdometryGate:
         return np.array([sxy, sxy, syaw])
 
     def scale(self) -> tuple[float, float]:
-        """The odometry's error scale (xy, yaw) over the model, from the recent innovations."""
-        def robust(z: deque) -> float:
-            return max(1.0, 1.4826 * float(np.median(z))) if len(z) >= self.min_history else 1.0
-        return robust(self._z_xy), robust(self._z_yaw)
+        """The odometry's error scale (xy, yaw) over the model, from the recent innovations:
+        1.4826 times the median of |e| / model (yaw: a Gaussian's sigma; xy, with |e| the 2-d
+        error's norm over sqrt(2): 1.23 times a Gaussian's, the safe side); the model itself
+        until `min_history` innovations are in."""
+        b_x, b_yaw = self.bias()
+        z_xy = [np.hypot(ex - b_x * d, ey) / m for ex, ey, d, m in self._xy]
+        z_yaw = [abs(e - b_yaw * d) / m for e, d, m in self._yaw]
+
+        def robust(z: list, median_of_unit: float) -> float:
+            return max(self.floor, float(np.median(z)) / median_of_unit) if len(z) >= self.min_history else 1.0
+        return robust(z_xy, np.sqrt(2.0) / 1.4826), robust(z_yaw, 1.0 / 1.4826)
+
+    def bias(self) -> tuple[float, float]:
+        """The odometry's systematic error per metre travelled (along-track scale, yaw), when
+        `learn_bias`: the median of the recent raw innovations over their steps' length (steps
+        of at least 2 cm). A systematic error never shows in the scatter, yet it adds up step
+        after step; corrected (`correct`), the scatter around it is the odometry's noise."""
+        if not self.learn_bias:
+            return 0.0, 0.0
+
+        def per_m(rows: list) -> float:
+            r = [e / d for e, d in rows if d >= 0.02]
+            return float(np.median(r)) if len(r) >= self.min_history else 0.0
+        return per_m([(ex, d) for ex, _, d, _ in self._xy]), per_m([(e, d) for e, d, _ in self._yaw])
+
+    def correct(self, d_odom: np.ndarray) -> np.ndarray:
+        """The odometry step with its measured systematic error (`bias`) removed."""
+        b_x, b_yaw = self.bias()
+        dist = float(np.hypot(d_odom[0], d_odom[1]))
+        if dist == 0.0 or (b_x == 0.0 and b_yaw == 0.0):
+            return np.asarray(d_odom, float)
+        out = np.asarray(d_odom, float).copy()
+        out[:2] *= 1.0 + b_x
+        out[2] = _wrap(out[2] + b_yaw * dist)
+        return out
 
     def sigmas(self, d_odom: np.ndarray) -> np.ndarray:
         s_xy, s_yaw = self.scale()
@@ -75,17 +118,31 @@ class OdometryGate:
         d2 = float(e @ np.linalg.solve(S, e))
         return d2 <= self.chi2, d2
 
-    def observe(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> None:
+    def observe(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray, *,
+                prior: np.ndarray | None = None, prior_sigma: np.ndarray | None = None) -> None:
         """Feed the error scale with an accepted registration's innovation, in the directions
-        the match pins down (the others say nothing about the odometry's error)."""
-        e, R = self._innovation(pred, pose)
+        the match pins down (the others say nothing about the odometry's error). `pose` was
+        fused with a Gaussian prior at `prior` with `prior_sigma` (x, y, yaw; None: no prior):
+        its shrinkage toward the prior is undone first (at the fused optimum the data's
+        gradient balances the prior's, so the data alone sit at pose + C P (pose - prior), C
+        the data's covariance, P the prior's information)."""
+        cov = information_covariance(information)
+        x = np.asarray(pose, float).copy()
+        if prior is not None and prior_sigma is not None:
+            d = x - np.asarray(prior, float)
+            d[2] = _wrap(d[2])
+            x = x + cov @ (d / np.asarray(prior_sigma, float) ** 2)
+        e, R = self._innovation(pred, x)
         model = self.model_sigmas(d_odom)
         body = R.T @ e
-        cov = information_covariance(information)
+        dist = float(np.hypot(d_odom[0], d_odom[1]))
+        b_x, b_yaw = self.bias()  # `pred` is the corrected prediction (`correct`): add the correction back
+        body[0] += b_x * dist
+        body[2] += b_yaw * dist
         if cov[0, 0] < model[0] ** 2 and cov[1, 1] < model[1] ** 2:
-            self._z_xy.append(float(np.hypot(body[0], body[1])) / model[0] / np.sqrt(2.0))
+            self._xy.append((float(body[0]), float(body[1]), dist, float(model[0])))
         if cov[2, 2] < model[2] ** 2:
-            self._z_yaw.append(abs(body[2]) / model[2])
+            self._yaw.append((float(body[2]), dist, float(model[2])))
 
     @staticmethod
     def _innovation(pred: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
