@@ -74,8 +74,15 @@ def track_errors(groundtruth, trajectory) -> tuple[float, float]:
     return float(np.std(along)), float(np.std(cross))
 
 
+# The map-based comparison keeps the robot moving: a 1 s stand before and after the route and no
+# stops on the way. The harsh profile otherwise stands and stops as real recordings do
+# (benchmarks/standstill_real.md); poses at rest are easy for every method and would dilute the
+# error statistics of the motion this benchmark is about. `--stops` uses the profile's own.
+MOVING = {"controller": {"standstill_s": 1.0, "standstill_max_s": 0.0, "stops_per_m": 0.0}}
+
+
 def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved: bool = False,
-                 fg_config: Path | None = None) -> list[dict]:
+                 fg_config: Path | None = None, stops: bool = False) -> list[dict]:
     """One harsh run (and its instantaneous-lidar twin when fg-instant is asked), every method.
     `moved`: the moved-furniture variant (fgloc.sim.faults.furniture_moved: the map drawn with the
     world's furniture where the world file puts it, the run after every piece moved 0.8 m and 3
@@ -89,18 +96,19 @@ def run_scenario(world: str, route: str, seed: int, methods: list[str], *, moved
     from fgloc.sim.faults import furniture_moved, sensor_log
 
     w = get_world(world)
+    motion = {} if stops else MOVING
     if moved:
-        sim, grid = furniture_moved(w, route, seed, sensors="harsh")
+        sim, grid = furniture_moved(w, route, seed, sensors="harsh", config=SimConfig.model_validate(motion))
         methods = [m for m in methods if m != "fg-instant"]
     else:
         grid = world_map(w)
-        sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh")
+        sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh", config=SimConfig.model_validate(motion))
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
     world_label = f"{world}+moved" if moved else world
     logs = {"harsh": sensor_log(sim, f"{world_label}/{route}/{seed}")}
     if "fg-instant" in methods:
         instant = simulate_records(world=w, route=route, seed=seed, sensors="harsh",
-                                   config=SimConfig.model_validate({"lidar": {"sweep": False}}))
+                                   config=SimConfig.model_validate({**motion, "lidar": {"sweep": False}}))
         logs["instant"] = sensor_log(instant, f"{world}/{route}/{seed}/instant")
     rows = []
     for label in methods:
@@ -208,6 +216,8 @@ def main() -> int:
     parser.add_argument("--moved", action="store_true",
                         help="run the moved-furniture variant of the worlds (rows named WORLD+moved) instead of the grid")
     parser.add_argument("--fg-config", type=Path, default=None, help="a config YAML for fg (every fg method)")
+    parser.add_argument("--stops", action="store_true",
+                        help="simulate the harsh profile's own stands and stops (default: 1 s stands, no stops)")
     parser.add_argument("--dev", action="store_true", help="development runs on non-reserved seeds (e.g. --seeds 510-512)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "harsh.md")
     args = parser.parse_args()
@@ -220,7 +230,8 @@ def main() -> int:
             label = f"{world}+moved" if args.moved else world
             if any((r["world"], r["route"], r["seed"]) == (label, route, seed) for r in done):
                 continue
-            rows = run_scenario(world, route, seed, methods, moved=args.moved, fg_config=args.fg_config)
+            rows = run_scenario(world, route, seed, methods, moved=args.moved, fg_config=args.fg_config,
+                                stops=args.stops)
             with args.rows.open("a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in rows)
             done += rows

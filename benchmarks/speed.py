@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harsh import MOVING  # benchmarks/harsh.py's motion: 1 s stands, no stops
+
 REPO = Path(__file__).resolve().parents[1]
 PER_SCAN = REPO / "configs" / "nav2_amcl_per_scan.yaml"
 
@@ -194,11 +196,11 @@ def harsh(world: str, route: str, seed: int, repeat: int, keyframes: int = 1) ->
     from fgloc.estimators import MethodOptions
     from fgloc.eval import evaluate_trajectory
     from fgloc.method_config import load_method_config
-    from fgloc.sim import get_world, simulate_records, world_map
+    from fgloc.sim import SimConfig, get_world, simulate_records, world_map
     from fgloc.sim.faults import sensor_log
 
     w = get_world(world)
-    sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh")
+    sim = simulate_records(world=w, route=route, seed=seed, sensors="harsh", config=SimConfig.model_validate(MOVING))
     grid = world_map(w)
     log = sensor_log(sim, f"{world}/{route}/{seed}")
     start = tuple(float(v) for v in sim.truth["start_pose_map"])
@@ -275,7 +277,7 @@ def floor(n: int = 600) -> None:
     from fgloc.match import make_matcher, scan_points_in_base
     from fgloc.match.search import shared_field
     from fgloc.method_config import load_method_config
-    from fgloc.sim import get_world, simulate_records, world_map
+    from fgloc.sim import SimConfig, get_world, simulate_records, world_map
     from fgloc.sim.faults import sensor_log
     from fgloc.types import interpolate_poses, planar_from_matrix
 
@@ -319,7 +321,7 @@ def floor(n: int = 600) -> None:
         print(f"keyframes: the smoother updated on every {every}th scan with the factors since: {1e3 * kth:.3f} ms per scan "
               f"(update, estimate, marginal) against {1e3 * one:.3f} ms on every scan, interleaved in one loop: {kth / one:.2f}x")
     w = get_world("office")
-    sim = simulate_records(world=w, route="loop", seed=500, sensors="harsh")
+    sim = simulate_records(world=w, route="loop", seed=500, sensors="harsh", config=SimConfig.model_validate(MOVING))
     log = sensor_log(sim, "office/loop/500")
     mc = load_method_config("fg", None).graph.match
     matcher = make_matcher(mc.backend, world_map(w), max_distance_m=mc.max_distance_m, huber_m=mc.huber_m,
