@@ -37,8 +37,13 @@ from fgloc.io.tum import read_tum
 from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mapping import BAGS, DATA, STATIC_TF  # noqa: E402
 from settling import settling  # noqa: E402
+
+# benchmarks/mapping.py's log table, repeated here: mapping.py imports API the pre-redesign commit lacks
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+BAGS = {"mit-csail": "freiburg-mit-csail/mit-csail.sort.bag", "aces": "freiburg-aces/aces.sort.bag",
+        "fr079": "freiburg-fr079/fr079.sort.bag", "intel": "freiburg-intel/intel.sort.bag"}
+STATIC_TF = {"fr079": ["base_link", "laser", "-0.04", "0", "0", "0", "0", "0"]}  # robot_frontlaser_offset
 
 
 def timed(log, method: str, options: MethodOptions):

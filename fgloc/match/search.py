@@ -75,12 +75,16 @@ def correlative_search(
     dx, dy = (g.ravel() for g in np.meshgrid(offs, offs, indexing="ij"))
     yaws = centre[2] + np.arange(-radius_rad, radius_rad + 1e-9, step_rad)
     scores = np.empty((len(yaws), len(dx)))
+    shifts = _cell_shifts(field, dx, dy)
     for i, yaw in enumerate(yaws):
         c, s = math.cos(yaw), math.sin(yaw)
         wx = c * pts[:, 0] - s * pts[:, 1] + centre[0]
         wy = s * pts[:, 0] + c * pts[:, 1] + centre[1]
-        xy = np.stack([(wx[None, :] + dx[:, None]).ravel(), (wy[None, :] + dy[:, None]).ravel()], axis=1)
-        d = field.distance(xy).reshape(len(dx), len(pts))
+        if shifts is not None:
+            d = _shifted_distance(field, np.stack([wx, wy], axis=1), *shifts)
+        else:
+            xy = np.stack([(wx[None, :] + dx[:, None]).ravel(), (wy[None, :] + dy[:, None]).ravel()], axis=1)
+            d = field.distance(xy).reshape(len(dx), len(pts))
         scores[i] = np.exp(-0.5 * (d / sigma_m) ** 2).sum(axis=1)
     order = np.argsort(scores, axis=None)[::-1]
     out: list[np.ndarray] = []
@@ -92,6 +96,39 @@ def correlative_search(
         if len(out) >= top:
             break
     return out
+
+
+def _cell_shifts(field: DistanceField, dx: np.ndarray, dy: np.ndarray):
+    """The world offsets (dx, dy) as whole-cell (row, col) shifts of the field's grid, or None when
+    they are not whole cells (or the grid is rotated)."""
+    grid = field.grid
+    if grid.origin[2] != 0.0:
+        return None
+    di, dj = dy / grid.resolution, dx / grid.resolution
+    ri, rj = np.rint(di), np.rint(dj)
+    if np.abs(di - ri).max(initial=0.0) > 1e-6 or np.abs(dj - rj).max(initial=0.0) > 1e-6:
+        return None
+    return ri.astype(np.int64), rj.astype(np.int64)
+
+
+def _shifted_distance(field: DistanceField, xy: np.ndarray, di: np.ndarray, dj: np.ndarray) -> np.ndarray:
+    """field.distance at the world points xy (n x 2) shifted by (di, dj) whole cells (row, col):
+    len(di) x n. A whole-cell shift leaves each point's bilinear weights as they are, so the
+    points are put on the grid once and only the cells read move."""
+    grid, dist = field.grid, field.distance_grid
+    h, w = dist.shape
+    res = grid.resolution
+    r = (xy[:, 1] - grid.origin[1]) / res - 0.5
+    c = (xy[:, 0] - grid.origin[0]) / res - 0.5
+    r0, c0 = np.floor(r).astype(np.int64), np.floor(c).astype(np.int64)
+    fr, fc = r - r0, c - c0
+    R, C = r0[None, :] + di[:, None], c0[None, :] + dj[:, None]  # shifts x points
+    inside = (R >= 0) & (C >= 0) & (R < h - 1) & (C < w - 1)
+    R, C = np.clip(R, 0, h - 2), np.clip(C, 0, w - 2)
+    flat = dist.ravel()
+    k = R * w + C
+    v = (flat[k] * ((1 - fr) * (1 - fc)) + flat[k + w] * (fr * (1 - fc)) + flat[k + 1] * ((1 - fr) * fc) + flat[k + w + 1] * (fr * fc))
+    return np.where(inside, v, field.max_distance_m)
 
 
 class GlobalSearch:

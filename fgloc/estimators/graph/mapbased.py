@@ -28,6 +28,7 @@ from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
 from fgloc.estimators.graph.scanlog import ScanLog
+from fgloc.estimators.graph.search_schedule import SearchSchedule
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
@@ -77,7 +78,7 @@ class MapGraph(Estimator):
         self._pending: list[ScanRecord] = []
         self._filter: GlobalInitializer | None = None
         self._search: GlobalSearch | None = None
-        self._next_search_ns = -1
+        self.schedule = SearchSchedule(r.search_s)  # when the whole map is searched (graph/search_schedule.py)
         self._last_stamp: int | None = None
         self._continuous = False  # the tracked pose matched every scan since its doubt arose, with no gap (supervisor.Evidence)
         self._gap: float | None = None  # length (s) of a gap in the scans the pose was tracked across, until the next scan
@@ -142,6 +143,7 @@ class MapGraph(Estimator):
             self._gap = gap_s
         if gap_s > r.gap_s > 0:  # the robot may have been moved unseen: the odometry no longer says where it is
             self.dead.stop()
+            self.schedule.evidence_lost()
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
         mode = self.state.mode
@@ -163,7 +165,7 @@ class MapGraph(Estimator):
         doubt = self._doubt_of(outcome, beyond)
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
-                self._propose(scan, pts, origin, ext, odom_T)
+                self._propose(scan, pts, origin, ext, odom_T, score)
             if beyond:  # the map match beyond the gate is a candidate of its own
                 self.hyps.propose(outcome.match_pose, odom_T)
             alone = self.hyps.tracked if (mode is Mode.TRACKING and not doubt and len(self.hyps) == 1) else None
@@ -202,6 +204,8 @@ class MapGraph(Estimator):
         # the motion, so the robot was not carried off. Not so when a map match elsewhere fits
         # better (`beyond`): then the pose itself may have drifted
         held = outcome is not None and (outcome.accepted or outcome.offmap_m is not None or outcome.carried) and not beyond
+        if not held:
+            self.schedule.evidence_lost()
         if self.state.mode is Mode.TRACKING:
             self._continuous = held  # until a gap raises the doubt or a match fails after it
         elif not held:
@@ -281,7 +285,7 @@ class MapGraph(Estimator):
             self.stats["rearms"] += 1
         elif decision.event is Event.DOUBT:
             self._doubt = self._seen_doubt
-            self._next_search_ns = -1
+            self.schedule.restart()
         elif decision.event is Event.SETTLED:
             self.dead.stop()
             self._unseen = False
@@ -289,7 +293,7 @@ class MapGraph(Estimator):
             self.fit.reset()
             self._doubt = ""
             self._filter = None
-            self._next_search_ns = -1  # the next doubt searches at once
+            self.schedule.restart()  # the next doubt searches at once
         return None
 
     # -- candidate sources -----------------------------------------------------------------------
@@ -300,9 +304,9 @@ class MapGraph(Estimator):
                                              field=self.field)
         else:
             self._filter.reset()
-        self._next_search_ns = -1
+        self.schedule.restart()
 
-    def _propose(self, scan: ScanRecord, pts: np.ndarray, origin: np.ndarray, ext: np.ndarray, odom_T: np.ndarray) -> None:
+    def _propose(self, scan: ScanRecord, pts: np.ndarray, origin: np.ndarray, ext: np.ndarray, odom_T: np.ndarray, score) -> None:
         r = self.cfg.recovery
         f = self._filter
         if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
@@ -312,10 +316,11 @@ class MapGraph(Estimator):
                 found = self._refine(pts, origin, mean, r.local_m, 0.15, math.radians(6.0))
                 if found is not None:
                     self.hyps.propose(found, odom_T)
-        if r.search_s <= 0 or scan.stamp_ns < self._next_search_ns:
+        if not self.schedule.due(scan.stamp_ns):
             return
-        self._next_search_ns = scan.stamp_ns + int(r.search_s * 1e9)
         self.stats["searches"] += 1
+        tracked = self.hyps.tracked if self.state.mode.tracking else None  # its likelihood sets the next search (graph/search_schedule.py)
+        self.schedule.ran(scan.stamp_ns, None if tracked is None else float(np.median(list(tracked.scores)[-4:] + [score(tracked.pose)])))
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
