@@ -165,7 +165,7 @@ class MapGraph(Estimator):
         doubt = self._doubt_of(outcome, beyond)
         if len(pts) >= MIN_POINTS:
             if mode.searching or doubt:  # 2. the candidate sources propose poses
-                self._propose(scan, pts, origin, ext, odom_T, score)
+                self._propose(scan, pts, origin, ext, odom_T)
             if beyond:  # the map match beyond the gate is a candidate of its own
                 self.hyps.propose(outcome.match_pose, odom_T)
             alone = self.hyps.tracked if (mode is Mode.TRACKING and not doubt and len(self.hyps) == 1) else None
@@ -306,7 +306,7 @@ class MapGraph(Estimator):
             self._filter.reset()
         self.schedule.restart()
 
-    def _propose(self, scan: ScanRecord, pts: np.ndarray, origin: np.ndarray, ext: np.ndarray, odom_T: np.ndarray, score) -> None:
+    def _propose(self, scan: ScanRecord, pts: np.ndarray, origin: np.ndarray, ext: np.ndarray, odom_T: np.ndarray) -> None:
         r = self.cfg.recovery
         f = self._filter
         if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
@@ -319,8 +319,7 @@ class MapGraph(Estimator):
         if not self.schedule.due(scan.stamp_ns):
             return
         self.stats["searches"] += 1
-        tracked = self.hyps.tracked if self.state.mode.tracking else None  # its likelihood sets the next search (graph/search_schedule.py)
-        self.schedule.ran(scan.stamp_ns, None if tracked is None else float(np.median(list(tracked.scores)[-4:] + [score(tracked.pose)])))
+        self.schedule.ran(scan.stamp_ns, followed=self.state.mode.tracking)
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
