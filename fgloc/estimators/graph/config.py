@@ -135,7 +135,7 @@ class RecoveryConfig(_Section):
     gap_s: float = 1.0  # a gap in the scans longer than this puts the pose in doubt (the robot may have been moved)
     particles: int = 15000  # particles of the filter spread over the free space once the pose is lost
     hypotheses: int = 5  # candidate poses held and compared at most, the tracked one included
-    search_s: float = 1.0  # period of the whole-map scan search with no pose (0: none); while a pose in doubt is followed, doubled after each search until a match fails (graph/search_schedule.py)
+    search_s: float = 1.0  # period of the whole-map scan search with no pose (0: none); doubled after each search while a pose in doubt still matches every scan (graph/search_schedule.py)
     search_positions: int = 2000  # lattice positions of the whole-map search at most (its spacing follows)
     search_yaw_deg: float = 5.0  # yaw step of the whole-map search
     local_m: float = 1.5  # half-width of the window searched around a proposed pose before its scan match

@@ -319,7 +319,8 @@ class MapGraph(Estimator):
         if not self.schedule.due(scan.stamp_ns):
             return
         self.stats["searches"] += 1
-        self.schedule.ran(scan.stamp_ns, followed=self.state.mode.tracking)
+        # the interval grows only while the followed pose matched every scan since its doubt, with no gap (the set holds its neighbours)
+        self.schedule.ran(scan.stamp_ns, followed=self.state.mode.tracking and self._continuous)
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search

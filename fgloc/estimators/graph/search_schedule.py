@@ -2,7 +2,9 @@
 
 A whole-map search is worth its cost only when the hypothesis set could be missing the truth.
 With no pose followed (a global start, a loss) that is always so: the search runs every
-`period_s`. While the graph follows a pose in doubt or being confirmed, the set already holds
+`period_s`; the same after a gap in the scans or a failed match (the robot may have been moved)
+and while a relocalised pose is confirmed. While the graph follows a pose in doubt that matched
+every scan since the doubt arose, with no gap (supervisor.Evidence.continuous), the set holds
 every candidate near that pose (the tracked one follows its own scan match), and a pose far away
 that the last search did not find becomes a rival only if the followed pose's evidence gets
 worse. So there the search runs at once when the doubt arises, then at intervals that double;
@@ -13,7 +15,7 @@ corridor), however right the pose.
 
     sched = SearchSchedule(period_s=1.0)
     sched.restart()                          # a new doubt, a loss, a global start: search at once
-    if sched.due(stamp_ns): ... sched.ran(stamp_ns, followed=True)   # followed: the graph follows a pose
+    if sched.due(stamp_ns): ... sched.ran(stamp_ns, followed=True)   # followed: a pose in doubt, continuously matched
     sched.evidence_lost()                    # the followed pose's match failed, or the scans stopped
 """
 
@@ -41,8 +43,8 @@ class SearchSchedule:
         return self.period_ns > 0 and stamp_ns >= self._next_ns
 
     def ran(self, stamp_ns: int, *, followed: bool) -> None:
-        """A search ran at `stamp_ns`; `followed`: the graph follows a pose (the interval doubles),
-        else the base period."""
+        """A search ran at `stamp_ns`; `followed`: the graph follows a pose in doubt that matched
+        every scan since (the interval doubles), else the base period."""
         if followed:
             interval = self.period_ns << self._doublings
             self._doublings = min(self._doublings + 1, MAX_DOUBLINGS)
