@@ -159,3 +159,30 @@ def test_a_map_match_beyond_the_gate_raises_a_doubt_only_when_it_fits_better():
     assert fits_beyond_gate(outcome("gate", far), lambda p: -1.5 if np.allclose(p, far) else -0.2, floor) == ""  # fits worse
     assert fits_beyond_gate(outcome("gate", far), lambda p: -1.2 if np.allclose(p, far) else -2.0, floor) == ""  # fits nowhere
     assert fits_beyond_gate(None, score, floor) == ""
+
+
+def test_a_return_in_unknown_space_is_no_evidence_against_a_pose():
+    """A map that knows x < 5 m of a wall at y = 4 m. At the true pose half the returns hit the
+    mapped wall and half go on along it into the unknown half; a look-alike 3 m west and 0.12 m
+    south puts them on known ground, each 0.12 m short of the wall. The full scan likelihood
+    scores the unknown returns as random ones and prefers the look-alike; the partial-map one
+    (graph/partial_map.py) scores them as an average hit and prefers the truth. A beam that
+    crosses the mapped wall still counts against a pose."""
+    from fgloc.estimators.graph.partial_map import hit_log_likelihood, partial_map_log_likelihood
+    from fgloc.maps.grid import FREE, OCCUPIED, OccupancyGrid
+    from fgloc.match.search import scan_log_likelihood, shared_field
+
+    data = np.full((120, 200), UNKNOWN, dtype=np.int8)  # 10 m x 6 m, 0.05 m cells
+    data[:81, :100] = FREE  # known: x < 5 m, y <= 4 m
+    data[80, :100] = OCCUPIED  # the wall at y = 4 m
+    field = shared_field(OccupancyGrid(data, 0.05, (0.0, 0.0, 0.0)))
+    pts = np.stack([np.linspace(-4.0, 2.0, 60), np.full(60, 2.0)], axis=1)  # returns 2 m to the left
+    kw = dict(sigma_m=0.1, p_rand=0.05, p_through=0.0025)
+    truth, lookalike = np.array([6.0, 2.025, 0.0]), np.array([3.0, 1.905, 0.0])
+    full = [scan_log_likelihood(field, pts, np.zeros(2), p, **kw) for p in (truth, lookalike)]
+    part = [partial_map_log_likelihood(field, pts, np.zeros(2), p, **kw) for p in (truth, lookalike)]
+    assert full[0] < full[1] - 0.1  # the bias: the look-alike wins on the full model
+    assert part[0] > part[1] + 0.2  # no evidence against the truth's unknown returns: it wins
+    assert -0.6 < hit_log_likelihood(0.1, 0.05) < -0.3 < part[0]
+    behind = np.stack([np.linspace(-2.0, 1.0, 30), np.full(30, 3.5)], axis=1)  # 1.5 m beyond the wall, in unknown space
+    assert partial_map_log_likelihood(field, behind, np.zeros(2), np.array([2.0, 2.0, 0.0]), **kw) < np.log(0.01)

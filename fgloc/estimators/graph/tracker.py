@@ -26,7 +26,7 @@ from fgloc.estimators.graph.config import MatchConfig, OdomNoise
 from fgloc.estimators.graph.hypotheses import carried
 from fgloc.estimators.graph.factors import cov3_world, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor
 from fgloc.estimators.graph.keys import X
-from fgloc.maps.grid import UNKNOWN
+from fgloc.estimators.graph.partial_map import mapped
 from fgloc.match.search import correlative_search
 from fgloc.types import wrap_angle
 
@@ -229,9 +229,7 @@ class Tracker:
         map ends) is neither a fit nor a misfit: it would pull the match onto the end of the
         mapped wall, or count against a pose that is right."""
         c, s = np.cos(g[2]), np.sin(g[2])
-        xy = pts @ np.array([[c, s], [-s, c]]) + g[:2]
-        grid = self.field.grid
-        return (grid.value_at(xy) != UNKNOWN) | (self.field.distance(xy) <= 2 * grid.resolution)
+        return mapped(self.field, pts @ np.array([[c, s], [-s, c]]) + g[:2])
 
     def _unmapped(self, pts: np.ndarray, g: np.ndarray) -> bool:
         """The scan at the predicted pose `g` does not contradict the map: fewer than MIN_POINTS
