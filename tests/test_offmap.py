@@ -85,6 +85,26 @@ def test_back_on_the_map_without_a_jump(out_and_back):
     assert np.all(jump[steps] <= 3 * sigma[steps]), float((jump[steps] / sigma[steps]).max())
 
 
+def test_the_covariance_grows_while_lidar_odometry_carries_the_pose(out_and_back):
+    """Beyond the map the pose is dead reckoning on scans: its covariance grows by each
+    registration's covariance (the lidar between factor), so over the longest off-map stretch the
+    position sigma at least doubles, and the error stays within 3 sigma there (an honest gate for
+    the map match that ends the stretch)."""
+    sim, r, truth = out_and_back
+    T = r.trajectory
+    est = planar_from_matrix(T.poses)
+    err = np.hypot(*(est[:, :2] - truth[:, :2]).T)
+    sigma = np.sqrt(T.covariance[:, 0, 0] + T.covariance[:, 1, 1])
+    off = np.array([w.startswith("off the map (") for _, _, w in r.run.status])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(int), [0]])))
+    runs = list(zip(edges[::2], edges[1::2]))
+    a, b = max(runs, key=lambda ab: ab[1] - ab[0])
+    assert b - a >= 30
+    assert sigma[b - 1] >= 2.0 * sigma[a], (sigma[a], sigma[b - 1])
+    assert np.all(np.diff(sigma[a:b]) > -0.1 * sigma[a:b - 1])  # no shrinking without a map match
+    assert np.all(err[off] <= 3.0 * sigma[off]), float((err[off] / sigma[off]).max())
+
+
 def test_lidar_odometry_recovers_a_known_step_and_rejects_a_teleport():
     import gtsam
 
@@ -186,3 +206,17 @@ def test_a_return_in_unknown_space_is_no_evidence_against_a_pose():
     assert -0.6 < hit_log_likelihood(0.1, 0.05) < -0.3 < part[0]
     behind = np.stack([np.linspace(-2.0, 1.0, 30), np.full(30, 3.5)], axis=1)  # 1.5 m beyond the wall, in unknown space
     assert partial_map_log_likelihood(field, behind, np.zeros(2), np.array([2.0, 2.0, 0.0]), **kw) < np.log(0.01)
+    # the hypothesis set's score: the partial model at the held (tracked) pose only; a candidate
+    # the map proposed is scored by the full model, so the truth held wins, and a look-alike held
+    # against the true pose proposed as a candidate loses too
+    from types import SimpleNamespace
+
+    from fgloc.estimators.graph.partial_map import held_pose_score
+
+    def full_score(p):
+        return scan_log_likelihood(field, pts, np.zeros(2), p, **kw)
+
+    held = SimpleNamespace(pose=truth.copy())
+    score = held_pose_score(full_score, field, pts, np.zeros(2), lambda: held, **kw)
+    assert score(truth) == part[0] and score(lookalike) == full[1] and score(truth) > score(lookalike)
+    assert held_pose_score(full_score, field, pts, np.zeros(2), lambda: None, **kw)(truth) == full[0]

@@ -27,7 +27,7 @@ from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
-from fgloc.estimators.graph.partial_map import partial_map_log_likelihood
+from fgloc.estimators.graph.partial_map import held_pose_score
 from fgloc.estimators.graph.scanlog import ScanLog
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.estimators.graph.time_offset import TimeOffset
@@ -157,10 +157,9 @@ class MapGraph(Estimator):
             self._record(scan.stamp_ns, outcome.match_pose, outcome.accepted, outcome.reason, outcome.fitness, outcome.chi2)
         if self.lag is not None:
             self.lag.track(scan.stamp_ns, mode is Mode.TRACKING and self._gap is None, outcome, self.imu)
-        # with lidar odometry on (the map may end where the robot drives), a return in unknown space is
-        # no evidence for or against a pose (graph/partial_map.py)
-        like = partial_map_log_likelihood if self.tracker.lidar is not None else scan_log_likelihood
-        score = lambda pose: like(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
+        score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
+        if self.tracker.lidar is not None:  # the map may end where the robot drives (graph/partial_map.py)
+            score = held_pose_score(score, self.field, pts, origin, lambda: self.hyps.tracked, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
         # with lidar odometry off, a match rejected by the gate is a failed match and the loss
         # path (local search, lost, the map searched) already moves a drifted pose back
         beyond = fits_beyond_gate(outcome, score, self._floor) if self.tracker.lidar is not None and len(pts) >= MIN_POINTS else ""
