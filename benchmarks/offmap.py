@@ -14,7 +14,9 @@ after the split: mean, median, share > 0.5 m; the share of poses whose status is
 largest jump: the largest difference, over one scan, between the step of the output pose and the
 step of the odometry (a localizer that teleports shows here). fr079 gets its laser offset
 (benchmarks/mapping.py STATIC_TF). Maps are cached under OUT (delete them to rebuild); each run
-appends its table and the command to OUT/offmap.txt.
+appends its table and the command to OUT/offmap.txt and writes every output pose (status, pose,
+position sigma, reason), the relations off by more than 0.5 m and the counters to
+OUT/LOG-METHOD.poses.txt.
 """
 
 from __future__ import annotations
@@ -135,9 +137,27 @@ def run_log(name: str, runs=RUNS) -> list[Row]:
         row = Row(name, method, ev.matched, float(np.mean(e)), float(np.median(e)), float(np.mean(e > 0.5)), lost, degraded,
                   max_jump(r.trajectory, second), wall)
         rows.append(row)
+        write_poses(OUT / f"{name}-{method}.poses.txt", r, rel, ev)
         print(f"{name} {method}: mean {row.mean_m:.4f} m, median {row.median_m:.4f} m, > 0.5 m {100 * row.over_half_m:.1f} %, "
               f"lost {100 * lost:.1f} %, degraded {100 * degraded:.1f} %, max jump {row.max_jump_m:.2f} m, {wall:.0f} s", flush=True)
     return rows
+
+
+def write_poses(path: Path, r, rel: Relations, ev) -> None:
+    """Per output pose: seconds since the first, status, x, y, yaw, position sigma (m), reason;
+    then the relations off by more than 0.5 m (seconds of their two stamps, error), and the run's
+    counters: where each large error came from."""
+    T = r.trajectory
+    t0 = T.stamps_ns[0]
+    sd = np.full(len(T.stamps_ns), np.nan) if T.covariance is None else np.sqrt(T.covariance[:, 0, 0] + T.covariance[:, 1, 1])
+    with open(path, "w") as f:
+        for (s, st, why), p, sig in zip(r.run.status, T.planar, sd):
+            f.write(f"{(s - t0) * 1e-9:9.2f} {st:8s} {p[0]:8.2f} {p[1]:8.2f} {p[2]:6.2f} {sig:7.3f} {why}\n")
+        f.write("# relations > 0.5 m: t1 s, t2 s, error m\n")
+        for k in np.flatnonzero(ev.translation_error_m > 0.5):
+            i = ev.matched_index[k]
+            f.write(f"# {(rel.t1_ns[i] - t0) * 1e-9:9.2f} {(rel.t2_ns[i] - t0) * 1e-9:9.2f} {ev.translation_error_m[k]:7.2f}\n")
+        f.write(f"# stats {r.run.config.get('stats', {})}\n")
 
 
 def table(rows: list[Row]) -> str:
