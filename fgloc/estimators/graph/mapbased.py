@@ -159,7 +159,8 @@ class MapGraph(Estimator):
             self.lag.track(scan.stamp_ns, mode is Mode.TRACKING and self._gap is None, outcome, self.imu)
         score = lambda pose: scan_log_likelihood(self.field, pts, origin, pose, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)  # noqa: E731
         if self.tracker.lidar is not None:  # the map may end where the robot drives (graph/partial_map.py)
-            score = held_pose_score(score, self.field, pts, origin, lambda: self.hyps.tracked, sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
+            score = held_pose_score(score, self.field, pts, origin, lambda: self.hyps.tracked,
+                                    sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
         # with lidar odometry off, a match rejected by the gate is a failed match and the loss
         # path (local search, lost, the map searched) already moves a drifted pose back
         beyond = fits_beyond_gate(outcome, score, self._floor) if self.tracker.lidar is not None and len(pts) >= MIN_POINTS else ""
