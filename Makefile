@@ -33,8 +33,13 @@ demo: $(STAMP)
 	$(VENV)/bin/fgloc compare $(DEMO)/sim/bag --map $(DEMO)/sim/map.yaml --groundtruth $(DEMO)/sim/groundtruth.tum \
 	  --initial-pose $(START) --methods odom,ekf,mcl,fg-online,fg-batch --out report
 
+# Two pytest-xdist workers (one per core), whole test modules per worker in the order
+# tests/conftest.py gives (heaviest first), BLAS/OpenMP pools pinned to one thread per worker.
+# TEST_WORKERS=0 runs the suite in one process (no xdist); TEST_ARGS are passed on to pytest.
+TEST_WORKERS ?= 2
+TEST_ARGS ?=
 test: $(STAMP)
-	$(PY) -m pytest -q -x --durations=10
+	$(PY) -m pytest -q -x --durations=10 -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(TEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
@@ -150,10 +151,15 @@ def write_faulted(result, path, kinds):
     return ros2_bag(path, fake), expected
 
 
+# The CLI's plain progress line, printed every 5 s of wall time when stderr is a pipe: how many
+# a run prints depends on the machine's load, not on the input (tests/test_cli_frictions.py).
+PROGRESS_LINE = re.compile(r"fgloc: [\w-]+: \d+ % \(\d+ of \d+ records\), \d+ s$")
+
+
 def warnings_of(res, bag) -> dict[str, int]:
     out = {}
     for line in res.stderr.splitlines():
-        if not line.strip():
+        if not line.strip() or PROGRESS_LINE.match(line):
             continue
         prefix = f"fgloc: warning: {bag}: "
         assert line.startswith(prefix), line
@@ -311,7 +317,7 @@ def test_corrupted_ros1_bag_fails_cleanly_or_reads(tmp_path_factory, ros1_bytes,
     out = old_output(tmp)
     res = localize(bag, out)
     if res.code == 0:  # the bytes hit a value (a range, a stamp) and the repairs handled it
-        assert all(line.startswith("fgloc: warning:") for line in res.stderr.splitlines() if line.strip())
+        assert all(line.startswith("fgloc: warning:") for line in res.stderr.splitlines() if line.strip() and not PROGRESS_LINE.match(line))
     else:
         assert_fatal(res, bag, out)
 
