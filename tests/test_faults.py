@@ -22,6 +22,12 @@ def straight():
     return simulate_records(world="office", route="straight", seed=3)
 
 
+@pytest.fixture(scope="module")
+def loop5():
+    """Office loop seed 5, the kidnap tests' run (each fault edits a copy)."""
+    return simulate_records(world="office", route="loop", seed=5)
+
+
 def _t(r, rec):
     return (rec.stamp_ns - r.truth["start_stamp_ns"]) / NS
 
@@ -48,8 +54,8 @@ def test_faults_edit_copies(straight):
     assert o.scans[0].stamp_ns == r.scans[0].stamp_ns + NS // 10 and o.odom[0].stamp_ns == r.odom[0].stamp_ns
 
 
-def test_kidnap_splices_records_and_truth():
-    r = simulate_records(world="office", route="loop", seed=5)
+def test_kidnap_splices_records_and_truth(loop5):
+    r = loop5
     k = F.kidnap(r, 40.0, keep_s=10.0)
     f = k.truth["faults"][-1]
     assert f["kind"] == "kidnap" and f["jump_m"] >= 3.0
@@ -65,8 +71,8 @@ def test_kidnap_splices_records_and_truth():
     assert abs(gt.duration_s - 51.0) < 0.2
 
 
-def test_randomised_kidnap_trials_land_in_different_places():
-    r = simulate_records(world="office", route="loop", seed=5)
+def test_randomised_kidnap_trials_land_in_different_places(loop5):
+    r = loop5
     trials = [F.kidnap_trial_run(r, s) for s in range(3)]
     faults = [k.truth["faults"][-1] for k in trials]
     assert all(f["kind"] == "kidnap" and f["jump_m"] >= 3.0 for f in faults)
@@ -91,8 +97,8 @@ def test_health_monitor_thresholds(caplog):
     assert mon.classify(Estimate(0, np.eye(4), cov))[0] == "lost"
 
 
-def test_lidar_blackout_degrades_and_recovers(tmp_path, caplog):
-    r = simulate_records(world="office", route="straight", seed=3)
+def test_lidar_blackout_degrades_and_recovers(tmp_path, caplog, straight):
+    r = straight
     b = F.lidar_blackout(r, 4.0, 5.0)
     start = tuple(r.truth["start_pose_map"])
     with caplog.at_level(logging.INFO, logger="fgloc.estimators.base"):

@@ -123,12 +123,12 @@ def test_a_wrongly_signed_or_scaled_gyro_never_enters(scale):
 
 
 @pytest.fixture(scope="module")
-def office_25s():
-    from fgloc.sim import simulate_records
+def office_25s(office_loop):
+    """The first 25 s of the session's office loop, seed 0 (tests/conftest.py)."""
     from fgloc.sim.faults import trim
     from fgloc.sim.world import get_world, world_map
 
-    return trim(simulate_records(world="office", route="loop", seed=0), 25.0), world_map(get_world("office"))
+    return trim(office_loop, 25.0), world_map(get_world("office"))
 
 
 @pytest.mark.parametrize("mode", ["online", "batch"])

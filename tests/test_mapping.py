@@ -97,8 +97,8 @@ def test_raycast_marks_wall_and_free_space_at_the_right_place(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def office_map(tmp_path_factory):
-    sim = simulate(tmp_path_factory.mktemp("map") / "office", world="office", route="loop", seed=0)
+def office_map(office_loop):
+    sim = office_loop  # the session's office loop, seed 0 (tests/conftest.py)
     log = read_log(sim.bag, require=("odom", "scan"))
     gt = sim.groundtruth
     start = planar_from_matrix(interpolate_poses(gt.stamps_ns, gt.poses, [log.scans[0].stamp_ns])[0])

@@ -10,10 +10,11 @@ from fgloc.sim import simulate
 
 
 def test_demo_simulation_is_fast_and_complete(tmp_path):
-    start = time.perf_counter()
+    # CPU seconds, not wall: under `make test` the other worker (or other users) share the cores
+    start = time.process_time()
     res = simulate(tmp_path / "demo", world="office", route="loop", seed=0)
-    wall = time.perf_counter() - start
-    assert wall < 40.0, f"demo simulation took {wall:.1f} s"  # measured ~6.5 s on the 2-core box
+    cpu = time.process_time() - start
+    assert cpu < 40.0, f"demo simulation took {cpu:.1f} CPU s"  # measured ~6.5 s on the 2-core box
     duration = res.groundtruth.duration_s
     assert 140.0 < duration < 240.0
     assert abs(len(res.scans) - duration * 10) <= 2
