@@ -63,16 +63,22 @@ def office_loop(tmp_path_factory):
 # `make test` runs pytest-xdist with two workers, whole modules per worker (--dist loadfile) so a
 # module-scoped fixture is computed once, taken in the order below (--no-loadscope-reorder):
 # the most expensive modules first, so the two longest never queue behind each other and the
-# last modules a worker takes are short ones (longest-first list scheduling). The numbers are
-# the modules' CPU seconds when measured (idle 2-core machine, FGLOC_TEST_CPU below); a module
-# not listed runs after these, in collection order. A stale list only costs balance.
+# last modules a worker takes are short ones (longest-first list scheduling). The order is
+# estimated from the suite's slowest tests (--durations, idle 2-core machine: the fault suite
+# ~95 s of setup, the office map ~90 s, test_graph's dozen 20-25 s runs); a module not listed
+# runs after these, in collection order. A stale list only costs balance.
 HEAVY_MODULES = (
     "test_graph.py",
     "test_mapping.py",
     "test_faults.py",
     "test_mcl.py",
-    "test_time_offset.py",
+    "test_ekf_bag1.py",
+    "test_drl_agv.py",
     "test_map_base_frame.py",
+    "test_time_offset.py",
+    "test_cli_frictions.py",
+    "test_demo.py",
+    "test_calib_lag.py",
 )
 
 # Native thread pools an xdist worker pins to one thread: two workers on two cores must not
