@@ -5,6 +5,7 @@ gyro reads (and, with output_clock "odometry", to the output stamps)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -34,22 +35,33 @@ def test_lag_filter_converges_and_gates():
     assert f2.mean == pytest.approx(0.05)  # bounded
 
 
-def _run(sensors: str, extra_lag: float, **offset):
-    from fgloc import api
-    from fgloc.estimators import MethodOptions
-    from fgloc.method_config import load_method_config
-    from fgloc.sim import get_world, simulate_records, world_map
-    from fgloc.sim.faults import sensor_log, time_offset
+@functools.lru_cache(maxsize=None)
+def _simulated(sensors: str, extra_lag: float):
+    """The office loop seed 11 with `sensors`, scans `extra_lag` s late, cut to its first
+    DURATION_S; simulated once per (sensors, extra_lag): each test localizes it twice, with
+    the estimate off and on, and localizing does not change the records."""
+    from fgloc.sim import get_world, simulate_records
+    from fgloc.sim.faults import time_offset
 
-    w = get_world("office")
-    sim = simulate_records(world=w, route="loop", seed=11, sensors=sensors)
+    sim = simulate_records(world=get_world("office"), route="loop", seed=11, sensors=sensors)
     if extra_lag:
         sim = time_offset(sim, "scan", extra_lag)
     end = sim.groundtruth.stamps_ns[0] + int(DURATION_S * 1e9)  # the first DURATION_S: the estimate must converge within it
     gt = sim.groundtruth
     keep = gt.stamps_ns <= end
-    sim = dataclasses.replace(sim, odom=[m for m in sim.odom if m.stamp_ns <= end], imu=[m for m in sim.imu if m.stamp_ns <= end],
-                              scans=[m for m in sim.scans if m.stamp_ns <= end], groundtruth=Trajectory(gt.stamps_ns[keep], gt.poses[keep]))
+    return dataclasses.replace(sim, odom=[m for m in sim.odom if m.stamp_ns <= end], imu=[m for m in sim.imu if m.stamp_ns <= end],
+                               scans=[m for m in sim.scans if m.stamp_ns <= end], groundtruth=Trajectory(gt.stamps_ns[keep], gt.poses[keep]))
+
+
+def _run(sensors: str, extra_lag: float, **offset):
+    from fgloc import api
+    from fgloc.estimators import MethodOptions
+    from fgloc.method_config import load_method_config
+    from fgloc.sim import get_world, world_map
+    from fgloc.sim.faults import sensor_log
+
+    w = get_world("office")
+    sim = _simulated(sensors, extra_lag)
     cfg = load_method_config("fg", None)
     for k, v in offset.items():
         setattr(cfg.graph.time_offset, k, v)
