@@ -275,6 +275,12 @@ class GraphConfig(_Section):
     odom_yaw_sigma_with_imu: float = 10.0  # rad of yaw noise per rad turned
     odom_yaw_floor_with_imu: float = 5e-5  # rad, floor of the yaw sigma per keyframe
     odom_yaw_per_m_with_imu: float = 0.002  # rad of yaw noise per m driven
+    # ... the floor holds only standing: wheels without a tick for standstill_settle_s; a keyframe in
+    # which the wheels move is off by up to a tick whatever it reads, sigma = the odometry's yaw
+    # quantum / sqrt(3), the quantum (rad) measured as its smallest yaw step when None
+    # (graph/wheel_stand.py)
+    standstill_settle_s: float = 0.5
+    odom_yaw_quantum_rad: Union[float, None] = None
     # mapless with IMU: odometry self-calibration (outer loop): a recursive least-squares fit of
     # the gyro's yaw increment per keyframe = angular_scale * odometry yaw + yaw_per_m * odometry
     # distance + gyro bias * dt (the skid-steer track error, the wheel-radius asymmetry); every

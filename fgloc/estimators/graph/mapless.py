@@ -37,13 +37,12 @@ import numpy as np
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
 from fgloc.estimators.graph.backends import make_smoother
 from fgloc.estimators.graph.config import GraphConfig
-from fgloc.estimators.graph.factors import (
-    cov6_from_pose2, cov6_from_pose3, imu_params, odom_between_pose2, odom_sigmas, orientation_factor, planar_prior,
-    pose2_from_matrix,
-)
+from fgloc.estimators.graph.factors import (cov6_from_pose2, cov6_from_pose3, imu_params, odom_between_pose2, odom_sigmas,
+                                           orientation_factor, planar_prior, pose2_from_matrix)
 from fgloc.estimators.graph.imu_check import ImuMonitor, densities_from, orientation_sigmas
 from fgloc.estimators.graph.keys import B, V, X
 from fgloc.estimators.graph.odom_yaw import LongYaw
+from fgloc.estimators.graph.wheel_stand import WheelStand
 from fgloc.errors import ConfigError
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, rotation_from_quat
 
@@ -124,6 +123,7 @@ class MaplessGraph(Estimator):
         if mode == "online" and cfg.odom_yaw_span_s >= cfg.lag_s:  # its earlier key would be marginalised already
             raise ConfigError(f"graph.odom_yaw_span_s ({cfg.odom_yaw_span_s:g} s) must be shorter than graph.lag_s ({cfg.lag_s:g} s)")
         self.long_yaw = LongYaw(cfg.odom_yaw_span_s) if self.use_imu and cfg.odom_yaw_span_s > 0 else None
+        self.stand = WheelStand(cfg.odom_yaw_floor_with_imu, cfg.standstill_settle_s, cfg.odom_yaw_quantum_rad)  # exact yaw only at rest
         self._new_smoother()
         self._batch: list[tuple[int, str, gtsam.NonlinearFactor]] = []  # (keyframe, kind, factor)
         self._batch_values: list[tuple[int, str, int, object]] = []  # (keyframe, kind, key, value)
@@ -139,6 +139,7 @@ class MaplessGraph(Estimator):
     def feed(self, record: Record) -> list[Estimate]:
         if isinstance(record, OdomRecord):
             self._odom.add(record.stamp_ns, record.position, record.orientation)
+            self.stand.add_odom(record.orientation)
             self._twist.append(record)
             if not self.output_at_scans:
                 self._pending.append(record.stamp_ns)
@@ -377,7 +378,8 @@ class MaplessGraph(Estimator):
             trans = _rz(0.5 * true_yaw) @ trans  # the chord at the midpoint heading
             delta = gtsam.Pose3(gtsam.Rot3.Yaw(oyaw), trans)
             pose = self._pose.compose(gtsam.Pose3(gtsam.Rot3.Yaw(true_yaw), trans))
-            graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok, raw_yaw=raw_yaw)))
+            graph.append(("odom", self._odom_factor(k, delta, var, gyro=self._imu_on and self.monitor.gyro_ok, raw_yaw=raw_yaw,
+                                                    span=(self._last_stamp, stamp))))
             if self.long_yaw is not None and self._imu_on and self.monitor.gyro_ok and self.monitor.odom_yaw_ok:
                 span_var = float(np.max(self.densities.gyro)) ** 2 * self.cfg.odom_yaw_span_s
                 long = self.long_yaw.add(k, stamp, oyaw, gyro_yaw, span_var)
@@ -425,12 +427,13 @@ class MaplessGraph(Estimator):
         return Estimate(stamp, est.matrix(), self._last_cov)
 
     def _odom_factor(self, k: int, delta: gtsam.Pose3, var: np.ndarray | None, *, gyro: bool,
-                     raw_yaw: float | None = None) -> gtsam.BetweenFactorPose3:
+                     raw_yaw: float | None = None, span: tuple[int, int] | None = None) -> gtsam.BetweenFactorPose3:
         """Wheel-odometry between-factor (tangent roll pitch yaw, x y z). Translation sigmas from
         the twist covariance when filled, else the alpha model; yaw loose while turning when the
         gyro leads (per rad of the wheels' raw turn reading: a self-calibrated yaw that the
         yaw-per-metre correction cancels to ~0 is no more certain than the ticks it came from),
-        and free once the odometry's rotation was found contradicted."""
+        and free once the odometry's rotation was found contradicted. Its floor: exact only standing,
+        a tick while the wheels move (graph/wheel_stand.py; `span` the keyframe's stamps)."""
         cfg = self.cfg
         t = delta.translation()
         yaw = delta.rotation().yaw()
@@ -443,7 +446,9 @@ class MaplessGraph(Estimator):
             sz = tilt if self.two_d else sig[0]
         if gyro:
             turn = abs(yaw) if raw_yaw is None else max(abs(yaw), abs(raw_yaw))
-            s_yaw = cfg.odom_yaw_sigma_with_imu * turn + cfg.odom_yaw_per_m_with_imu * math.hypot(t[0], t[1]) + cfg.odom_yaw_floor_with_imu
+            d = math.hypot(t[0], t[1])
+            floor = cfg.odom_yaw_floor_with_imu if span is None else self.stand.yaw_floor(*span, d, turn)
+            s_yaw = cfg.odom_yaw_sigma_with_imu * turn + cfg.odom_yaw_per_m_with_imu * d + floor
         else:
             s_yaw = sig[2]
         if not self.monitor.odom_yaw_ok or (gyro and self.long_yaw is not None):
@@ -590,4 +595,5 @@ class MaplessGraph(Estimator):
                                 "windows": mon.windows, "reasons": dict(mon.reasons), "imu_from_keyframe": self._imu_k0,
                                 "orientation_axes": list(self.ori_axes)}
             doc["imu_noise"] = self.densities.to_dict()
+            doc["wheel_stand"] = self.stand.summary()
         return doc
