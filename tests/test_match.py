@@ -223,3 +223,73 @@ def test_redescending_weights_keep_a_moved_cabinet_from_dragging_the_match():
     cuts = outlier_cuts(np.array([[1.0, 0.0], [0.0, 5.0]]), (0.08, 0.04))
     assert np.allclose(cuts, [0.12, 0.28])
     assert outlier_cuts(moved_pts, (0.0, 0.04)) is None
+
+
+
+def test_redescending_cut_falls_back_to_huber_when_the_guess_is_beyond_it():
+    """A guess 0.9 m and 5 deg off (a kidnapping's prediction) leaves most of the points near
+    the map beyond their redescending cut: with the cut alone they pull nothing and the match
+    fits a sixth of the scan; with `redescend_min_share` 0.5 the match is redone with Huber
+    alone and is Huber's (the same pose, over a third of the scan near the map: what the
+    innovation gate and the fitness checks then judge). The moved cabinet (a third of the
+    points beyond their cuts at the truth) keeps the cut: the match stays within 1 cm."""
+    from fgloc.match.field import FieldMatcher
+
+    truth = np.array([4.2, 2.0, np.pi / 2])
+    rng = np.random.default_rng(3)
+
+    def points(grid):
+        scan = _scan_of(grid, truth, LASER)
+        r = scan.ranges.astype(float)
+        r = r + rng.standard_normal(len(r)) * (0.004 + 0.01 * np.where(np.isfinite(r), r, 0.0))
+        return scan_points_in_base(ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 12.0, r.astype(np.float32)), LASER)
+
+    static = _room_with_cabinet(None)
+    pts = points(static)
+    far = truth + np.array([0.8, 0.4, np.radians(5.0)])
+    huber = FieldMatcher(static, iterations=4).match(pts, far)
+    cut = FieldMatcher(static, iterations=4, redescend=(0.08, 0.04)).match(pts, far)
+    held = FieldMatcher(static, iterations=4, redescend=(0.08, 0.04), redescend_min_share=0.5)
+    res = held.match(pts, far)
+    assert cut.fitness < 0.2 and huber.fitness > 0.35
+    assert held.fallbacks == 1 and np.allclose(res.pose, huber.pose) and res.fitness == huber.fitness
+    moved = _room_with_cabinet(0)
+    moved_pts = points(_room_with_cabinet(3))
+    reference = FieldMatcher(static, iterations=30).match(moved_pts, truth).pose
+    held = FieldMatcher(moved, iterations=30, redescend=(0.08, 0.04), redescend_min_share=0.5)
+    res = held.match(moved_pts, truth)
+    assert held.fallbacks == 0 and np.hypot(*(res.pose[:2] - reference[:2])) < 0.01
+
+def test_returns_near_the_range_limit_are_biased_short_and_are_selected_by_the_map():
+    """The harsh lidar (4 mm + 1 % of the range, no return measured beyond 12 m) on walls at true
+    ranges 11.5-12 m: the returns that survive the limit are short by more than 1 cm on average,
+    and selecting by the measured range only moves that bias to the new threshold (the returns
+    measured within 11.64 m are short by more than 5 cm). Selected by the range the map predicts
+    (graph/range_limit.py), the kept returns are unbiased: in a 30 m corridor the beams to the
+    end wall 11.8 m ahead are left out, those to the side walls and to a wall 11 m behind kept."""
+    from fgloc.estimators.graph.range_limit import beyond_range_limit
+    from fgloc.sim.sensors import LidarModel
+
+    lidar = LidarModel(beams=200_000, range_min_m=0.1, range_max_m=12.0, noise_const_m=0.004, noise_rel=0.01, dropout=0.0,
+                       rng=np.random.default_rng(5))
+    true = np.linspace(11.5, 12.0, lidar.beams)
+    z = lidar._noisy(true).astype(float)
+    ok = np.isfinite(z)
+    assert np.mean(z[ok] - true[ok]) < -0.01
+    by_measured = ok & (z <= 12.0 * 0.97)
+    assert np.mean(z[by_measured] - true[by_measured]) < -0.05
+    by_map = ok & (true <= 12.0 * 0.97)  # the walls the map puts within the margin
+    assert by_map.sum() > 20_000 and abs(np.mean(z[by_map] - true[by_map])) < 0.003
+
+    w, h = int(30.0 / RES) + 1, int(2.0 / RES) + 1
+    data = np.full((h, w), FREE, np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = OCCUPIED
+    grid = OccupancyGrid(data, RES, origin=(-0.5 * RES, -0.5 * RES, 0.0))
+    field = DistanceField(grid, max_distance_m=1.0, margin_m=1.0)
+    pose = np.array([11.0, 1.0, 0.0])  # the west wall 11 m behind, the east wall 19 m ahead
+    pts = np.array([[11.8, 0.0], [-10.95, 0.0], [0.0, 0.95], [5.0, -0.95], [11.75, 0.1]])  # base_link (laser at the origin)
+    out = beyond_range_limit(field, pts, pose, np.zeros(2), 12.0, 0.03)
+    assert out.tolist() == [True, False, False, False, True]
+    pose_near = np.array([18.9, 1.0, 0.0])  # the east wall now 11.1 m ahead: its beam is kept
+    assert not beyond_range_limit(field, np.array([[11.05, 0.0]]), pose_near, np.zeros(2), 12.0, 0.03).any()
+    assert not beyond_range_limit(field, pts, pose, np.zeros(2), 12.0, 0.0).any()

@@ -319,8 +319,11 @@ class FieldMatcher(ScanMatcher):
         sandwich: bool = True,
         huber_curvature: bool = False,
         redescend: tuple[float, float] | None = None,
+        redescend_min_share: float = 0.0,
     ) -> None:
         self.redescend = None if redescend is None else tuple(redescend)
+        self.redescend_min_share = redescend_min_share
+        self.fallbacks = 0  # matches the redescending cut could not hold (redescend_min_share): matched by Huber alone
         self.sandwich = sandwich
         self.huber_curvature = huber_curvature
         self.beam_correlation = beam_correlation
@@ -340,11 +343,34 @@ class FieldMatcher(ScanMatcher):
         """Gauss-Newton from `guess`, at most `iterations` steps; stops once a step is below
         `tolerance`. The statistics (covariance, fitness, degeneracy) reuse the last
         linearisation, one step before the returned pose (that step is small by then: a
-        fresh evaluation would cost as much as one more iteration for no measurable change)."""
+        fresh evaluation would cost as much as one more iteration for no measurable change).
+
+        With the redescending cut and `redescend_min_share` > 0: when fewer than that share of
+        the points near the map (within `max_distance_m`) lie within their cut at the converged
+        pose, the match is redone from `guess` with Huber weights alone. A redescending cost's
+        basin is no wider than its cut: a guess off by more than the cut (a kidnapping, a real
+        odometry error in a fast turn) leaves most points beyond it, none of them pulls, and the
+        match stays near the guess however well another pose fits. A surface that moved since
+        mapping is seen by a minority of the points while the rest still fit within their cuts:
+        the cut is kept, and the moved surface pulls nothing."""
+        cut = outlier_cuts(points_base, self.redescend)
+        pose, d, J, it = self._gauss_newton(points_base, guess, cut)
+        if cut is not None and self.redescend_min_share > 0:
+            near = d <= self.max_distance_m
+            if np.count_nonzero(near & (d < cut)) < self.redescend_min_share * np.count_nonzero(near):
+                self.fallbacks += 1
+                cut = None
+                pose, d, J, it = self._gauss_newton(points_base, guess, None)
+        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
+                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
+                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+
+    def _gauss_newton(self, points_base: np.ndarray, guess: np.ndarray, cut: np.ndarray | None):
+        """(pose, residuals and Jacobians of the last linearisation, iterations) from `guess`."""
         pose = np.array(guess, dtype=float)
         it = 0
         d = J = None
-        cut = outlier_cuts(points_base, self.redescend)
         for it in range(1, self.iterations + 1):
             d, J = _residuals_jacobian(self.field, points_base, pose)
             w = _weights(d, self.huber_m, self.max_distance_m, cut)
@@ -358,7 +384,4 @@ class FieldMatcher(ScanMatcher):
             pose += step
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break
-        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
-                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
-                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+        return pose, d, J, it

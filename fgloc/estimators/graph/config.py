@@ -61,6 +61,10 @@ class MatchConfig(_Section):
     # in rooms, but where the matches already claim too little along-track variance (corridors)
     # they make it worse (benchmarks/harsh.md)
     max_points: int = 200
+    # a beam that the map, cast from the predicted pose, ends beyond range_max x (1 - this) is not
+    # matched: near the range limit only the returns measured short survive, so they are biased
+    # short (graph/range_limit.py; 3 sigma of a range noise of 1 % of the range). 0: off
+    range_max_margin: float = 0.03
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals
@@ -82,6 +86,10 @@ class MatchConfig(_Section):
     # innovation gate can miss a kidnapping, and a real log's error grew (benchmarks/harsh.md)
     redescend_m: float = 0.0
     redescend_per_m: float = 0.04
+    # with the cut on: a match that keeps fewer than this share of its near-map points (within
+    # max_distance_m) within their cuts is redone with Huber alone (a guess off by more than the
+    # cut: a kidnapping, a poor real-odometry prediction; fgloc.match.field FieldMatcher.match)
+    redescend_min_share: float = 0.0
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
     min_fitness: float = 0.5  # share of inlier points below which a match is dropped

@@ -61,7 +61,7 @@ class MapGraph(Estimator):
         self.matcher = make_matcher(m.backend, grid, max_distance_m=m.max_distance_m, huber_m=m.huber_m,
                                     covariance_scale=m.covariance_scale, min_eigenvalue=m.min_eigenvalue,
                                     **({"iterations": m.iterations, "beam_correlation": m.beam_correlation, "sandwich": m.sandwich, "huber_curvature": m.huber_curvature,
-                                        "redescend": (m.redescend_m, m.redescend_per_m),
+                                        "redescend": (m.redescend_m, m.redescend_per_m), "redescend_min_share": m.redescend_min_share,
                                         "floor_sigma": (m.floor_sigma_m, m.floor_sigma_rad), "field": self.field} if m.backend == "field" else {}))
         self.rules = Rules(lost_after=r.lost_after, ratio=r.ratio, confirm_s=r.confirm_s, degenerate_after=m.degenerate_degraded_after)
         self.backend = make_backend(mode)
@@ -139,6 +139,7 @@ class MapGraph(Estimator):
         ext = self.extrinsics.get(scan.frame_id, np.eye(4)) if scan.frame_id else np.eye(4)
         pts = scan_points_in_base(scan, ext, max_points=self.cfg.match.max_points)  # n x 2
         origin = ext[:2, 3]
+        self.tracker.range_limit = (origin, float(scan.range_max), self.cfg.match.range_max_margin) if self.cfg.match.range_max_margin > 0 else None
         gap_s = 0.0 if self._last_stamp is None else (scan.stamp_ns - self._last_stamp) * 1e-9
         self._last_stamp = scan.stamp_ns
         if gap_s > r.gap_s > 0 and self.state.mode is Mode.TRACKING:

@@ -28,6 +28,7 @@ from fgloc.estimators.graph.hypotheses import carried
 from fgloc.estimators.graph.factors import cov3_world, odom_between_pose2, odom_sigmas, pose2_from_matrix, pose_prior_pose2, scan_to_map_factor
 from fgloc.estimators.graph.keys import X
 from fgloc.estimators.graph.partial_map import mapped
+from fgloc.estimators.graph.range_limit import beyond_range_limit
 from fgloc.match.search import correlative_search
 from fgloc.types import wrap_angle
 
@@ -71,6 +72,9 @@ class Tracker:
         self.scale = odom_scale  # graph/odom_scale.py OdomScale: the odometry's distance / turn scales (None: raw odometry)
         self.imu = imu  # graph/imu_link.py ImuLink: the gyro's factors (None: no IMU)
         self.lidar = lidar_odom  # graph/lidar_odom.py LidarOdometry, or None
+        # (laser origin in base_link, range_max, match.range_max_margin) of the scan being matched,
+        # set by the caller per scan (graph/range_limit.py); None: every return is matched
+        self.range_limit: tuple[np.ndarray, float, float] | None = None
         self._since_map: float | None = None  # odometry distance since the last accepted map match, while lidar odometry bridges
         self.smoother_kind, self.lag_s = smoother, lag_s
         self.backend = backend
@@ -158,7 +162,8 @@ class Tracker:
         fast = dt is not None and abs(delta.theta()) > self.m.fast_rotation_rad_s * max(dt, 1e-3)
         self._last_stamp = stamp_ns
         g = np.array([guess.x(), guess.y(), guess.theta()])
-        res, reason, why, chi2, pose, cov, local = self._match(pts[self._mapped(pts, g)] if self.lidar is not None else pts, g, pred_cov)
+        mpts = pts if self.range_limit is None else pts[~beyond_range_limit(self.field, pts, g, *self.range_limit)]
+        res, reason, why, chi2, pose, cov, local = self._match(mpts[self._mapped(mpts, g)] if self.lidar is not None else mpts, g, pred_cov)
         odom_scale = 1.0
         accepted = reason in ("ok", "partial")
         bridge = None if accepted or starts else self._bridge(pts, delta, q)
