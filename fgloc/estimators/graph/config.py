@@ -63,8 +63,10 @@ class MatchConfig(_Section):
     max_points: int = 200
     # a beam that the map, cast from the predicted pose, ends beyond range_max x (1 - this) is not
     # matched: near the range limit only the returns measured short survive, so they are biased
-    # short (graph/range_limit.py; 3 sigma of a range noise of 1 % of the range). 0: off
-    range_max_margin: float = 0.03
+    # short (graph/range_limit.py; 0.03 = 3 sigma of a range noise of 1 % of the range). Off (0)
+    # by default: on the harsh corridor it removes the jumps at the range limit but the corridor's
+    # ATE, set by the odometry scale's dead reckoning, got worse on 3 of 4 runs (docs/odometry.md)
+    range_max_margin: float = 0.0
     iterations: int = 4  # Gauss-Newton steps at most (early exit below 1e-4)
     max_distance_m: float = 0.25  # points farther from the map are clutter (not inliers)
     huber_m: float = 0.03  # Huber threshold of the registration residuals

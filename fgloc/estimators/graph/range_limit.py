@@ -24,25 +24,20 @@ import numpy as np
 
 __all__ = ["beyond_range_limit", "predicted_ranges"]
 
-MAX_STEPS = 64  # sphere-tracing steps per ray (a ray that has not hit by then counts as beyond the limit)
-
-
 def predicted_ranges(field, origin: np.ndarray, directions: np.ndarray, limit_m: float) -> np.ndarray:
     """Range (m) at which each ray from `origin` (2, world) along `directions` (n x 2 unit,
-    world) first comes within one cell of a mapped wall, by sphere tracing the distance field;
-    inf when it does not before `limit_m`."""
+    world) first comes within one cell of a mapped wall, sampled every cell along the ray (a
+    fixed step: sphere tracing stalls on rays that graze a wall, as the long ones along a
+    corridor do); inf when it does not before `limit_m`."""
     res = field.grid.resolution
-    t = np.zeros(len(directions))
+    t = np.arange(res, limit_m + res, res)
     out = np.full(len(directions), np.inf)
-    live = np.arange(len(directions))
-    for _ in range(MAX_STEPS):
-        if not len(live):
-            break
-        d = field.distance(origin + t[live, None] * directions[live])
-        hit = d < res
-        out[live[hit]] = t[live[hit]]
-        t[live] += np.maximum(d - 0.5 * res, 0.5 * res)
-        live = live[~hit & (t[live] <= limit_m)]
+    if not len(directions):
+        return out
+    xy = origin + (directions[:, None, :] * t[None, :, None])  # n x m x 2
+    hit = field.distance(xy.reshape(-1, 2)).reshape(len(directions), len(t)) < res
+    any_hit = hit.any(axis=1)
+    out[any_hit] = t[hit[any_hit].argmax(axis=1)]
     return out
 
 
