@@ -348,8 +348,8 @@ class FieldMatcher(ScanMatcher):
         With the redescending cut and `redescend_min_share` > 0: when fewer than that share of
         the points near the map (within `max_distance_m`) lie within their cut at the converged
         pose, the match is redone from `guess` with Huber weights alone. A redescending cost's
-        basin is no wider than its cut: a guess off by more than the cut (a kidnapping, a real
-        odometry error in a fast turn) leaves most points beyond it, none of them pulls, and the
+        basin is no wider than its cut: a guess off by more than the cut (a kidnapping) leaves
+        most points beyond it, none of them pulls, and the
         match stays near the guess however well another pose fits. A surface that moved since
         mapping is seen by a minority of the points while the rest still fit within their cuts:
         the cut is kept, and the moved surface pulls nothing."""

@@ -90,7 +90,8 @@ class MatchConfig(_Section):
     redescend_per_m: float = 0.04
     # with the cut on: a match that keeps fewer than this share of its near-map points (within
     # max_distance_m) within their cuts is redone with Huber alone (a guess off by more than the
-    # cut: a kidnapping, a poor real-odometry prediction; fgloc.match.field FieldMatcher.match)
+    # cut: a kidnapping; fgloc.match.field FieldMatcher.match). 0: off. 0.5 did not make the cut
+    # fit for the real mit-csail log (docs/odometry.md)
     redescend_min_share: float = 0.0
     floor_sigma_m: float = 0.0  # added in quadrature to the x, y sigmas of a match
     floor_sigma_rad: float = 0.0  # added in quadrature to the yaw sigma of a match
