@@ -17,6 +17,18 @@ the partial scan-to-map factor). It is rejected when fewer than match.min_fitnes
 fit the submap, or when it disagrees with the odometry beyond match.gate_chi2 (the gate of the
 scan-to-map match): a registration that slid into a wrong minimum, or a robot moved without
 its wheels, is not believed.
+
+The registration's covariance (the matcher's sandwich on this scan's residuals) leaves out what
+one scan cannot show: errors of the submap's own poses, and a surface that the rasterised
+submap and the scan see differently. What an accepted step really scatters by is observed,
+though, against the other sensor of the same motion: the increment's disagreement with the
+wheel odometry, e^T (Q_odom + C_reg)^-1 e, has mean 3 (three degrees of freedom) when both
+covariances are honest. The factor's covariance is C_reg times the mean of that chi2 / 3 over
+the last `SCATTER_WINDOW` accepted steps (at least 1, at most `MAX_INFLATION`): a registration
+scattering more than it claims is weighted by what it scatters, and the pose it carries grows
+its uncertainty by that much, so a map match after a carried stretch falls inside the gate
+instead of needing a jump. All of the excess is charged to the registration (conservative). The
+gate itself keeps the matcher's covariance: the inflation never lets a teleport through.
 """
 
 from __future__ import annotations
@@ -34,9 +46,12 @@ from fgloc.maps.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from fgloc.match.field import FieldMatcher
 from fgloc.types import wrap_angle
 
-__all__ = ["LidarOdometry", "LidarStep"]
+__all__ = ["LidarOdometry", "LidarStep", "MAX_INFLATION", "SCATTER_WINDOW"]
 
 log = logging.getLogger(__name__)
+
+SCATTER_WINDOW = 10  # accepted steps whose disagreement with the wheel odometry sets the covariance's inflation
+MAX_INFLATION = 25.0  # at most this factor on the registration covariance (5 x its sigma)
 
 
 @dataclass(frozen=True)
@@ -49,6 +64,7 @@ class LidarStep:
     fitness: float
     chi2: float  # against the odometry's increment
     degenerate: bool
+    inflation: float = 1.0  # the factor on the matcher's covariance in `covariance` (module docstring)
 
     def factor(self, k0: int, k1: int, robust_k: float) -> gtsam.BetweenFactorPose2:
         base = gtsam.noiseModel.Gaussian.Covariance(0.5 * (self.covariance + self.covariance.T))
@@ -86,7 +102,8 @@ class LidarOdometry:
         self._frames: deque[list] = deque(maxlen=max(1, int(cfg.keyframes)))  # [points (base), pose, points in the map filled in, or None]
         self._last_key: np.ndarray | None = None  # pose of the last keyframe
         self._matcher: FieldMatcher | None = None
-        self.stats = {"lidar_odom": 0, "lidar_odom_degenerate": 0, "lidar_odom_rejected": 0}
+        self._scatter: deque[float] = deque(maxlen=SCATTER_WINDOW)  # increment chi2 of the last accepted steps (kept across resets: the sensor's)
+        self.stats = {"lidar_odom": 0, "lidar_odom_degenerate": 0, "lidar_odom_rejected": 0, "lidar_odom_inflation": 1.0}
 
     def reset(self) -> None:
         self._frames.clear()
@@ -163,10 +180,20 @@ class LidarOdometry:
             log.debug("lidar odometry: %.3f m / %.2f deg off the odometry (chi2 %.1f)", math.hypot(e[0], e[1]), math.degrees(e[2]), chi2)
             self.stats["lidar_odom_rejected"] += 1
             return None
+        inflation = self.inflation(float(e @ np.linalg.pinv(cov3_world(guess_p, q_odom) + cov, hermitian=True) @ e))
+        cov = inflation * cov
         pose = gtsam.Pose2(*map(float, guess + e))
         delta = prev.between(pose)
         c, s = math.cos(pose.theta()), math.sin(pose.theta())
         R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # map -> the new pose's body frame
         self.stats["lidar_odom"] += 1
         self.stats["lidar_odom_degenerate"] += int(res.degenerate)
-        return LidarStep(np.array([delta.x(), delta.y(), delta.theta()]), R @ cov @ R.T, float(res.fitness), chi2, bool(res.degenerate))
+        return LidarStep(np.array([delta.x(), delta.y(), delta.theta()]), R @ cov @ R.T, float(res.fitness), chi2, bool(res.degenerate), inflation)
+
+    def inflation(self, chi2_increment: float) -> float:
+        """The factor on an accepted registration's covariance, with this step's disagreement
+        with the wheel odometry `chi2_increment` added to the window (module docstring)."""
+        self._scatter.append(min(float(chi2_increment), 1e4))
+        f = float(np.clip(np.mean(self._scatter) / 3.0, 1.0, MAX_INFLATION))
+        self.stats["lidar_odom_inflation"] = round(max(self.stats["lidar_odom_inflation"], f), 2)
+        return f

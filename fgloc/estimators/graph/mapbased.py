@@ -12,6 +12,7 @@ that leads every other by the supervisor's rule."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -26,6 +27,7 @@ from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
+from fgloc.estimators.graph.lost_carry import CarriedPose
 from fgloc.estimators.graph.odom_scale import OdomScale
 from fgloc.estimators.graph.partial_map import held_pose_score
 from fgloc.estimators.graph.scanlog import ScanLog
@@ -91,6 +93,8 @@ class MapGraph(Estimator):
         self._last_cov: np.ndarray | None = None  # the tracker's last marginal covariance (body frame)
         self.dead = DeadReckoning(cfg.odom, p_moved=r.p_moved, match_cov=HANDOVER_COV)  # the prior of candidates after a loss
         self.hyps.prior = self.dead.log_prior
+        # with lidar odometry on, a lost pose is still carried on and stays the pose to beat (graph/lost_carry.py)
+        self.carry = CarriedPose(cfg.odom, lidar, self.matcher, self.tracker, match_cov=HANDOVER_COV) if lidar is not None else None
         self._unseen = False  # a gap in the scans since the pose was last settled: the robot may have been moved unseen
         self._evidence_odom: np.ndarray | None = None  # odometry at the last scan that counted as new evidence
         self.stats = {"relocalisations": 0, "switches": 0, "rearms": 0, "searches": 0}
@@ -148,9 +152,15 @@ class MapGraph(Estimator):
             self.schedule.evidence_lost()
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
+            if self.carry is not None and self.carry.active:  # ... nor is the pose carried since a loss
+                self.carry.stop()
+                self.hyps.untrack()
         mode = self.state.mode
         self.hyps.propagate(odom_T)
         self.dead.step(odom_T)
+        if mode is Mode.LOST and self.carry is not None and self.carry.active:
+            self.carry.step(pts, odom_T)
+            self.hyps.track(self.carry.pose, odom_T)  # the pose to beat, scored as the held one
         outcome = None
         if mode.tracking:  # 1. the tracker: what the scan shows at the followed pose
             outcome = self.tracker.step(pts, odom_T, scan.stamp_ns, confirmed=mode is Mode.TRACKING)
@@ -256,13 +266,29 @@ class MapGraph(Estimator):
             if rivals:
                 best = max(rivals, key=lambda h: h.mean())
                 rival_m = float(np.hypot(*(best.pose[:2] - tracked.pose[:2])))
-        return Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
+        ev = Evidence(stamp_ns * 1e-9, failures=0 if outcome is None else outcome.failures, why=self._why,
                         offmap_m=None if outcome is None else outcome.offmap_m, carried=bool(outcome is not None and outcome.carried),
                         degenerate_run=0 if outcome is None else outcome.degenerate_run, doubt=doubt,
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
                         leader_expected=bool(leader is not None and self.dead.expected(leader.pose)),
                         continuous=self._continuous)
+        return dataclasses.replace(ev, **self._carried_evidence(leader))
+
+    def _carried_evidence(self, leader) -> dict:
+        """Evidence fields while a lost pose is carried (graph/lost_carry.py): the carried pose is
+        taken back only when its own map match fits; a candidate beyond its 99 % region must keep
+        its lead for the confirmation time; the status while lidar odometry carries it where the
+        map says nothing."""
+        c = self.carry
+        if c is None or not c.active or self.state.mode is not Mode.LOST:
+            return {}
+        out = {"lost_carried_m": c.since_m if c.lidar_ok and not c.contradicted else None}
+        if leader is not None and leader.tracked:
+            out.update(leader_fits=c.on_map, leader_expected=c.on_map)
+        elif leader is not None and c.outside(leader.pose):
+            out["hold_s"] = self.rules.confirm_s
+        return out
 
     def _act(self, decision, stamp_ns: int, odom_T: np.ndarray) -> np.ndarray | None:
         """Carry out the decision; the pose to put out for this scan when it is not the tracker's."""
@@ -270,7 +296,13 @@ class MapGraph(Estimator):
         if decision.action in (Action.START, Action.SWITCH) and leader is not None:
             log.info("fg: %s at (%.2f, %.2f, %.2f)", "relocalised" if decision.action is Action.START else "switched",
                      *leader.pose)
-            self.tracker.start(leader.pose, HANDOVER_COV, odom_T)
+            back = self.carry is not None and self.carry.active and leader.tracked  # the carried pose came back onto the map
+            if back:  # its lidar submap goes on from it
+                self.tracker.start(self.carry.pose, self.carry.cov_body(), odom_T, keep_submap=True)
+            else:
+                self.tracker.start(leader.pose, HANDOVER_COV, odom_T)
+            if self.carry is not None:
+                self.carry.stop()
             if self.lag is not None:
                 self.lag.reset()
             self.hyps.retrack(leader.id)
@@ -285,7 +317,10 @@ class MapGraph(Estimator):
             if self.tracker.pose is not None and self._last_cov is not None and not self._unseen:  # candidates near it get the odometry's prior
                 self.dead.start(self.tracker.pose, cov3_world(_pose2(self.tracker.pose), self._last_cov), odom_T)
             self.tracker.stop()
-            self.hyps.untrack()
+            if self.carry is not None and self.tracker.pose is not None and self._last_cov is not None:
+                self.carry.start(self.tracker.pose, cov3_world(_pose2(self.tracker.pose), self._last_cov), odom_T)  # stays tracked
+            else:
+                self.hyps.untrack()
             self._spread()
             self.stats["rearms"] += 1
         elif decision.event is Event.DOUBT:
@@ -337,7 +372,8 @@ class MapGraph(Estimator):
                 if f is not None and not h.scores:  # sensor resetting: the filter's own samples can miss it
                     f.inject(found, max(20, int(INJECT_SHARE * len(f.particles))))
         if self.state.mode is Mode.LOST and self._dead is not None:  # around the pose held before the loss
-            found = self._refine(pts, origin, carried(self._dead[0], self._dead[1], odom_T), r.local_m, 0.1, math.radians(REACQUIRE_DEG))
+            centre = self.carry.pose if self.carry is not None and self.carry.active else carried(self._dead[0], self._dead[1], odom_T)
+            found = self._refine(pts, origin, centre, r.local_m, 0.1, math.radians(REACQUIRE_DEG))
             if found is not None:
                 self.hyps.propose(found, odom_T)
 
@@ -359,6 +395,8 @@ class MapGraph(Estimator):
         cluster; with the filter's covariance."""
         if pose is not None:
             return pose, HANDOVER_COV, None
+        if self.carry is not None and self.carry.active:  # the carried pose (graph/lost_carry.py)
+            return self.carry.pose.copy(), self.carry.cov.copy(), None
         mean, cov = self._filter.estimate(planar_from_matrix(odom_T)) if self._filter is not None else (None, np.eye(3) * 100.0)
         if self._dead is not None and self._dead[0] is not None:
             dead = carried(self._dead[0], self._dead[1], odom_T)

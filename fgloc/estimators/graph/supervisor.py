@@ -102,6 +102,8 @@ class Evidence:
     continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
     offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
     carried: bool = False  # the scan match was rejected, lidar odometry carried the pose
+    hold_s: float = 0.0  # GLOBAL / LOST: how long the leader must have led before it is taken (graph/lost_carry.py: a candidate far from the carried pose)
+    lost_carried_m: float | None = None  # LOST: lidar odometry carries the lost pose where the map says nothing, this far since the loss
 
 
 @dataclass(frozen=True)
@@ -134,7 +136,7 @@ def _leading(state: State, ev: Evidence) -> tuple[int | None, float]:
 def _event(state: State, ev: Evidence, rules: Rules, decisive: bool) -> Event | None:
     mode = state.mode
     if mode in (Mode.GLOBAL, Mode.LOST):
-        return Event.TAKEN if decisive else None
+        return Event.TAKEN if decisive and ev.stamp_s - state.leader_since_s >= ev.hold_s else None
     if ev.failures >= rules.lost_after:
         return Event.FAILED
     if mode is Mode.TRACKING:
@@ -168,6 +170,8 @@ def status(state: State, ev: Evidence, rules: Rules) -> tuple[str, str]:
     rival = "" if ev.rival_m is None else f"; a pose {ev.rival_m:.1f} m away fits as well"
     if mode is Mode.GLOBAL:
         return "lost", "global localization: searching the map for the pose"
+    if mode is Mode.LOST and ev.lost_carried_m is not None:
+        return "degraded", f"off the map, lost the map match: carried by lidar odometry ({ev.lost_carried_m:.1f} m since the loss){rival}"
     if mode is Mode.LOST:
         return "lost", f"scan matches failed ({ev.why or 'lost'}): searching the map for the pose"
     if ev.offmap_m is not None:

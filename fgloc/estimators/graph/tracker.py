@@ -89,15 +89,16 @@ class Tracker:
         self.stats = {"matches": 0, "dropped_fitness": 0, "dropped_gate": 0, "dropped_degenerate": 0, "dropped_points": 0,
                       "partial": 0, "local_recoveries": 0, "smoother_updates": 0}
 
-    def start(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray | None = None) -> None:
+    def start(self, pose: np.ndarray, cov: np.ndarray, odom_T: np.ndarray | None = None, *, keep_submap: bool = False) -> None:
         """Begin a new segment at `pose` (x, y, yaw) with prior `cov` at the next step (`pose`
-        carried on by the odometry since `odom_T`, the odometry at `pose`, when given)."""
+        carried on by the odometry since `odom_T`, the odometry at `pose`, when given).
+        `keep_submap`: the lidar odometry's submap goes on (the pose is the one it carried)."""
         self._prior = (np.asarray(pose, float), np.asarray(cov, float), odom_T)
         self.running = True
         self.failures = self.rejected_run = 0
         self._fit_ref.clear()
         self._since_map = None
-        if self.lidar is not None:
+        if self.lidar is not None and not keep_submap:
             self.lidar.reset()
         if self.scale is not None:
             self.scale.reset_baseline()
