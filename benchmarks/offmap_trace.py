@@ -48,6 +48,8 @@ def unt(self, pose, odom_T):
     p = orig_unt(self, pose, odom_T)
     if pose is not None:
         src = "start"
+    elif getattr(self, "carry", None) is not None and self.carry.active:
+        src = "carried-lidar" if self.carry.lidar_ok else "carried-wheels"
     elif self._dead is not None and self._dead[0] is not None:
         dead = MB.carried(self._dead[0], self._dead[1], odom_T)
         src = "dead" if np.allclose(p[0], dead) else "leader-near-dead"
@@ -98,7 +100,7 @@ e = ev.translation_error_m
 st = [s for _, s, _ in r.run.status]
 lost = float(np.mean([s == "lost" for s in st])); deg = float(np.mean([s == "degraded" for s in st]))
 print(f"{name} {tag}: not-ok {100*float(np.mean([x != 'ok' for x in st])):.1f}% trans {ev.translation.mean:.4f} mean {np.mean(e):.4f} median {np.median(e):.4f} >0.5 {100*np.mean(e>0.5):.1f}% lost {100*lost:.1f}% deg {100*deg:.1f}% jump {o.max_jump(r.trajectory, second):.2f} wall {wall:.0f}s")
-print(r.run.config["stats"])
+print(r.run.config["stats"], flush=True)
 out = str(o.OUT / f"{name}-{tag}")
 with open(out + ".txt", "w") as f:
     t00 = r.trajectory.stamps_ns[0]

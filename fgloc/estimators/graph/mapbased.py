@@ -420,7 +420,8 @@ class MapGraph(Estimator):
         return self.scanlog.arrays(lags=self.lag is not None)
 
     def config_in_effect(self) -> dict:
-        stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {})}
+        stats = {**self.tracker.stats, **self.stats, **(self.tracker.lidar.stats if self.tracker.lidar is not None else {}),
+                 **(self.carry.stats if self.carry is not None else {})}
         return {"method": "fg", "mode": self.mode, "map": True, "imu": None if self.imu is None else self.imu.summary(),
                 "time_offset": None if self.lag is None else self.lag.summary(),
                 "graph": self.cfg.model_dump(mode="json"), "stats": stats, "odom_scale": self.tracker.scale.summary()}
