@@ -152,7 +152,8 @@ class MapGraph(Estimator):
             self.schedule.evidence_lost()
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
-            if self.carry is not None and self.carry.active:  # ... nor is the pose carried since a loss
+            if self.carry is not None and self.carry.active:  # ... nor is the pose carried since a loss (the output goes on from it by the wheels)
+                self._dead = (self.carry.pose.copy(), self.carry.dr._odom)
                 self.carry.stop()
                 self.hyps.untrack()
         mode = self.state.mode
