@@ -6,6 +6,7 @@ pose came from, one line per output pose, plus the numbers of benchmarks/offmap.
 
     CFG=configs/fg_offmap.yaml OFFMAP_OUT=DIR python benchmarks/offmap_trace.py LOG TAG
     LIMIT_S=600 ...   (only the first 600 s of the second half, scored on the relations inside)
+    START_S=930 INIT=x,y,yaw ...  (start 930 s into the second half at that pose; LIMIT_S counts from there)
     FULL=MAPDIR ...   (the whole log on MAPDIR/LOG.yaml, as benchmarks/freiburg.py runs it)
 
 Writes OUT/LOG-TAG.txt and OUT/LOG-TAG.npz (relations, errors, output poses, covariances).
@@ -84,6 +85,13 @@ else:
     grid, map_path, last = o.map_first_half(name, first)
     start = o.carried_to(last, first, second)
     rel = o.relations_after(read_relations(bag.parent / f"{name}.relations"), split_ns)
+if os.environ.get("START_S"):  # start START_S seconds into the run at INIT="x,y,yaw" (a pose an earlier trace put out there)
+    t_start = int(second.scans[0].stamp_ns + float(os.environ["START_S"]) * 1e9)
+    _, second = o.split_log(second, t_start)
+    start = np.array([float(v) for v in os.environ["INIT"].split(",")])
+    keep = (rel.t1_ns >= second.scans[0].stamp_ns) & (rel.t2_ns >= second.scans[0].stamp_ns)
+    from fgloc.io.relations import Relations
+    rel = Relations(rel.t1_ns[keep], rel.t2_ns[keep], rel.poses[keep], rel.source)
 if os.environ.get("LIMIT_S"):  # only the first LIMIT_S seconds of the run (scored on the relations inside them)
     end = int(second.scans[0].stamp_ns + float(os.environ["LIMIT_S"]) * 1e9)
     _, second = o.split_log(second, second.scans[0].stamp_ns)

@@ -22,8 +22,11 @@ proposes is a different hypothesis, not a correction. So, after a loss:
   it leads by the supervisor's ratio; a candidate outside its 99 % region must beat it by that
   ratio and keep the lead for `hold_s` (the supervisor's confirmation time) before the graph
   moves there (graph/supervisor.py, Evidence.hold_s);
-- a gap in the scans ends it (the robot may have been moved unseen): the recovery is then the
-  one without a carried pose.
+- a gap in the scans drops its submap (the tracker's rule: the robot may have been moved
+  unseen; the chain restarts from the carried pose) but not the carried pose: a robot moved
+  unseen shows as a carried pose the map contradicts, which a candidate overtakes by the ratio
+  once the hold is over (a recovery that waits `hold_s` longer; scan gaps of 1-2 s are common
+  in real logs, and ending the carry at each let look-alikes metres away be taken at once).
 
     carry = CarriedPose(odom_noise, lidar, matcher, tracker)
     carry.start(pose, cov_map, odom_T)

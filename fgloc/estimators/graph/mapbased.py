@@ -152,10 +152,9 @@ class MapGraph(Estimator):
             self.schedule.evidence_lost()
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
-            if self.carry is not None and self.carry.active:  # ... nor is the pose carried since a loss (the output goes on from it by the wheels)
-                self._dead = (self.carry.pose.copy(), self.carry.dr._odom)
-                self.carry.stop()
-                self.hyps.untrack()
+            # a pose carried since a loss goes on (its submap restarts from it): a gap does not move
+            # a candidate closer, and a robot moved unseen still shows as a carried pose the map
+            # contradicts, which a candidate overtakes by the ratio after the hold
         mode = self.state.mode
         self.hyps.propagate(odom_T)
         self.dead.step(odom_T)
