@@ -6,6 +6,7 @@ pose came from, one line per output pose, plus the numbers of benchmarks/offmap.
 
     CFG=configs/fg_offmap.yaml OFFMAP_OUT=DIR python benchmarks/offmap_trace.py LOG TAG
     LIMIT_S=600 ...   (only the first 600 s of the second half, scored on the relations inside)
+    START_S=930 INIT=x,y,yaw ...  (start 930 s into the second half at that pose; LIMIT_S counts from there)
     FULL=MAPDIR ...   (the whole log on MAPDIR/LOG.yaml, as benchmarks/freiburg.py runs it)
 
 Writes OUT/LOG-TAG.txt and OUT/LOG-TAG.npz (relations, errors, output poses, covariances).
@@ -48,6 +49,8 @@ def unt(self, pose, odom_T):
     p = orig_unt(self, pose, odom_T)
     if pose is not None:
         src = "start"
+    elif getattr(self, "carry", None) is not None and self.carry.active:
+        src = "carried-lidar" if self.carry.lidar_ok else "carried-wheels"
     elif self._dead is not None and self._dead[0] is not None:
         dead = MB.carried(self._dead[0], self._dead[1], odom_T)
         src = "dead" if np.allclose(p[0], dead) else "leader-near-dead"
@@ -82,6 +85,13 @@ else:
     grid, map_path, last = o.map_first_half(name, first)
     start = o.carried_to(last, first, second)
     rel = o.relations_after(read_relations(bag.parent / f"{name}.relations"), split_ns)
+if os.environ.get("START_S"):  # start START_S seconds into the run at INIT="x,y,yaw" (a pose an earlier trace put out there)
+    t_start = int(second.scans[0].stamp_ns + float(os.environ["START_S"]) * 1e9)
+    _, second = o.split_log(second, t_start)
+    start = np.array([float(v) for v in os.environ["INIT"].split(",")])
+    keep = (rel.t1_ns >= second.scans[0].stamp_ns) & (rel.t2_ns >= second.scans[0].stamp_ns)
+    from fgloc.io.relations import Relations
+    rel = Relations(rel.t1_ns[keep], rel.t2_ns[keep], rel.poses[keep], rel.source)
 if os.environ.get("LIMIT_S"):  # only the first LIMIT_S seconds of the run (scored on the relations inside them)
     end = int(second.scans[0].stamp_ns + float(os.environ["LIMIT_S"]) * 1e9)
     _, second = o.split_log(second, second.scans[0].stamp_ns)
@@ -98,7 +108,7 @@ e = ev.translation_error_m
 st = [s for _, s, _ in r.run.status]
 lost = float(np.mean([s == "lost" for s in st])); deg = float(np.mean([s == "degraded" for s in st]))
 print(f"{name} {tag}: not-ok {100*float(np.mean([x != 'ok' for x in st])):.1f}% trans {ev.translation.mean:.4f} mean {np.mean(e):.4f} median {np.median(e):.4f} >0.5 {100*np.mean(e>0.5):.1f}% lost {100*lost:.1f}% deg {100*deg:.1f}% jump {o.max_jump(r.trajectory, second):.2f} wall {wall:.0f}s")
-print(r.run.config["stats"])
+print(r.run.config["stats"], flush=True)
 out = str(o.OUT / f"{name}-{tag}")
 with open(out + ".txt", "w") as f:
     t00 = r.trajectory.stamps_ns[0]
