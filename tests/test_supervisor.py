@@ -294,3 +294,26 @@ def test_a_pose_elsewhere_overtakes_an_ambiguous_pose_only_after_a_gap_or_a_fail
     # CONFIRMING (a relocalised guess) is not protected: the same evidence switches at once
     ds = _run(State(Mode.CONFIRMING, since_s=0.0), [(0.1, dict(leader=4, lead=3.0, leader_fits=True, continuous=True))])
     assert ds[0].action is Action.SWITCH
+
+
+def test_a_continuously_matched_doubt_ends_when_no_rival_has_evidence_of_its_own():
+    """AMBIGUOUS with every scan matched (continuous): a rival that merely ties the tracked pose
+    (ratio 0 over it, a look-alike or a candidate not yet compared) settles the doubt on that
+    scan; a rival that beats the tracked pose by the ratio keeps it in doubt (degraded) until its
+    lead falls below the ratio; after a failed match (not continuous) a tie keeps the doubt."""
+    tie = dict(leader=0, lead=0.0, leader_tracked=True, leader_fits=True, doubt="fit dropped", continuous=True, beaten_by=0.0, rival_m=20.0)
+    d = step(State(Mode.AMBIGUOUS, since_s=0.0), Evidence(0.1, **tie), RULES)
+    assert d.event is Event.SETTLED and d.state.mode is Mode.TRACKING and d.action is Action.NONE
+    # a rival ahead by 3.0, falling by 0.25 a scan: in doubt while its lead is >= 1.0 (9 scans), then settled
+    stream = [(i / 10, dict(leader=4, lead=3.0 - 0.25 * i, leader_fits=True, doubt="fit dropped", continuous=True,
+                            beaten_by=3.0 - 0.25 * i, rival_m=20.0)) for i in range(12)]
+    ds = _run(State(Mode.AMBIGUOUS, since_s=0.0), stream)
+    assert [d.state.mode for d in ds[:9]] == [Mode.AMBIGUOUS] * 9 and all(d.action is Action.NONE for d in ds)
+    assert status(ds[4].state, Evidence(0.4, **stream[4][1]), RULES)[0] == "degraded"
+    assert ds[9].event is Event.SETTLED and ds[9].state.mode is Mode.TRACKING
+    # not continuous (a match failed since the doubt arose): a tie is no evidence for the tracked pose either
+    d = step(State(Mode.AMBIGUOUS, since_s=0.0), Evidence(0.1, **{**tie, "continuous": False}), RULES)
+    assert d.event is None and d.state.mode is Mode.AMBIGUOUS
+    # not measured (None): the tracked pose must beat every rival, as before
+    d = step(State(Mode.AMBIGUOUS, since_s=0.0), Evidence(0.1, **{**tie, "beaten_by": None}), RULES)
+    assert d.event is None and d.state.mode is Mode.AMBIGUOUS

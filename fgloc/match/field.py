@@ -341,6 +341,23 @@ class FieldMatcher(ScanMatcher):
         `tolerance`. The statistics (covariance, fitness, degeneracy) reuse the last
         linearisation, one step before the returned pose (that step is small by then: a
         fresh evaluation would cost as much as one more iteration for no measurable change)."""
+        pose, d, J, it, cut = self._iterate(points_base, guess)
+        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
+                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
+                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+
+    def align(self, points_base: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """(pose, fitness) of `match` without its covariance and degeneracy: the same Gauss-Newton
+        steps, for callers that only follow a candidate pose (the recovery's hypotheses)."""
+        pose, d, _, _, cut = self._iterate(points_base, guess)
+        n_in = int(np.count_nonzero(_weights(d, self.huber_m, self.max_distance_m, cut) > 0))
+        n = max(len(points_base), 1)
+        return pose, (n_in if n_in < 10 else int(np.count_nonzero(d <= self.max_distance_m))) / n  # as _statistics
+
+    def _iterate(self, points_base: np.ndarray, guess: np.ndarray):
+        """The Gauss-Newton steps of `match`: (pose, residuals and Jacobian of the last
+        linearisation, iterations, outlier cuts)."""
         pose = np.array(guess, dtype=float)
         it = 0
         d = J = None
@@ -358,7 +375,4 @@ class FieldMatcher(ScanMatcher):
             pose += step
             if abs(step[0]) + abs(step[1]) + abs(step[2]) < self.tolerance:
                 break
-        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
-                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
-                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+        return pose, d, J, it, cut

@@ -21,7 +21,7 @@ import numpy as np
 from fgloc.maps.field import DistanceField
 from fgloc.types import wrap_angle
 
-__all__ = ["GlobalSearch", "correlative_search", "refine_near", "scan_log_likelihood", "shared_field"]
+__all__ = ["GlobalSearch", "aligned", "correlative_search", "refine_near", "scan_log_likelihood", "shared_field"]
 
 log = logging.getLogger(__name__)
 
@@ -226,10 +226,20 @@ def refine_near(matcher, field: DistanceField, pts: np.ndarray, origin: np.ndarr
                                           step_rad=math.radians(2.0))
     best, best_score = None, -math.inf
     for seed in seeds:
-        res = matcher.match(pts, seed)
-        if np.hypot(*(res.pose[:2] - centre[:2])) > radius_m:
+        pose, _ = aligned(matcher, pts, seed)
+        if np.hypot(*(pose[:2] - centre[:2])) > radius_m:
             continue
-        s = scan_log_likelihood(field, pts, origin, res.pose, sigma_m=sigma_m, p_rand=p_rand, p_through=p_through)
+        s = scan_log_likelihood(field, pts, origin, pose, sigma_m=sigma_m, p_rand=p_rand, p_through=p_through)
         if s > best_score:
-            best, best_score = res.pose, s
+            best, best_score = pose, s
     return best
+
+
+def aligned(matcher, pts: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+    """(pose, fitness) of the scan match from `guess`, without the covariance where the matcher
+    can skip it (FieldMatcher.align): a candidate pose is followed, not put into a graph."""
+    align = getattr(matcher, "align", None)
+    if align is not None:
+        return align(pts, guess)
+    res = matcher.match(pts, guess)
+    return res.pose, res.fitness

@@ -34,7 +34,7 @@ from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rul
 from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
-from fgloc.match.search import GlobalSearch, refine_near, scan_log_likelihood, shared_field
+from fgloc.match.search import GlobalSearch, aligned, refine_near, scan_log_likelihood, shared_field
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
 __all__ = ["MapGraph"]
@@ -250,8 +250,9 @@ class MapGraph(Estimator):
         self._seen_doubt = doubt
         leader, lead = self.hyps.leader()
         tracked = self.hyps.tracked
-        rival_m = None
+        rival_m = beaten_by = None
         if tracked is not None:
+            beaten_by = max((self.hyps.ratio(o, tracked) for o in self.hyps.items if o is not tracked and o.scores), default=-math.inf)
             rivals = self.hyps.rivals(tracked, self.rules.ratio)
             if rivals:
                 best = max(rivals, key=lambda h: h.mean())
@@ -262,7 +263,7 @@ class MapGraph(Estimator):
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
                         leader_expected=bool(leader is not None and self.dead.expected(leader.pose)),
-                        continuous=self._continuous)
+                        continuous=self._continuous, beaten_by=beaten_by)
 
     def _act(self, decision, stamp_ns: int, odom_T: np.ndarray) -> np.ndarray | None:
         """Carry out the decision; the pose to put out for this scan when it is not the tracker's."""
@@ -348,8 +349,8 @@ class MapGraph(Estimator):
 
     def _follow(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
         """A candidate's pose this scan: its scan match, if that fits (else None: it is carried by odometry)."""
-        res = self.matcher.match(pts, pose)
-        return res.pose if res.fitness >= self.cfg.match.min_fitness else None
+        found, fitness = aligned(self.matcher, pts, pose)
+        return found if fitness >= self.cfg.match.min_fitness else None
 
     def _untracked_pose(self, pose: np.ndarray | None, odom_T: np.ndarray):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the

@@ -13,8 +13,10 @@ from the mode (ok only in TRACKING) and never changes it.
     LOST        the tracked pose failed: the map is searched           -> CONFIRMING (TAKEN)
     CONFIRMING  relocalised; rivals are looked for for confirm_s        -> TRACKING (SETTLED),
                                                                           CONFIRMING (OVERTAKEN: a switch), LOST (FAILED)
-    AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap):  -> TRACKING (SETTLED: it beats every rival),
-                the map is searched (status degraded)                     CONFIRMING (OVERTAKEN: only after a gap in
+    AMBIGUOUS   the tracked pose is in doubt (its fit dropped, a gap):  -> TRACKING (SETTLED: it beats every rival, or,
+                the map is searched (status degraded)                     while it matched every scan with no gap, no
+                                                                          other pose beats it by the ratio),
+                                                                          CONFIRMING (OVERTAKEN: only after a gap in
                                                                           the scans or a failed match), LOST (FAILED)
     TRACKING    confident                                              -> AMBIGUOUS (DOUBT), LOST (FAILED)
 """
@@ -100,6 +102,7 @@ class Evidence:
     leader_expected: bool = False  # the leader lies where the odometry carried the pose held before a loss (graph/dead_reckoning.py)
     rival_m: float | None = None  # distance of the best-fitting other pose the tracked one does not beat by the ratio
     continuous: bool = False  # every scan since the doubt arose matched at the tracked pose, with no gap in the scans
+    beaten_by: float | None = None  # the largest log-likelihood ratio of another pose over the tracked one (-inf: none; None: not measured)
     offmap_m: float | None = None  # the scan does not match the map; lidar odometry carried the pose this far since the last map match
     carried: bool = False  # the scan match was rejected, lidar odometry carried the pose
 
@@ -146,6 +149,11 @@ def _event(state: State, ev: Evidence, rules: Rules, decisive: bool) -> Event | 
         return Event.OVERTAKEN
     least = rules.confirm_s if mode is Mode.CONFIRMING else 0.0
     if ev.stamp_s - state.since_s >= least and decisive and ev.leader_tracked:
+        return Event.SETTLED
+    if mode is Mode.AMBIGUOUS and ev.continuous and ev.beaten_by is not None and ev.beaten_by < rules.ratio:
+        # a pose in doubt that the continuity rule keeps is doubted only while another pose has
+        # evidence of its own against it; one that merely ties (a look-alike, or a candidate not
+        # yet compared on any evidence scan) is no reason to stay in doubt
         return Event.SETTLED
     return None
 
