@@ -65,3 +65,27 @@ def test_restart_searches_at_once_and_from_the_period():
 def test_period_zero_never_searches():
     s = SearchSchedule(0.0)
     assert not any(s.due(t * S) for t in range(10))
+
+
+def test_a_pose_refined_lately_is_known_where_the_odometry_carried_it_until_it_is_two_periods_old():
+    """RecentProposals: a refined pose (2, 0, 0) carried by 1 m of straight driving is found at
+    (3, 0, 0), not at its old place; it is forgotten after 2 x the search period, and at restart()."""
+    import numpy as np
+
+    from fgloc.types import matrix_from_planar
+
+    sched = SearchSchedule(period_s=1.0)
+    o0, o1 = matrix_from_planar(0.0, 0.0, 0.0), matrix_from_planar(1.0, 0.0, 0.0)
+    sched.recent.add(np.array([2.0, 0.0, 0.0]), o0, 0)
+    assert sched.recent.near(np.array([3.0, 0.1, 0.05]), o1, int(0.5e9), 0.5, 10.0)
+    assert not sched.recent.near(np.array([2.0, 0.0, 0.0]), o1, int(0.6e9), 0.5, 10.0)
+    assert not sched.recent.near(np.array([3.0, 0.0, 0.5]), o1, int(0.7e9), 0.5, 10.0)  # 29 deg off
+    assert sched.recent.near(np.array([3.0, 0.0, 0.0]), o1, int(1.9e9), 0.5, 10.0)
+    assert not sched.recent.near(np.array([3.0, 0.0, 0.0]), o1, int(2.0e9), 0.5, 10.0) and len(sched.recent) == 0
+    sched.recent.add(np.array([2.0, 0.0, 0.0]), o0, 0)
+    sched.restart()
+    assert not sched.recent.near(np.array([2.0, 0.0, 0.0]), o0, 1, 0.5, 10.0)
+    assert len(SearchSchedule(period_s=0.0).recent) == 0  # no search: nothing remembered
+    off = SearchSchedule(period_s=0.0)
+    off.recent.add(np.array([2.0, 0.0, 0.0]), o0, 0)
+    assert not off.recent.near(np.array([2.0, 0.0, 0.0]), o0, 1, 0.5, 10.0)

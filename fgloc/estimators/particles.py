@@ -313,7 +313,9 @@ def kld_sample_count(particles: np.ndarray, *, pf_err: float, pf_z: float, min_p
     """How many of the candidate samples (in draw order) nav2's loop keeps: it adds samples one
     by one and stops once the count exceeds the KLD bound for the bins occupied so far."""
     keys = histogram_bins(particles)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    lo, span = keys.min(axis=0), np.ptp(keys, axis=0) + 1
+    flat = ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])  # one int per bin: a 1-D unique, the same first samples
+    _, first = np.unique(flat, return_index=True)
     new_bin = np.zeros(len(particles), bool)
     new_bin[first] = True
     k = np.cumsum(new_bin)  # bins occupied after each sample

@@ -26,6 +26,7 @@ __all__ = ["GlobalSearch", "aligned", "correlative_search", "refine_near", "scan
 log = logging.getLogger(__name__)
 
 FIELD_MAX_DISTANCE_M = 2.0  # cap of the shared distance field (every user looks much closer)
+SAME_MATCH_M, SAME_MATCH_RAD = 0.005, 0.001  # two scan matches this close reached one minimum (the matcher stops at steps of 5e-4)
 
 
 _FIELDS: dict[int, tuple[object, DistanceField]] = {}  # id(grid) -> (grid, its field); a few maps at most
@@ -167,14 +168,19 @@ class GlobalSearch:
         res = g.resolution
         h, w = self.score.shape
         rows, cols = self.cells[:, 0][:, None], self.cells[:, 1][:, None]
+        flat = self.score.ravel()
         best = np.empty((len(self.yaws), len(self.cells)))
         for i, yaw in enumerate(self.yaws):  # yaw in the grid's frame
             c, s = math.cos(yaw), math.sin(yaw)
             dc = np.rint((c * pts[:, 0] - s * pts[:, 1]) / res).astype(np.int64)  # cells from the cell centre
             dr = np.rint((s * pts[:, 0] + c * pts[:, 1]) / res).astype(np.int64)
-            r = np.clip(rows + dr[None, :], 0, h - 1)
-            q = np.clip(cols + dc[None, :], 0, w - 1)
-            best[i] = self.score[r, q].sum(axis=1)
+            r = rows + dr[None, :]  # positions x points: the cell each point falls in, clipped to the grid
+            np.clip(r, 0, h - 1, out=r)
+            q = cols + dc[None, :]
+            np.clip(q, 0, w - 1, out=q)
+            r *= w
+            r += q
+            best[i] = flat.take(r).sum(axis=1)
         order = np.argsort(best, axis=None)[::-1]
         centres = self.centres
         out: list[np.ndarray] = []
@@ -225,10 +231,15 @@ def refine_near(matcher, field: DistanceField, pts: np.ndarray, origin: np.ndarr
     seeds = [centre] + correlative_search(field, pts, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
                                           step_rad=math.radians(2.0))
     best, best_score = None, -math.inf
+    scored: list[np.ndarray] = []
     for seed in seeds:
         pose, _ = aligned(matcher, pts, seed)
         if np.hypot(*(pose[:2] - centre[:2])) > radius_m:
             continue
+        if any(abs(pose[0] - q[0]) < SAME_MATCH_M and abs(pose[1] - q[1]) < SAME_MATCH_M and abs(wrap_angle(pose[2] - q[2])) < SAME_MATCH_RAD
+               for q in scored):
+            continue  # seeds that converged into one minimum: scored once
+        scored.append(pose)
         s = scan_log_likelihood(field, pts, origin, pose, sigma_m=sigma_m, p_rand=p_rand, p_through=p_through)
         if s > best_score:
             best, best_score = pose, s

@@ -23,7 +23,7 @@ from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.dead_reckoning import DeadReckoning
 from fgloc.estimators.graph.factors import cov3_world, cov6_from_pose2
 from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
-from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
+from fgloc.estimators.graph.hypotheses import SAME_DEG, SAME_M, FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.odom_scale import OdomScale
@@ -146,6 +146,7 @@ class MapGraph(Estimator):
         if gap_s > r.gap_s > 0:  # the robot may have been moved unseen: the odometry no longer says where it is
             self.dead.stop()
             self.schedule.evidence_lost()
+            self.schedule.recent.clear()  # where the poses refined before it lie now, the odometry does not say
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
         mode = self.state.mode
@@ -317,9 +318,11 @@ class MapGraph(Estimator):
         f = self._filter
         if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
             for mean, _, _ in f.clusters(r.hypotheses, 0.02):
-                if self.hyps.holding(mean) is not None:  # the held pose follows its own scan match (observe)
+                # the held pose follows its own scan match (observe); one refined lately ended where it did then
+                if self.hyps.holding(mean) is not None or self.schedule.recent.near(mean, odom_T, scan.stamp_ns, SAME_M, SAME_DEG):
                     continue
                 found = self._refine(pts, origin, mean, r.local_m, 0.15, math.radians(6.0))
+                self.schedule.recent.add(mean if found is None else found, odom_T, scan.stamp_ns)
                 if found is not None:
                     self.hyps.propose(found, odom_T)
         if not self.schedule.due(scan.stamp_ns):
@@ -329,10 +332,12 @@ class MapGraph(Estimator):
         self.schedule.ran(scan.stamp_ns, followed=self.state.mode.tracking and self._continuous)
         if self._search is None:
             self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
+        cell_m, cell_deg = self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])
         for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
-            if self.hyps.holding(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])) is not None:
-                continue  # a held pose lies within this seed's lattice cell
+            if self.hyps.holding(seed, cell_m, cell_deg) is not None or self.schedule.recent.near(seed, odom_T, scan.stamp_ns, max(SAME_M, cell_m), max(SAME_DEG, cell_deg)):
+                continue  # a held pose, or one refined lately, lies within this seed's lattice cell
             found = self._refine(pts, origin, seed, self._search.step_m, 0.1, math.radians(6.0))  # +-1 lattice step: the lattice point nearest a pose lies within 0.71 step of it
+            self.schedule.recent.add(seed if found is None else found, odom_T, scan.stamp_ns)
             if found is not None:
                 h = self.hyps.propose(found, odom_T)
                 if f is not None and not h.scores:  # sensor resetting: the filter's own samples can miss it

@@ -17,9 +17,12 @@ corridor), however right the pose.
     sched.restart()                          # a new doubt, a loss, a global start: search at once
     if sched.due(stamp_ns): ... sched.ran(stamp_ns, followed=True)   # followed: a pose in doubt, continuously matched
     sched.evidence_lost()                    # the followed pose's match failed, or the scans stopped
+    sched.recent                             # the poses refined lately (graph/proposals.py), forgotten at restart()
 """
 
 from __future__ import annotations
+
+from fgloc.estimators.graph.proposals import RecentProposals
 
 __all__ = ["SearchSchedule"]
 
@@ -31,10 +34,12 @@ class SearchSchedule:
 
     def __init__(self, period_s: float) -> None:
         self.period_ns = int(period_s * 1e9)
+        self.recent = RecentProposals(2.0 * period_s)  # poses refined lately: not refined again before the next search but one
         self.restart()
 
     def restart(self) -> None:
-        """Search at the next scan, then at the base period."""
+        """Search at the next scan, then at the base period; the poses refined before are forgotten."""
+        self.recent.clear()
         self._next_ns = -1
         self._last_ns: int | None = None
         self._doublings = 0
