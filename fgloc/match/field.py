@@ -353,6 +353,23 @@ class FieldMatcher(ScanMatcher):
         match stays near the guess however well another pose fits. A surface that moved since
         mapping is seen by a minority of the points while the rest still fit within their cuts:
         the cut is kept, and the moved surface pulls nothing."""
+        pose, d, J, it, cut = self._iterate(points_base, guess)
+        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
+                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
+                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
+                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+
+    def align(self, points_base: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """(pose, fitness) of `match` without its covariance and degeneracy: the same Gauss-Newton
+        steps, for callers that only follow a candidate pose (the recovery's hypotheses)."""
+        pose, d, _, _, cut = self._iterate(points_base, guess)
+        n_in = int(np.count_nonzero(_weights(d, self.huber_m, self.max_distance_m, cut) > 0))
+        n = max(len(points_base), 1)
+        return pose, (n_in if n_in < 10 else int(np.count_nonzero(d <= self.max_distance_m))) / n  # as _statistics
+
+    def _iterate(self, points_base: np.ndarray, guess: np.ndarray):
+        """The Gauss-Newton steps of `match` with the Huber fallback described there: (pose,
+        residuals and Jacobian of the last linearisation, iterations, outlier cuts)."""
         cut = outlier_cuts(points_base, self.redescend)
         pose, d, J, it = self._gauss_newton(points_base, guess, cut)
         if cut is not None and self.redescend_min_share > 0:
@@ -361,10 +378,7 @@ class FieldMatcher(ScanMatcher):
                 self.fallbacks += 1
                 cut = None
                 pose, d, J, it = self._gauss_newton(points_base, guess, None)
-        return _statistics(d, J, pose, len(points_base), huber_m=self.huber_m, max_distance_m=self.max_distance_m,
-                           covariance_scale=self.covariance_scale, min_eigenvalue=self.min_eigenvalue, min_sigma_m=0.005, iterations=it, cut=cut,
-                           beam_correlation=self.beam_correlation, floor_sigma=self.floor_sigma,
-                           sandwich=self.sandwich, huber_curvature=self.huber_curvature)
+        return pose, d, J, it, cut
 
     def _gauss_newton(self, points_base: np.ndarray, guess: np.ndarray, cut: np.ndarray | None):
         """(pose, residuals and Jacobians of the last linearisation, iterations) from `guess`."""

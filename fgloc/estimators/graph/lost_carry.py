@@ -138,3 +138,18 @@ class CarriedPose:
                 dr.cov = np.asarray(res.covariance, float).copy()  # map frame, as the tracker's gate uses it
         if self.lidar is not None and (self.on_map or (not self.lidar.ready and not self.contradicted) or self.lidar_ok):
             self.lidar.insert(pts, gtsam.Pose2(*map(float, dr.pose)))  # the chain restarts from, or goes on at, the carried pose
+
+
+def carried_evidence(carry: CarriedPose | None, lost: bool, leader, confirm_s: float) -> dict:
+    """Evidence fields (graph/supervisor.py) while a lost pose is carried: the carried pose is
+    taken back only when its own map match fits; a candidate beyond its 99 % region must keep
+    its lead for the confirmation time; the status while lidar odometry carries it where the
+    map says nothing."""
+    if carry is None or not carry.active or not lost:
+        return {}
+    out = {"lost_carried_m": carry.since_m if carry.lidar_ok and not carry.contradicted else None}
+    if leader is not None and leader.tracked:
+        out.update(leader_fits=carry.on_map, leader_expected=carry.on_map)
+    elif leader is not None and carry.outside(leader.pose):
+        out["hold_s"] = confirm_s
+    return out

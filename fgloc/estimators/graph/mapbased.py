@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from fgloc.estimators.base import Estimate, Estimator, OdometryBuffer
+from fgloc.estimators.graph.candidate_sources import CandidateSources
 from fgloc.estimators.graph.backends import make_backend, make_smoother  # noqa: F401  (make_smoother: re-exported for mapless)
 from fgloc.estimators.graph.config import GraphConfig
 from fgloc.estimators.graph.dead_reckoning import DeadReckoning
@@ -27,7 +28,7 @@ from fgloc.estimators.graph.gate_doubt import fits_beyond_gate
 from fgloc.estimators.graph.hypotheses import FitLevel, HypothesisSet, carried
 from fgloc.estimators.graph.init import GlobalInitializer
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
-from fgloc.estimators.graph.lost_carry import CarriedPose
+from fgloc.estimators.graph.lost_carry import CarriedPose, carried_evidence
 from fgloc.estimators.graph.odom_scale import OdomScale
 from fgloc.estimators.graph.partial_map import held_pose_score
 from fgloc.estimators.graph.scanlog import ScanLog
@@ -36,7 +37,7 @@ from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rul
 from fgloc.estimators.graph.time_offset import TimeOffset
 from fgloc.estimators.graph.tracker import MIN_POINTS, Tracker
 from fgloc.match import make_matcher, scan_points_in_base
-from fgloc.match.search import GlobalSearch, refine_near, scan_log_likelihood, shared_field
+from fgloc.match.search import GlobalSearch, aligned, scan_log_likelihood, shared_field
 from fgloc.types import ImuRecord, OdomRecord, Record, ScanRecord, matrix_from_planar, planar_from_matrix
 
 __all__ = ["MapGraph"]
@@ -44,11 +45,9 @@ __all__ = ["MapGraph"]
 log = logging.getLogger(__name__)
 
 HANDOVER_COV = np.diag(np.array([0.1, 0.1, np.radians(3.0)]) ** 2)  # prior of a pose the graph is started at by a candidate
-INJECT_SHARE = 0.05  # of the filter's particles put around each new pose a whole-map search found
-REACQUIRE_DEG = 30.0  # yaw window (+-) of the search around the pose held before a loss
 
 
-class MapGraph(Estimator):
+class MapGraph(CandidateSources, Estimator):
     """Map-based factor graph behind the streaming API (module docstring). `initial_pose`
     (x, y, yaw) starts the graph there; `global_start` (or no initial pose) searches the map."""
 
@@ -151,6 +150,7 @@ class MapGraph(Estimator):
         if gap_s > r.gap_s > 0:  # the robot may have been moved unseen: the odometry no longer says where it is
             self.dead.stop()
             self.schedule.evidence_lost()
+            self.schedule.recent.clear()  # where the poses refined before it lie now, the odometry does not say
             self._unseen = True
             self.tracker.gap()  # ... and the scans before the gap are no reference
             # a pose carried since a loss goes on (its submap restarts from it): a gap does not move
@@ -261,8 +261,9 @@ class MapGraph(Estimator):
         self._seen_doubt = doubt
         leader, lead = self.hyps.leader()
         tracked = self.hyps.tracked
-        rival_m = None
+        rival_m = beaten_by = None
         if tracked is not None:
+            beaten_by = max((self.hyps.ratio(o, tracked) for o in self.hyps.items if o is not tracked and o.scores), default=-math.inf)
             rivals = self.hyps.rivals(tracked, self.rules.ratio)
             if rivals:
                 best = max(rivals, key=lambda h: h.mean())
@@ -273,23 +274,8 @@ class MapGraph(Estimator):
                         leader=None if leader is None else leader.id, lead=lead, leader_tracked=bool(leader is not None and leader.tracked),
                         leader_fits=bool(leader is not None and leader.mean() >= self._floor), rival_m=rival_m,
                         leader_expected=bool(leader is not None and self.dead.expected(leader.pose)),
-                        continuous=self._continuous)
-        return dataclasses.replace(ev, **self._carried_evidence(leader))
-
-    def _carried_evidence(self, leader) -> dict:
-        """Evidence fields while a lost pose is carried (graph/lost_carry.py): the carried pose is
-        taken back only when its own map match fits; a candidate beyond its 99 % region must keep
-        its lead for the confirmation time; the status while lidar odometry carries it where the
-        map says nothing."""
-        c = self.carry
-        if c is None or not c.active or self.state.mode is not Mode.LOST:
-            return {}
-        out = {"lost_carried_m": c.since_m if c.lidar_ok and not c.contradicted else None}
-        if leader is not None and leader.tracked:
-            out.update(leader_fits=c.on_map, leader_expected=c.on_map)
-        elif leader is not None and c.outside(leader.pose):
-            out["hold_s"] = self.rules.confirm_s
-        return out
+                        continuous=self._continuous, beaten_by=beaten_by)
+        return dataclasses.replace(ev, **carried_evidence(self.carry, self.state.mode is Mode.LOST, leader, self.rules.confirm_s))
 
     def _act(self, decision, stamp_ns: int, odom_T: np.ndarray) -> np.ndarray | None:
         """Carry out the decision; the pose to put out for this scan when it is not the tracker's."""
@@ -338,55 +324,10 @@ class MapGraph(Estimator):
         return None
 
     # -- candidate sources -----------------------------------------------------------------------
-    def _spread(self) -> None:
-        """(Re)start the particle filter uniform over the free space, and search at once."""
-        if self._filter is None:
-            self._filter = GlobalInitializer(self.grid, np.random.default_rng(self.cfg.recovery.seed), max_particles=self.cfg.recovery.particles,
-                                             field=self.field)
-        else:
-            self._filter.reset()
-        self.schedule.restart()
-
-    def _propose(self, scan: ScanRecord, pts: np.ndarray, origin: np.ndarray, ext: np.ndarray, odom_T: np.ndarray) -> None:
-        r = self.cfg.recovery
-        f = self._filter
-        if f is not None and f.update(scan, planar_from_matrix(odom_T), ext):  # the filter's clusters
-            for mean, _, _ in f.clusters(r.hypotheses, 0.02):
-                if self.hyps.holding(mean) is not None:  # the held pose follows its own scan match (observe)
-                    continue
-                found = self._refine(pts, origin, mean, r.local_m, 0.15, math.radians(6.0))
-                if found is not None:
-                    self.hyps.propose(found, odom_T)
-        if not self.schedule.due(scan.stamp_ns):
-            return
-        self.stats["searches"] += 1
-        # the interval grows only while the followed pose matched every scan since its doubt, with no gap (the set holds its neighbours)
-        self.schedule.ran(scan.stamp_ns, followed=self.state.mode.tracking and self._continuous)
-        if self._search is None:
-            self._search = GlobalSearch(self.field, yaw_step_rad=math.radians(r.search_yaw_deg), max_positions=r.search_positions)
-        for seed in self._search.search(pts, 2 * r.hypotheses):  # the whole-map search
-            if self.hyps.holding(seed, self._search.step_m / math.sqrt(2.0), math.degrees(self._search.yaws[1] - self._search.yaws[0])) is not None:
-                continue  # a held pose lies within this seed's lattice cell
-            found = self._refine(pts, origin, seed, self._search.step_m, 0.1, math.radians(6.0))  # +-1 lattice step: the lattice point nearest a pose lies within 0.71 step of it
-            if found is not None:
-                h = self.hyps.propose(found, odom_T)
-                if f is not None and not h.scores:  # sensor resetting: the filter's own samples can miss it
-                    f.inject(found, max(20, int(INJECT_SHARE * len(f.particles))))
-        if self.state.mode is Mode.LOST and self._dead is not None:  # around the pose held before the loss
-            centre = self.carry.pose if self.carry is not None and self.carry.active else carried(self._dead[0], self._dead[1], odom_T)
-            found = self._refine(pts, origin, centre, r.local_m, 0.1, math.radians(REACQUIRE_DEG))
-            if found is not None:
-                self.hyps.propose(found, odom_T)
-
-    def _refine(self, pts: np.ndarray, origin: np.ndarray, centre: np.ndarray, radius_m: float, step_m: float, radius_rad: float):
-        r = self.cfg.recovery
-        return refine_near(self.matcher, self.field, pts, origin, centre, radius_m=radius_m, step_m=step_m, radius_rad=radius_rad,
-                           sigma_m=r.sigma_m, p_rand=r.p_rand, p_through=r.p_through)
-
     def _follow(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
         """A candidate's pose this scan: its scan match, if that fits (else None: it is carried by odometry)."""
-        res = self.matcher.match(pts, pose)
-        return res.pose if res.fitness >= self.cfg.match.min_fitness else None
+        found, fitness = aligned(self.matcher, pts, pose)
+        return found if fitness >= self.cfg.match.min_fitness else None
 
     def _untracked_pose(self, pose: np.ndarray | None, odom_T: np.ndarray):
         """(pose, 3 x 3 covariance, graph key None) put out while no graph runs: the candidate the
