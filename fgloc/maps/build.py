@@ -19,7 +19,7 @@ import numpy as np
 from fgloc.errors import DataError
 from fgloc.maps.config import MappingConfig
 from fgloc.maps.grid import OccupancyGrid
-from fgloc.maps.slam.checks import OdometryGate, loop_innovation_chi2
+from fgloc.maps.slam.checks import OdometryGate, information_covariance, loop_innovation_chi2
 from fgloc.maps.slam.graph import KeyframeGraph, robust_noise
 from fgloc.maps.slam.matcher import (
     LikelihoodGrid,
@@ -31,6 +31,7 @@ from fgloc.maps.slam.matcher import (
     relative,
     voxel_downsample,
 )
+from fgloc.maps.slam.odom_noise import WindowedOdometryNoise
 from fgloc.maps.slam.raycast import occupancy_from_scans
 from fgloc.maps.slam.unique import fuse_along_weak_direction, profile_information
 from fgloc.types import SensorLog, Trajectory, interpolate_poses, planar_from_matrix
@@ -116,6 +117,8 @@ def build_map(
                         learn_bias=cfg.odom_bias_from_log)
     last_info: np.ndarray | None = None  # information of the registration behind the newest pose
     fallback_since_kf = False  # a step since the last keyframe came from the odometry alone
+    odom_noise = WindowedOdometryNoise()  # the odometry's noise over 1-10 s, measured against clean registrations
+    clean_since_kf = True  # every step since the last keyframe was a well-constrained registration
     loop_log: dict = {"accepted": [], "rejected": [], "pending": [], "paired": 0}
     path_m = 0.0
     last_loop_kf = -10**9
@@ -130,8 +133,13 @@ def build_map(
             d_odom = relative(odom_at_scan[i - 1], odom_at_scan[i])
             pred = compose(front[i - 1], gate.correct(d_odom))  # less the odometry's measured systematic error
             pose = pred
+            if submap is None or len(pts) < 10:
+                clean_since_kf = False
             if submap is not None and len(pts) >= 10:
                 sig = gate.sigmas(d_odom)  # the odometry's error model, scaled by its measured errors
+                if cfg.odom_noise == "graph_and_front":
+                    measured = odom_noise.sigmas(d_odom)
+                    sig = sig if measured is None else measured
                 res = icp_point_to_line(submap, pts, pred, prior=pred, prior_sigma=sig)
                 center: np.ndarray | None = pred  # the prior the chosen registration was fused with
                 if i >= 2:  # odometry can stall and then jump: also try the constant-velocity seed
@@ -155,12 +163,15 @@ def build_map(
                 if res.inlier_ratio < cfg.min_inlier_ratio:
                     counts["fallback_weak"] += 1
                     fallback_since_kf = True
+                    clean_since_kf = False
                 elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0] \
                         and not _refutes_odometry(submap, pts, pred, res, cfg, counts):
                     counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
                     fallback_since_kf = True
+                    clean_since_kf = False
                 else:
                     counts["matched"] += 1
+                    clean_since_kf = clean_since_kf and _well_constrained(res.information)
                     pose = res.pose
                     last_info = res.information
                     # the prior's pull on the registration is undone when the prior may be tight; with
@@ -184,8 +195,11 @@ def build_map(
                     graph.add_between(k - 1, k, relative(kf_front[-1], pose), noise)
                 d_odom = relative(odom_at_scan[kf_scan[-1]], odom_at_scan[i])
                 sig = np.array([0.02 + cfg.odom_sigma[0] * np.hypot(*d_odom[:2])] * 2 + [0.01 + cfg.odom_sigma[1] * abs(d_odom[2])])
-                graph.add_between(k - 1, k, d_odom, robust_noise(sig, "huber", 1.345))
+                measured = odom_noise.sigmas(d_odom) if cfg.odom_noise != "model" else None
+                graph.add_between(k - 1, k, d_odom, robust_noise(sig if measured is None else measured, "huber", 1.345))
+            odom_noise.observe(scan_stamps[i] * 1e-9, odom_at_scan[i], pose, clean_since_kf and k > 0)
             fallback_since_kf = False
+            clean_since_kf = True
             kf_scan.append(i)
             kf_front.append(pose.copy())
             kf_points.append(pts)
@@ -224,6 +238,8 @@ def build_map(
         "steps_odometry_refuted_by_scan": counts["refuted"],
         "steps_not_unique_along_weak_direction": counts["not_unique"],
         "odometry_error_scale": [round(v, 3) for v in gate.scale()],
+        "odometry_noise_per_sqrt_m_m_rad_per_sqrt_rad": [round(v, 4) for v in (odom_noise.rates() or ())],
+        "odometry_noise_windows": odom_noise.n_windows,
         "loops_accepted": len(graph.loop_closures), "loops_rejected": len(loop_log["rejected"]),
         "loops_accepted_as_consistent_pairs": loop_log["paired"],
         "loops_accepted_chi2_p50_p90_max": [round(float(v), 1) for v in np.percentile([c for *_, c in loop_log["accepted"]], [50, 90, 100])]
@@ -283,6 +299,14 @@ def _honest_registration(submap: Submap, pts: np.ndarray, pred: np.ndarray, res,
     counts["not_unique"] += int(chk.sd_profile_m > max(2.0 * chk.sd_hessian_m, 0.05))
     pose = fuse_along_weak_direction(pred, res.pose, chk, prior_sigma_m, prior_center)
     return dataclasses.replace(res, pose=pose, information=chk.information)
+
+
+def _well_constrained(information: np.ndarray, sd_xy_m: float = 0.02, sd_yaw_rad: float = 0.005) -> bool:
+    """Does a registration pin its pose well enough to measure the odometry's error against it:
+    a standard deviation under `sd_xy_m` in every translation direction and `sd_yaw_rad` in yaw
+    (the keyframe scan factor's own sigmas)?"""
+    C = information_covariance(information)
+    return float(np.linalg.eigvalsh(C[:2, :2])[-1]) <= sd_xy_m**2 and float(C[2, 2]) <= sd_yaw_rad**2
 
 
 def _to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
