@@ -164,7 +164,7 @@ def build_map(
                     counts["fallback_weak"] += 1
                     fallback_since_kf = True
                     clean_since_kf = False
-                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom)[0] \
+                elif cfg.step_gate_chi2 > 0 and not gate.check(pred, res.pose, res.information, d_odom, _gate_sigmas(cfg, odom_noise, d_odom))[0] \
                         and not _refutes_odometry(submap, pts, pred, res, cfg, counts):
                     counts["fallback_inconsistent"] += 1  # the match disagrees with the wheels: keep their step
                     fallback_since_kf = True
@@ -299,6 +299,12 @@ def _honest_registration(submap: Submap, pts: np.ndarray, pred: np.ndarray, res,
     counts["not_unique"] += int(chk.sd_profile_m > max(2.0 * chk.sd_hessian_m, 0.05))
     pose = fuse_along_weak_direction(pred, res.pose, chk, prior_sigma_m, prior_center)
     return dataclasses.replace(res, pose=pose, information=chk.information)
+
+
+def _gate_sigmas(cfg: MappingConfig, odom_noise: WindowedOdometryNoise, d_odom: np.ndarray) -> np.ndarray | None:
+    """The odometry step's sigmas for the step check: the noise measured from the log when
+    `odom_noise` is "gate" (and it is measured yet), else None (the gate's own model)."""
+    return odom_noise.sigmas(d_odom) if cfg.odom_noise == "gate" else None
 
 
 def _well_constrained(information: np.ndarray, sd_xy_m: float = 0.02, sd_yaw_rad: float = 0.005) -> bool:

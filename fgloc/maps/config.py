@@ -37,7 +37,7 @@ class MappingConfig(BaseModel):
     recover_window_deg: float = 40.0  # ... and this yaw window
     scan_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)  # keyframe-to-keyframe scan-match factor (m, m, rad)
     odom_sigma: tuple[float, float] = (0.1, 0.1)  # odometry factor: sigma per metre travelled (xy) and per rad turned (yaw)
-    odom_noise: Literal["model", "graph", "graph_and_front"] = "model"  # the keyframe odometry factors' noise: odom_sigma (model), or the odometry's random-walk noise measured from the log (the robust scatter of its increments against clean, well-constrained front-end registrations over 1-10 s windows, per sqrt-metre and per sqrt-radian; fgloc/maps/slam/odom_noise.py) once 30 windows are in (graph); graph_and_front uses it as the front end's ICP prior too
+    odom_noise: Literal["model", "gate", "graph", "graph_and_front"] = "model"  # the odometry's random-walk noise measured from the log (the robust scatter of its increments against clean, well-constrained front-end registrations over 1-10 s windows, per sqrt-metre and per sqrt-radian; fgloc/maps/slam/odom_noise.py), once 30 windows are in, as the odometry's sigmas of the front end's step check (gate), of the keyframe odometry factors (graph), or of those and the front end's ICP prior (graph_and_front); model: odom_prior_* and odom_sigma everywhere
     loop_every: int = 2  # search for a loop closure at every n-th keyframe
     loop_min_path_m: float = 8.0  # candidates lie at least this far back along the path
     loop_radius_m: tuple[float, float, float] = (2.0, 0.05, 10.0)  # search radius: a + b * path between, at most c

@@ -110,11 +110,14 @@ class OdometryGate:
         s_xy, s_yaw = self.scale()
         return self.model_sigmas(d_odom) * np.array([s_xy, s_xy, s_yaw])
 
-    def check(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray) -> tuple[bool, float]:
+    def check(self, pred: np.ndarray, pose: np.ndarray, information: np.ndarray, d_odom: np.ndarray,
+              sigmas: np.ndarray | None = None) -> tuple[bool, float]:
         """(consistent, chi-square) of world pose `pose` (a registration with information
-        `information` over world x, y, yaw) against the odometry prediction `pred`."""
+        `information` over world x, y, yaw) against the odometry prediction `pred`; the
+        odometry step's sigmas (body x, y, yaw) are `sigmas` when given, else `sigmas(d_odom)`."""
         e, R = self._innovation(pred, pose)
-        S = R @ np.diag(self.sigmas(d_odom) ** 2) @ R.T + information_covariance(information)
+        sig = self.sigmas(d_odom) if sigmas is None else np.asarray(sigmas, float)
+        S = R @ np.diag(sig ** 2) @ R.T + information_covariance(information)
         d2 = float(e @ np.linalg.solve(S, e))
         return d2 <= self.chi2, d2
 
