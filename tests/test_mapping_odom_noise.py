@@ -80,3 +80,31 @@ def test_windows_never_span_a_step_that_was_not_a_clean_registration():
     est = WindowedOdometryNoise()
     _feed(est, truth, odom, clean=lambda k: k != 300)
     assert est.rates()[0] < 0.0125
+
+
+def test_on_good_wheels_the_measured_noise_refuses_a_registration_the_model_lets_pull_a_short_step():
+    """A 0.1 m step on wheels that err 0.01 m per sqrt-metre; the registration (1.7 cm standard
+    deviation, as a scan in a sparse stretch claims) puts it 0.15 m off. Under the generic model
+    (0.02 m + 20 % of the step) that is within 99.9 %, under the measured noise it is not."""
+    from fgloc.maps.config import MappingConfig
+    from fgloc.maps.build import _gate_sigmas
+    from fgloc.maps.slam.checks import OdometryGate
+
+    rng = np.random.default_rng(7)
+    truth, odom = _drive(400, 0.3, 0.0, rng, q_xy=0.01, q_yaw=0.002)
+    est = WindowedOdometryNoise()
+    _feed(est, truth, odom)
+    cfg = MappingConfig(odom_noise="gate")
+    gate = OdometryGate(cfg.odom_prior_xy, cfg.odom_prior_yaw, chi2=cfg.step_gate_chi2)
+    step = np.array([0.1, 0.0, 0.0])
+    pred = np.array([2.0, 1.0, 0.3])
+    H = np.diag([1 / 0.017**2, 1 / 0.017**2, 1 / 0.003**2])
+    off = compose(pred, np.array([0.15, 0.0, 0.0]))
+    ok_model, d2_model = gate.check(pred, off, H, step)
+    ok_measured, d2_measured = gate.check(pred, off, H, step, _gate_sigmas(cfg, est, step))
+    assert ok_model and d2_model < 16.27
+    assert not ok_measured and d2_measured > 3 * 16.27
+    # a registration 1 cm off is consistent with both
+    near = compose(pred, np.array([0.01, 0.0, 0.0]))
+    assert gate.check(pred, near, H, step, _gate_sigmas(cfg, est, step))[0]
+    assert _gate_sigmas(MappingConfig(), est, step) is None  # the default keeps the model
