@@ -11,15 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fgloc.api import load_method_config, localize
-from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.supervisor import Evidence, Mode, Rules, State, status
 from fgloc.maps.grid import UNKNOWN
-from fgloc.sim.scenario import simulate_records
-from fgloc.sim.world import Follow, Route, get_world, world_map
-from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix
+from fgloc.types import interpolate_poses, planar_from_matrix
+from offmap_run import localize_on_half, simulate_corridor
 
 MAPPED_X = 7.0  # the map knows the office world only west of this
 
@@ -29,20 +26,8 @@ def out_and_back(tmp_path_factory):
     """The office corridor (y = 5.25) from x = 1 east to x = 13.5 and back to x = 2: about 6.5 m
     each way beyond the mapped half, where the lidar sees walls, doors and the corridor's end the
     map does not have (and, down the corridor, a few mapped walls)."""
-    world = get_world("office")
-    route = Route("out-and-back", (1.0, 5.25, 0.0), (Follow(((13.5, 5.25),)), Follow(((13.5, 5.6), (2.0, 5.6))),))
-    world = dataclasses.replace(world, routes={**world.routes, route.name: route})
-    sim = simulate_records(world=world, route=route.name, seed=3)
-    grid = world_map(world)
-    x = grid.cell_to_world(np.argwhere(np.ones(grid.data.shape, bool)))[:, 0].reshape(grid.data.shape)
-    data = grid.data.copy()
-    data[x > MAPPED_X] = UNKNOWN
-    half = dataclasses.replace(grid, data=data)
-    log = SensorLog("sim-offmap", odom=sim.odom, scans=sim.scans, extrinsics=sim.extrinsics)
-    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
-    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
-    T = r.trajectory
-    truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
+    world, sim = simulate_corridor("out-and-back", (1.0, 5.25, 0.0), 13.5, 2.0, seed=3)
+    r, truth = localize_on_half(world, sim, sim.scans, MAPPED_X, "sim-offmap")
     return sim, r, truth
 
 

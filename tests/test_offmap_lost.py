@@ -6,22 +6,15 @@ confirmation time; the registration covariance grows by the scatter it shows."""
 
 from __future__ import annotations
 
-import dataclasses
-from pathlib import Path
-
 import gtsam
 import numpy as np
 import pytest
 
-from fgloc.api import load_method_config, localize
-from fgloc.estimators import MethodOptions
 from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
-from fgloc.maps.grid import UNKNOWN
-from fgloc.sim.scenario import simulate_records
-from fgloc.sim.world import Follow, Route, get_world, world_map
-from fgloc.types import SensorLog, interpolate_poses, planar_from_matrix
+from fgloc.types import planar_from_matrix
+from offmap_run import localize_on_half, simulate_corridor
 
 MAPPED_X = 7.0  # the map knows the office world only west of this
 GAP_X = 9.5  # the scans stop for GAP_S on the way out, this far east (2.5 m beyond the map)
@@ -36,25 +29,13 @@ def lost_off_the_map():
 def run_lost_off_the_map():
     """The office corridor from x = 5 east to 11.5 and back to 5.5, on a map of x < 7 only, at 5
     scans a second, with the scans stopped for GAP_S at x = GAP_X on the way out."""
-    world = get_world("office")
-    route = Route("out-and-back-short", (5.0, 5.25, 0.0), (Follow(((11.5, 5.25),)), Follow(((11.5, 5.6), (5.5, 5.6))),))
-    world = dataclasses.replace(world, routes={**world.routes, route.name: route})
-    sim = simulate_records(world=world, route=route.name, seed=5)
-    grid = world_map(world)
-    x = grid.cell_to_world(np.argwhere(np.ones(grid.data.shape, bool)))[:, 0].reshape(grid.data.shape)
-    data = grid.data.copy()
-    data[x > MAPPED_X] = UNKNOWN
-    half = dataclasses.replace(grid, data=data)
+    world, sim = simulate_corridor("out-and-back-short", (5.0, 5.25, 0.0), 11.5, 5.5, seed=5)
     gs = sim.groundtruth.stamps_ns
     gx = planar_from_matrix(sim.groundtruth.poses)[:, 0]
     t_gap = int(gs[np.argmax(gx > GAP_X)])
     scans = [s for s in sim.scans[::2] if not (t_gap <= s.stamp_ns < t_gap + int(GAP_S * 1e9))]
     assert len(scans) < len(sim.scans[::2]) - 5
-    log = SensorLog("sim-offmap-gap", odom=sim.odom, scans=scans, extrinsics=sim.extrinsics)
-    config = load_method_config("fg", Path(__file__).resolve().parents[1] / "configs" / "fg_offmap.yaml")
-    r = localize(log, "fg", config=config, options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
-    T = r.trajectory
-    truth = planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
+    r, truth = localize_on_half(world, sim, scans, MAPPED_X, "sim-offmap-gap")
     return sim, r, truth, t_gap
 
 
