@@ -1,5 +1,6 @@
 """The off-map runs of tests/test_offmap*.py: a simulated drive down the office world's corridor,
-localized with configs/fg_offmap.yaml on a map that knows the world only west of `mapped_x`."""
+localized with configs/fg_offmap.yaml on a map that knows the world only west of `mapped_x`; and
+a rectangular room's scan for the lidar-odometry tests."""
 
 from __future__ import annotations
 
@@ -38,3 +39,15 @@ def localize_on_half(world, sim, scans, mapped_x: float, name: str):
     r = localize(log, "fg", config=load_method_config("fg", CONFIG), options=MethodOptions(initial_pose=tuple(sim.truth["start_pose_map"]), grid=half))
     T = r.trajectory
     return r, planar_from_matrix(interpolate_poses(sim.groundtruth.stamps_ns, sim.groundtruth.poses, T.stamps_ns))
+
+
+def room_scan(rng, x, y, yaw):
+    """A room from x = -3 to 5, y = -3 to 2 seen from (x, y, yaw): points in the base frame."""
+    a = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    w = a + yaw
+    c, s = np.cos(w), np.sin(w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(c > 0, (5.0 - x) / c, np.where(c < 0, (-3.0 - x) / c, np.inf))
+        ty = np.where(s > 0, (2.0 - y) / s, np.where(s < 0, (-3.0 - y) / s, np.inf))
+    r = np.minimum(tx, ty) + rng.normal(0, 0.01, len(a))
+    return np.column_stack([r * np.cos(a), r * np.sin(a)])

@@ -179,6 +179,14 @@ def test_corridor_match_covariance_is_honest_along_and_across():
     assert actual[0] / gn[0] > 1.8 and gn[1] == pytest.approx(claimed[1], rel=0.05), (actual, gn)
 
 
+def _noisy_points(grid, pose, rng):
+    """The scan of `grid` from `pose` with range noise of 4 mm + 1 % of the range, in the base frame."""
+    scan = _scan_of(grid, pose, LASER)
+    r = scan.ranges.astype(float)
+    r = r + rng.standard_normal(len(r)) * (0.004 + 0.01 * np.where(np.isfinite(r), r, 0.0))
+    return scan_points_in_base(ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 12.0, r.astype(np.float32)), LASER)
+
+
 def _room_with_cabinet(shift_cells: int | None) -> OccupancyGrid:
     """A 6 x 4 m room with a 3 m long, 0.5 m deep cabinet along its right wall, moved
     `shift_cells` cells into the room (towards -x); None: no cabinet."""
@@ -204,10 +212,7 @@ def test_redescending_weights_keep_a_moved_cabinet_from_dragging_the_match():
     rng = np.random.default_rng(3)
 
     def points(grid):
-        scan = _scan_of(grid, truth, LASER)
-        r = scan.ranges.astype(float)
-        r = r + rng.standard_normal(len(r)) * (0.004 + 0.01 * np.where(np.isfinite(r), r, 0.0))
-        return scan_points_in_base(ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 12.0, r.astype(np.float32)), LASER)
+        return _noisy_points(grid, truth, rng)
 
     mapped = _room_with_cabinet(0)
     moved_pts = points(_room_with_cabinet(3))
@@ -239,10 +244,7 @@ def test_redescending_cut_falls_back_to_huber_when_the_guess_is_beyond_it():
     rng = np.random.default_rng(3)
 
     def points(grid):
-        scan = _scan_of(grid, truth, LASER)
-        r = scan.ranges.astype(float)
-        r = r + rng.standard_normal(len(r)) * (0.004 + 0.01 * np.where(np.isfinite(r), r, 0.0))
-        return scan_points_in_base(ScanRecord(0, scan.angle_min, scan.angle_increment, 0.1, 12.0, r.astype(np.float32)), LASER)
+        return _noisy_points(grid, truth, rng)
 
     static = _room_with_cabinet(None)
     pts = points(static)

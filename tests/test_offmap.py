@@ -16,7 +16,7 @@ from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.supervisor import Evidence, Mode, Rules, State, status
 from fgloc.maps.grid import UNKNOWN
 from fgloc.types import interpolate_poses, planar_from_matrix
-from offmap_run import localize_on_half, simulate_corridor
+from offmap_run import localize_on_half, room_scan, simulate_corridor
 
 MAPPED_X = 7.0  # the map knows the office world only west of this
 
@@ -94,17 +94,9 @@ def test_lidar_odometry_recovers_a_known_step_and_rejects_a_teleport():
     import gtsam
 
     rng = np.random.default_rng(0)
-    a = np.linspace(-np.pi, np.pi, 360, endpoint=False)
 
     def scan_at(x, y, yaw):
-        """A room from x = -3 to 5, y = -3 to 2 seen from (x, y, yaw): points in the base frame."""
-        w = a + yaw
-        c, s = np.cos(w), np.sin(w)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tx = np.where(c > 0, (5.0 - x) / c, np.where(c < 0, (-3.0 - x) / c, np.inf))
-            ty = np.where(s > 0, (2.0 - y) / s, np.where(s < 0, (-3.0 - y) / s, np.inf))
-        r = np.minimum(tx, ty) + rng.normal(0, 0.01, len(a))
-        return np.column_stack([r * np.cos(a), r * np.sin(a)])
+        return room_scan(rng, x, y, yaw)
 
     lo = LidarOdometry(LidarOdomConfig(), MatchConfig(), resolution_m=0.05)
     lo.insert(scan_at(0, 0, 0), gtsam.Pose2(0, 0, 0))

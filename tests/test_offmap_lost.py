@@ -14,7 +14,7 @@ from fgloc.estimators.graph.config import LidarOdomConfig, MatchConfig
 from fgloc.estimators.graph.lidar_odom import LidarOdometry
 from fgloc.estimators.graph.supervisor import Action, Event, Evidence, Mode, Rules, State, status, step
 from fgloc.types import planar_from_matrix
-from offmap_run import localize_on_half, simulate_corridor
+from offmap_run import localize_on_half, room_scan, simulate_corridor
 
 MAPPED_X = 7.0  # the map knows the office world only west of this
 GAP_X = 9.5  # the scans stop for GAP_S on the way out, this far east (2.5 m beyond the map)
@@ -89,18 +89,6 @@ def test_a_lost_pose_carried_by_lidar_odometry_is_degraded():
     assert status(State(Mode.LOST), Evidence(10.0), Rules())[0] == "lost"
 
 
-def _room_scan(rng, x, y, yaw):
-    """A room from x = -3 to 5, y = -3 to 2 seen from (x, y, yaw): points in the base frame."""
-    a = np.linspace(-np.pi, np.pi, 360, endpoint=False)
-    w = a + yaw
-    c, s = np.cos(w), np.sin(w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(c > 0, (5.0 - x) / c, np.where(c < 0, (-3.0 - x) / c, np.inf))
-        ty = np.where(s > 0, (2.0 - y) / s, np.where(s < 0, (-3.0 - y) / s, np.inf))
-    r = np.minimum(tx, ty) + rng.normal(0, 0.01, len(a))
-    return np.column_stack([r * np.cos(a), r * np.sin(a)])
-
-
 def test_the_registration_covariance_grows_by_its_scatter_against_the_odometry():
     """Registrations whose increments agree with the wheel odometry within their covariances keep
     the matcher's covariance; ones that scatter by more than they claim (here the scans are taken
@@ -108,16 +96,16 @@ def test_the_registration_covariance_grows_by_its_scatter_against_the_odometry()
     rng = np.random.default_rng(1)
     q = np.diag([0.05, 0.05, 0.02]) ** 2
     lo = LidarOdometry(LidarOdomConfig(), MatchConfig(), resolution_m=0.05)
-    lo.insert(_room_scan(rng, 0, 0, 0), gtsam.Pose2(0, 0, 0))
-    honest = [lo.register(_room_scan(rng, 0.2, 0.0, 0.0), gtsam.Pose2(0, 0, 0), np.array([0.2, 0.0, 0.0]), q) for _ in range(5)]
+    lo.insert(room_scan(rng, 0, 0, 0), gtsam.Pose2(0, 0, 0))
+    honest = [lo.register(room_scan(rng, 0.2, 0.0, 0.0), gtsam.Pose2(0, 0, 0), np.array([0.2, 0.0, 0.0]), q) for _ in range(5)]
     assert all(s is not None and s.inflation == 1.0 for s in honest)
     tight = np.diag([0.001, 0.001, 0.0005]) ** 2
     lo2 = LidarOdometry(LidarOdomConfig(), MatchConfig(), resolution_m=0.05)
-    lo2.insert(_room_scan(rng, 0, 0, 0), gtsam.Pose2(0, 0, 0))
+    lo2.insert(room_scan(rng, 0, 0, 0), gtsam.Pose2(0, 0, 0))
     steps = []
     for i in range(6):
         off = 0.015 * (1 if i % 2 else -1)
-        s = lo2.register(_room_scan(rng, 0.2 + off, off, 0.0), gtsam.Pose2(0, 0, 0), np.array([0.2, 0.0, 0.0]), tight, prev_cov=np.diag([0.02, 0.02, 0.01]) ** 2)
+        s = lo2.register(room_scan(rng, 0.2 + off, off, 0.0), gtsam.Pose2(0, 0, 0), np.array([0.2, 0.0, 0.0]), tight, prev_cov=np.diag([0.02, 0.02, 0.01]) ** 2)
         assert s is not None  # within the gate (the previous pose's marginal): accepted
         steps.append(s)
     assert steps[-1].inflation > 3.0, [s.inflation for s in steps]
